@@ -1,0 +1,1 @@
+"""Create 2 Open Interface: specification tables and a sans-I/O codec."""

@@ -1,0 +1,154 @@
+"""The simulated world behind both the localization bench and the serial mock robot.
+
+Ground truth moves with the paper's calibrated *velocity motion model* (Thrun et al., Probabilistic
+Robotics, table 5.3): the commanded body velocities are corrupted by Gaussian noise whose standard
+deviation grows linearly with |v| and |omega| (alphas measured on a Viking MI 422P mower), plus an
+extra final rotation gamma. The noise is drawn afresh on a fixed 50 ms grid of robot time (the paper's
+20 Hz), whatever step size the caller integrates with, so the mock streaming every 15 ms and the bench
+stepping every 50 ms see statistically the same robot.
+
+The wheel encoders count the *commanded* wheel travel, quantised to whole counts and wrapped to 16 bits
+like a Create 2. Odometry integrated from them therefore drifts from the truth exactly by the motion
+noise, which is what the localizer's odometry motion model has to absorb.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from driver.odometry import ENCODER_MODULUS
+from driver.robot_model import CREATE2, RobotModel
+from localization.boundary_map import BoundaryMap
+from localization.geometry import sensor_points, wrap_angle
+
+#: Velocity motion model alphas of the paper's table (alpha_1 .. alpha_6).
+PAPER_VELOCITY_ALPHAS: tuple[float, float, float, float, float, float] = (
+    0.0346,
+    0.0316,
+    0.0755,
+    0.0566,
+    0.0592,
+    0.0678,
+)
+#: The paper simulated at 20 Hz; motion noise is drawn once per period.
+NOISE_PERIOD = 0.05
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    velocity_alphas: tuple[float, ...] = PAPER_VELOCITY_ALPHAS
+    noise_period: float = NOISE_PERIOD
+    #: Fraction of binary readings replaced by a fair coin flip (the paper's noise factor).
+    noise_factor: float = 0.1
+
+
+def random_start_pose(
+    boundary: BoundaryMap, rng: np.random.Generator, margin: float = 0.5, max_tries: int = 100_000
+) -> NDArray[np.float64]:
+    """A pose uniformly distributed over the field at least ``margin`` metres from any boundary."""
+    xmin, ymin, xmax, ymax = boundary.bounds
+    for _ in range(max_tries):
+        xy = rng.uniform([xmin, ymin], [xmax, ymax])
+        if boundary.contains(xy) and float(boundary.distance_to_boundary(xy)) >= margin:
+            return np.array([xy[0], xy[1], wrap_angle(rng.uniform(-math.pi, math.pi))])
+    raise ValueError(f"map {boundary.name!r} has no point {margin} m away from its boundary")
+
+
+class SimulatedWorld:
+    """True pose, noisy motion and quantised wheel encoders of one simulated Create 2."""
+
+    def __init__(
+        self,
+        boundary: BoundaryMap,
+        start_pose: ArrayLike,
+        rng: np.random.Generator,
+        config: WorldConfig | None = None,
+        model: RobotModel = CREATE2,
+    ) -> None:
+        self.boundary = boundary
+        self.config = config or WorldConfig()
+        self.model = model
+        # Separate streams, so that how often the sensor is read never changes the motion noise.
+        self.motion_rng, self.sensor_rng = rng.spawn(2)
+        self.pose = np.array(start_pose, dtype=float)
+        self.time = 0.0
+        self.command = (0.0, 0.0)
+        #: Set by fault injection: a lifted robot spins its wheels without moving.
+        self.lifted = False
+        self._encoder_float = [0.0, 0.0]  # accumulated counts, left and right, before quantisation
+        self._noisy = (0.0, 0.0, 0.0)  # (v, omega, gamma) for the current noise period
+        self._next_draw = 0.0
+
+    # -- commands and time -------------------------------------------------------------------------
+    def set_command(self, v: float, omega: float) -> None:
+        """Commanded body velocities (m/s, rad/s); they act from the next noise period on."""
+        self.command = (float(v), float(omega))
+
+    def advance(self, dt: float) -> None:
+        """Integrate the world for ``dt`` seconds of robot time."""
+        remaining = float(dt)
+        while remaining > 1e-12:
+            if self.time >= self._next_draw - 1e-12:
+                self._draw_noise()
+                self._next_draw += self.config.noise_period
+            step = min(remaining, self._next_draw - self.time)
+            self._integrate(step)
+            self.time += step
+            remaining -= step
+
+    def _draw_noise(self) -> None:
+        a1, a2, a3, a4, a5, a6 = self.config.velocity_alphas
+        v, w = self.command
+        av, aw = abs(v), abs(w)
+        nv = v + self.motion_rng.normal(0.0, a1 * av + a2 * aw) if (av or aw) else v
+        nw = w + self.motion_rng.normal(0.0, a3 * av + a4 * aw) if (av or aw) else w
+        gamma = self.motion_rng.normal(0.0, a5 * av + a6 * aw) if (av or aw) else 0.0
+        if v >= 0.0:
+            nv = max(nv, 0.0)  # noise never turns forward motion into reverse
+        self._noisy = (nv, nw, gamma)
+
+    def _integrate(self, dt: float) -> None:
+        v_cmd, w_cmd = self.command
+        left, right = self.model.wheel_speeds(v_cmd, w_cmd)
+        per_count = self.model.metres_per_count
+        self._encoder_float[0] += left * dt / per_count
+        self._encoder_float[1] += right * dt / per_count
+        if self.lifted:
+            return
+        v, w, gamma = self._noisy
+        x, y, th = self.pose
+        if abs(w) < 1e-9:
+            x += v * dt * math.cos(th)
+            y += v * dt * math.sin(th)
+        else:
+            r = v / w
+            x += -r * math.sin(th) + r * math.sin(th + w * dt)
+            y += r * math.cos(th) - r * math.cos(th + w * dt)
+        th = th + w * dt + gamma * dt
+        self.pose = np.array([x, y, wrap_angle(th)])
+
+    # -- sensors -----------------------------------------------------------------------------------
+    @property
+    def encoder_counts(self) -> tuple[int, int]:
+        """(left, right) encoder counts as the Create 2 reports them: unsigned, wrapping at 65536."""
+        return tuple(math.floor(c) % ENCODER_MODULUS for c in self._encoder_float)  # type: ignore[return-value]
+
+    def sensor_position(self, offset: ArrayLike) -> NDArray[np.float64]:
+        """World position of a sensor mounted at ``offset`` (base_link, metres)."""
+        return sensor_points(self.pose, offset)
+
+    def inside(self, offset: ArrayLike) -> bool:
+        """Noise-free truth: is the sensor at ``offset`` over the field?"""
+        return bool(self.boundary.contains(self.sensor_position(offset)))
+
+    def binary_reading(self, offset: ArrayLike, noise_factor: float | None = None) -> bool:
+        """A noisy reading: with probability ``noise_factor`` the truth is replaced by a coin flip."""
+        n = self.config.noise_factor if noise_factor is None else noise_factor
+        truth = self.inside(offset)
+        if n > 0.0 and self.sensor_rng.random() < n:
+            return bool(self.sensor_rng.random() < 0.5)
+        return truth

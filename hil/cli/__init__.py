@@ -1,0 +1,1 @@
+"""The ``antnav`` command line: one module per subcommand family."""

@@ -1,0 +1,37 @@
+"""Pieces shared by the subcommands: parameter types that turn bad input into one-line errors."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import click
+
+from localization.boundary_map import BoundaryMap, MapError, load_map
+
+
+class MapType(click.ParamType):
+    """``--map``: a shipped map name (``paper-map-1``) or a path to a GeoJSON file."""
+
+    name = "MAP"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> BoundaryMap:
+        if isinstance(value, BoundaryMap):
+            return value
+        try:
+            return load_map(value)
+        except MapError as exc:
+            self.fail(str(exc), param, ctx)
+
+
+MAP = MapType()
+
+map_option = click.option(
+    "--map",
+    "boundary",
+    type=MAP,
+    default="paper-map-1",
+    show_default=True,
+    help="Shipped map name (see `antnav maps`) or path to a GeoJSON polygon in metres.",
+)
+seed_option = click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
+json_option = click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")

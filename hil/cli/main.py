@@ -1,0 +1,88 @@
+"""Entry point of the ``antnav`` console script.
+
+Every failure a user can cause or meet (unknown map, missing file, bad option, robot not answering)
+ends in one line on stderr and a non-zero exit status, never a traceback: usage and input errors exit 2.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+import click
+
+from driver.interface import RobotError
+from localization.boundary_map import MapError, shipped_maps
+
+#: Subcommands and the modules that define them (one module per family).
+SUBCOMMANDS: dict[str, str] = {
+    "demo": "hil.cli.demo",
+    "run": "hil.cli.run",
+    "mock": "hil.cli.mock",
+    "replay": "hil.cli.replay",
+    "bench": "hil.cli.bench",
+    "view": "hil.cli.view",
+    "calibrate": "hil.cli.calibrate",
+}
+
+
+class AntnavGroup(click.Group):
+    """Loads subcommand modules on demand, so `antnav maps` does not import matplotlib or zenoh."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted([*super().list_commands(ctx), *SUBCOMMANDS])
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name in SUBCOMMANDS:
+            module = importlib.import_module(SUBCOMMANDS[cmd_name])
+            return module.command
+        return super().get_command(ctx, cmd_name)
+
+
+@click.group(cls=AntnavGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="antnav")
+def cli() -> None:
+    """antnav: find where a robot with one binary floor sensor is, on a known boundary map."""
+
+
+@cli.command("maps")
+def maps_command() -> None:
+    """List the maps that ship with antnav (use them with --map NAME)."""
+    for name, description in shipped_maps().items():
+        click.echo(f"{name}\t{description}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI; turn every expected failure into one line on stderr and an exit status."""
+    prog = "antnav"
+    try:
+        rv = cli.main(args=argv, prog_name=prog, standalone_mode=False)
+    except click.exceptions.NoArgsIsHelpError as exc:
+        click.echo(exc.ctx.get_help() if exc.ctx else "", err=True)
+        return 2
+    except click.UsageError as exc:
+        cmd = exc.ctx.command_path if exc.ctx else prog
+        click.echo(f"{cmd}: error: {exc.format_message()}", err=True)
+        return 2
+    except click.exceptions.Exit as exc:
+        return exc.exit_code
+    except click.exceptions.Abort:
+        click.echo(f"{prog}: interrupted", err=True)
+        return 130
+    except click.ClickException as exc:
+        click.echo(f"{prog}: error: {exc.format_message()}", err=True)
+        return exc.exit_code
+    except MapError as exc:
+        click.echo(f"{prog}: error: {exc}", err=True)
+        return 2
+    except RobotError as exc:
+        click.echo(f"{prog}: error: {exc}", err=True)
+        return 1
+    except KeyboardInterrupt:
+        click.echo(f"{prog}: interrupted", err=True)
+        return 130
+    return rv if isinstance(rv, int) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

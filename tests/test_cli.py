@@ -1,0 +1,34 @@
+"""The console script: help everywhere, one-line errors with exit status 2."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from hil.cli.main import SUBCOMMANDS, main
+
+
+def test_maps_lists_shipped_maps(capsys):
+    assert main(["maps"]) == 0
+    out = capsys.readouterr().out
+    assert "paper-map-1" in out and "paper-map-2" in out
+
+
+@pytest.mark.parametrize("cmd", ["", *SUBCOMMANDS, "maps"])
+def test_help_works_for_every_subcommand(cmd, capsys):
+    args = [cmd, "--help"] if cmd else ["--help"]
+    assert main(args) == 0
+    assert "Usage:" in capsys.readouterr().out
+
+
+def test_unknown_command_is_one_line_exit_2(capsys):
+    assert main(["no-such-command"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no-such-command" in err[0]
+
+
+def test_console_script_runs_as_a_process():
+    proc = subprocess.run([sys.executable, "-m", "hil.cli.main", "maps"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and "paper-map-1" in proc.stdout
