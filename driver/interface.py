@@ -45,6 +45,7 @@ class RobotSample:
     packets: Mapping[int, int] = field(default_factory=dict)  # decoded sensor packets by id
     frames_good: int = 0
     frames_bad: int = 0
+    raw: bytes = b""  # the serial bytes this sample was decoded from (empty in simulation), for logs
 
 
 @runtime_checkable

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 
-from driver.oi.spec import GROUPS, PACKETS, packet_size
+from driver.oi.spec import GROUPS, PACKETS, STREAM_HEADER, packet_size
 
 
 class CodecError(ValueError):
@@ -69,3 +69,16 @@ def decode_packets(packet_id: int, data: bytes) -> dict[int, int]:
 def checksum(body: bytes) -> int:
     """The byte that makes the sum of all frame bytes, checksum included, 0 modulo 256."""
     return (-sum(body)) & 0xFF
+
+
+def encode_stream_frame(packet_ids: Iterable[int], values: Mapping[int, int]) -> bytes:
+    """One stream frame ``[19][n][id][data]...[checksum]`` for the requested (single or group) ids.
+
+    Each requested id is followed by its data (a group id by all its members' data), as the robot sends it.
+    """
+    body = bytearray()
+    for pid in packet_ids:
+        body.append(pid)
+        body += encode_packets(pid, values)
+    frame = bytes([STREAM_HEADER, len(body)]) + bytes(body)
+    return frame + bytes([checksum(frame)])
