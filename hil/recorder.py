@@ -1,0 +1,345 @@
+"""MCAP recording of a run, crash-safe, and reading it back (also from a truncated file).
+
+The loop hands every record to :class:`Recorder` without waiting: a single writer thread (mcap's Writer
+is not thread-safe, mcap#1137) encodes the JSON, writes it and flushes about once a second with an
+fsync, so a killed process or a power cut loses at most about a second of log while complete files keep
+mcap's chunking, compression and index.
+
+Topics (JSON messages; the visual ones use the official Foxglove schemas so the log opens in the
+Foxglove app):
+
+================================  =========================  =============================================
+topic                             schema                     content
+================================  =========================  =============================================
+``/antnav/input``                 antnav.TickInput           per-tick localizer inputs (what replay re-runs)
+``/antnav/state``                 antnav.State               per-tick state: phase, estimate, covariance...
+``/antnav/command``               antnav.Command             body velocities sent to the robot
+``/antnav/sensors``               antnav.Sample              every decoded sensor reading
+``/antnav/serial``                antnav.SerialFrame         the raw serial bytes of each reading (base64)
+``/antnav/particles``             antnav.Particles           particle set, at most 5 Hz
+``/antnav/localizer``             antnav.LocalizerState      the localizer's state_dict on phase changes
+``/tf``                           foxglove.FrameTransform    map -> base_link from the estimate
+``/antnav/pose``                  foxglove.PoseInFrame       the estimate
+``/antnav/particle_poses``        foxglove.PosesInFrame      particles as arrows (subsampled)
+``/antnav/truth``                 foxglove.PoseInFrame       ground truth from a mock robot
+``/antnav/boundary``              foxglove.SceneUpdate       the map as LINE_LOOP primitives
+``/antnav/log``                   foxglove.Log               events: start, phase changes, stops, faults
+================================  =========================  =============================================
+
+Log times are ``time_base_ns`` (wall clock at the start) plus the robot time, so a log plays back on
+the robot's clock. The run's metadata (map GeoJSON, parameters, seed, package version, ...) is an MCAP
+Metadata record named ``antnav`` written before any message, every value JSON-encoded.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.records import Channel, DataEnd, Footer, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+from numpy.typing import ArrayLike
+
+from driver.interface import RobotSample
+from hil import foxglove
+from hil.state import TickRecord, particles_message
+from localization.boundary_map import BoundaryMap
+
+PROFILE = "antnav"
+METADATA_NAME = "antnav"
+FORMAT_VERSION = 1
+#: At most this many particles go into the foxglove.PosesInFrame topic (arrows get slow in the app).
+MAX_PARTICLE_POSES = 500
+#: Largest record the reader accepts (a corrupted length must not allocate gigabytes).
+RECORD_SIZE_LIMIT = 256 * 2**20
+
+TOPICS: dict[str, str] = {
+    "/antnav/input": "antnav.TickInput",
+    "/antnav/state": "antnav.State",
+    "/antnav/command": "antnav.Command",
+    "/antnav/sensors": "antnav.Sample",
+    "/antnav/serial": "antnav.SerialFrame",
+    "/antnav/particles": "antnav.Particles",
+    "/antnav/localizer": "antnav.LocalizerState",
+    "/tf": "foxglove.FrameTransform",
+    "/antnav/pose": "foxglove.PoseInFrame",
+    "/antnav/particle_poses": "foxglove.PosesInFrame",
+    "/antnav/truth": "foxglove.PoseInFrame",
+    "/antnav/boundary": "foxglove.SceneUpdate",
+    "/antnav/log": "foxglove.Log",
+}
+
+
+class RecorderError(RuntimeError):
+    """The log cannot be written (disk full, path not writable); the message names the file."""
+
+
+class LogFormatError(ValueError):
+    """The file is not an antnav MCAP log; the message says why in one line."""
+
+
+#: What the writer thread sees when nothing arrived before the next flush is due.
+_IDLE = (lambda: None, ())
+
+
+def _dumps(message: dict[str, Any]) -> bytes:
+    return json.dumps(message, separators=(",", ":")).encode()
+
+
+class Recorder:
+    """Writes one run to an MCAP file from a background thread; every method returns at once.
+
+    ``run_info`` is the run's metadata (JSON-able values); ``boundary`` is drawn once at the start.
+    A failure of the writer thread is raised as :class:`RecorderError` by the next call, so the loop
+    stops (and stops the wheels) instead of driving on without the log the user asked for.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        run_info: dict[str, Any],
+        boundary: BoundaryMap,
+        *,
+        robot_id: str = "robot",
+        flush_interval: float = 1.0,
+        time_base_ns: int | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self.robot_id = robot_id
+        self.flush_interval = float(flush_interval)
+        self.time_base_ns = time.time_ns() if time_base_ns is None else int(time_base_ns)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(self.path, "wb")  # noqa: SIM115 - closed by the writer thread
+        except OSError as exc:
+            raise RecorderError(f"cannot write the log {str(self.path)!r}: {exc.strerror or exc}") from exc
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        self._writer.start(profile=PROFILE, library=f"antnav {run_info.get('package_version', '')}".strip())
+        self._channels = self._register_channels()
+        self._sequence = dict.fromkeys(self._channels, 0)
+        metadata = {"format_version": FORMAT_VERSION, "time_base_ns": self.time_base_ns, **run_info}
+        self._writer.add_metadata(METADATA_NAME, {k: json.dumps(v) for k, v in metadata.items()})
+        self._write_json("/antnav/boundary", self.time_base_ns, foxglove.boundary_scene(self.time_base_ns, boundary))
+        self._flush()
+        self._queue: queue.SimpleQueue[tuple[Callable[..., None], tuple[Any, ...]] | None] = queue.SimpleQueue()
+        self._error: BaseException | None = None
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="antnav-mcap-writer", daemon=True)
+        self._thread.start()
+
+    # -- the loop's side: enqueue and return --------------------------------------------------------
+    def sample(self, sample: RobotSample) -> None:
+        self._put(self._write_sample, sample)
+
+    def tick(self, record: TickRecord) -> None:
+        self._put(self._write_tick, record)
+
+    def particles(self, robot_time: float, particles: ArrayLike, weights: ArrayLike | None) -> None:
+        """Record a particle set (copied now: the localizer may update its arrays in place)."""
+        w = None if weights is None else np.array(weights, dtype=float)
+        self._put(self._write_particles, robot_time, np.array(particles, dtype=float), w)
+
+    def truth(self, robot_time: float, pose: ArrayLike) -> None:
+        self._put(self._write_pose, "/antnav/truth", robot_time, np.array(pose, dtype=float))
+
+    def localizer_state(self, robot_time: float, phase: str, state: dict[str, Any]) -> None:
+        self._put(
+            self._write_message,
+            "/antnav/localizer",
+            robot_time,
+            {"robot_time": robot_time, "phase": phase, "state": state},
+        )
+
+    def log(self, robot_time: float, level: int, message: str) -> None:
+        self._put(self._write_log, robot_time, level, message)
+
+    def close(self) -> None:
+        """Drain the queue, write the summary and close the file (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._queue.put(None)
+        self._thread.join()
+        if self._error is not None:
+            raise RecorderError(f"writing the log {str(self.path)!r} failed: {self._error}") from self._error
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def _put(self, fn: Callable[..., None], *args: Any) -> None:
+        if self._error is not None:
+            raise RecorderError(f"writing the log {str(self.path)!r} failed: {self._error}") from self._error
+        if not self._closed:
+            self._queue.put((fn, args))
+
+    # -- the writer thread ----------------------------------------------------------------------------
+    def _run(self) -> None:
+        next_flush = time.monotonic() + self.flush_interval
+        try:
+            while True:
+                try:
+                    item = self._queue.get(timeout=max(0.0, next_flush - time.monotonic()))
+                except queue.Empty:
+                    item = _IDLE
+                if item is None:
+                    break
+                if item is not _IDLE:
+                    fn, args = item
+                    fn(*args)
+                if time.monotonic() >= next_flush:
+                    self._flush()
+                    next_flush = time.monotonic() + self.flush_interval
+            self._writer.finish()
+        except BaseException as exc:  # reported to the loop by the next call or by close()
+            self._error = exc
+        finally:
+            self._file.close()
+
+    def _flush(self) -> None:
+        self._writer.flush()
+        os.fsync(self._file.fileno())
+
+    def _register_channels(self) -> dict[str, int]:
+        schema_ids: dict[str, int] = {}
+        channels = {}
+        for topic, schema_name in TOPICS.items():
+            if schema_name not in schema_ids:
+                data = foxglove.schema_text(schema_name).encode()
+                schema_ids[schema_name] = self._writer.register_schema(schema_name, "jsonschema", data)
+            channels[topic] = self._writer.register_channel(topic, "json", schema_ids[schema_name])
+        return channels
+
+    def _log_time(self, robot_time: float) -> int:
+        return self.time_base_ns + round(robot_time * 1e9)
+
+    def _write_json(self, topic: str, log_time: int, message: dict[str, Any]) -> None:
+        self._sequence[topic] += 1
+        self._writer.add_message(self._channels[topic], log_time, _dumps(message), log_time, self._sequence[topic])
+
+    def _write_message(self, topic: str, robot_time: float, message: dict[str, Any]) -> None:
+        self._write_json(topic, self._log_time(robot_time), message)
+
+    def _write_sample(self, sample: RobotSample) -> None:
+        log_time = self._log_time(sample.robot_time)
+        decoded = {
+            "robot_time": sample.robot_time,
+            "wall_time": sample.wall_time,
+            "left_counts": sample.left_counts,
+            "right_counts": sample.right_counts,
+            "floor": sample.floor,
+            "packets": {str(k): int(v) for k, v in sample.packets.items()},
+            "frames_good": sample.frames_good,
+            "frames_bad": sample.frames_bad,
+        }
+        self._write_json("/antnav/sensors", log_time, decoded)
+        if sample.raw:
+            raw = {
+                "robot_time": sample.robot_time,
+                "wall_time": sample.wall_time,
+                "data": base64.b64encode(sample.raw).decode(),
+            }
+            self._write_json("/antnav/serial", log_time, raw)
+
+    def _write_tick(self, record: TickRecord) -> None:
+        log_time = self._log_time(record.robot_time)
+        self._write_json("/antnav/input", log_time, record.input_message())
+        self._write_json("/antnav/state", log_time, record.state_message(self.robot_id))
+        v, omega = record.command
+        self._write_json("/antnav/command", log_time, {"robot_time": record.robot_time, "v": v, "omega": omega})
+        if record.pose is not None:
+            self._write_json("/tf", log_time, foxglove.frame_transform(log_time, record.pose))
+            self._write_json("/antnav/pose", log_time, foxglove.pose_in_frame(log_time, record.pose))
+
+    def _write_particles(self, robot_time: float, particles: np.ndarray, weights: np.ndarray | None) -> None:
+        log_time = self._log_time(robot_time)
+        self._write_json("/antnav/particles", log_time, particles_message(robot_time, particles, weights))
+        stride = max(1, -(-len(particles) // MAX_PARTICLE_POSES))
+        self._write_json("/antnav/particle_poses", log_time, foxglove.poses_in_frame(log_time, particles[::stride]))
+
+    def _write_pose(self, topic: str, robot_time: float, pose: np.ndarray) -> None:
+        log_time = self._log_time(robot_time)
+        self._write_json(topic, log_time, foxglove.pose_in_frame(log_time, pose))
+
+    def _write_log(self, robot_time: float, level: int, message: str) -> None:
+        log_time = self._log_time(robot_time)
+        self._write_json("/antnav/log", log_time, foxglove.log(log_time, level, message))
+
+
+# -- reading ------------------------------------------------------------------------------------------
+@dataclass
+class RunLog:
+    """An antnav MCAP log read back: metadata and the decoded messages of every topic, in file order."""
+
+    path: Path
+    metadata: dict[str, Any]
+    messages: dict[str, list[tuple[int, dict[str, Any]]]] = field(default_factory=dict)
+    schemas: dict[str, str] = field(default_factory=dict)  # topic -> schema name
+    #: The file ended before mcap's footer (crash, SIGKILL, power loss): messages up to the cut only.
+    truncated: bool = False
+    #: Why reading stopped early, for the warning.
+    truncation_reason: str = ""
+
+    def topic(self, name: str) -> list[dict[str, Any]]:
+        return [message for _, message in self.messages.get(name, [])]
+
+
+def read_run(path: str | Path) -> RunLog:
+    """Read an antnav log linearly; a truncated file yields what was flushed before the cut.
+
+    ``make_reader`` cannot be used: it reads the footer first and fails on every truncated file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise LogFormatError(f"{str(path)!r} not found: pass the path of an MCAP log written by antnav")
+    with open(path, "rb") as f:
+        if f.read(8) != b"\x89MCAP0\r\n":
+            raise LogFormatError(f"{str(path)!r} is not an MCAP file (wrong magic bytes)")
+        f.seek(0)
+        metadata: dict[str, Any] | None = None
+        channels: dict[int, Channel] = {}
+        schema_names: dict[int, str] = {}
+        messages: dict[str, list[tuple[int, dict[str, Any]]]] = {}
+        complete = False
+        reason = ""
+        profile = None
+        try:
+            for record in _records(f):
+                if isinstance(record, Header):
+                    profile = record.profile
+                elif isinstance(record, Metadata) and record.name == METADATA_NAME and metadata is None:
+                    metadata = {k: json.loads(v) for k, v in record.metadata.items()}
+                elif isinstance(record, Schema):
+                    schema_names[record.id] = record.name
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message):
+                    channel = channels[record.channel_id]
+                    messages.setdefault(channel.topic, []).append((record.log_time, json.loads(record.data)))
+                elif isinstance(record, DataEnd | Footer):
+                    complete = True
+                    break
+        except Exception as exc:  # the stream reader's error type on a cut record varies
+            reason = f"{type(exc).__name__}: {exc}".splitlines()[0]
+    if profile != PROFILE or metadata is None:
+        raise LogFormatError(f"{str(path)!r} is an MCAP file but not an antnav log (no antnav metadata)")
+    if not complete and not reason:
+        reason = "the file ends before the MCAP footer"
+    topics = {ch.topic: schema_names.get(ch.schema_id, "") for ch in channels.values()}
+    return RunLog(path, metadata, messages, topics, truncated=not complete, truncation_reason=reason)
+
+
+def _records(f: Any) -> Iterator[Any]:
+    yield from StreamReader(f, record_size_limit=RECORD_SIZE_LIMIT).records

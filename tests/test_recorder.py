@@ -1,0 +1,228 @@
+"""MCAP recording: Foxglove-valid messages, metadata, crash safety, truncated and foreign files."""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from driver.interface import RobotSample
+from hil import foxglove
+from hil.recorder import TOPICS, LogFormatError, Recorder, RecorderError, read_run
+from hil.state import TickRecord
+from localization.boundary_map import load_map
+
+RUN_INFO = {"package_version": "0.1.0", "map_name": "paper-map-1", "seed": 7, "params": {"method": "antnav"}}
+
+
+def tick_record(i: int, pose=None) -> TickRecord:
+    return TickRecord(
+        tick=i,
+        robot_time=0.05 * (i + 1),
+        wall_time=100.0 + 0.05 * i,
+        odometry_delta=(0.01 * i, -0.001, 0.1 / 3),
+        floor=i % 2 == 0,
+        odom_pose=(0.1 * i, 0.0, 0.2),
+        command=(0.2, -0.5),
+        phase="wall_following",
+        localized=False,
+        pose=pose,
+        cov=((0.1, 0.0, 0.0), (0.0, 0.2, 0.0), (0.0, 0.0, 0.3)) if pose is not None else None,
+        frames_good=3 * i,
+        frames_bad=0,
+        compute_time=0.0004,
+        overrun=False,
+    )
+
+
+def sample(t: float, raw: bytes = b"\x13\x05\x2b\x00\x10\x2c\x00\x20\xe0") -> RobotSample:
+    return RobotSample(
+        robot_time=t, wall_time=t + 5.0, left_counts=16, right_counts=32, floor=True, packets={43: 16, 44: 32}, raw=raw
+    )
+
+
+@pytest.fixture
+def boundary():
+    return load_map("paper-map-1")
+
+
+@pytest.fixture
+def recorded(tmp_path, boundary):
+    path = tmp_path / "run.mcap"
+    with Recorder(path, RUN_INFO, boundary, robot_id="r1", time_base_ns=1_700_000_000_000_000_000) as rec:
+        rec.log(0.0, foxglove.LOG_INFO, "started")
+        for i in range(40):
+            rec.sample(sample(0.015 * i))
+            rec.tick(tick_record(i, pose=(1.0 + i, 2.0, math.pi - 0.01 * i) if i >= 10 else None))
+        rec.particles(1.0, np.random.default_rng(0).normal(size=(1200, 3)), np.ones(1200))
+        rec.truth(1.0, (1.0, 2.0, 3.0))
+        rec.localizer_state(1.0, "tracking", {"n_particles": 1200})
+    return path
+
+
+def test_every_message_validates_against_its_registered_schema(recorded):
+    with open(recorded, "rb") as f:
+        reader = make_reader(f)  # a complete file also reads with the indexed reader
+        counts: dict[str, int] = {}
+        for schema, channel, message in reader.iter_messages():
+            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            assert schema.name == TOPICS[channel.topic]
+            jsonschema.validate(json.loads(message.data), json.loads(schema.data))
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    assert counts == {
+        "/antnav/boundary": 1,
+        "/antnav/log": 1,
+        "/antnav/sensors": 40,
+        "/antnav/serial": 40,
+        "/antnav/input": 40,
+        "/antnav/state": 40,
+        "/antnav/command": 40,
+        "/tf": 30,
+        "/antnav/pose": 30,
+        "/antnav/particles": 1,
+        "/antnav/particle_poses": 1,
+        "/antnav/truth": 1,
+        "/antnav/localizer": 1,
+    }
+
+
+def test_foxglove_schemas_are_the_official_ones_by_exact_name(recorded):
+    with open(recorded, "rb") as f:
+        summary = make_reader(f).get_summary()
+    names = {s.name for s in summary.schemas.values()}
+    assert {"foxglove.FrameTransform", "foxglove.PoseInFrame", "foxglove.PosesInFrame", "foxglove.SceneUpdate"} <= names
+    assert "foxglove.Log" in names
+    for s in summary.schemas.values():
+        if s.name.startswith("foxglove."):
+            assert s.data.decode() == foxglove.schema_text(s.name)
+            assert foxglove.schema(s.name)["title"] == s.name
+
+
+def test_read_back_metadata_and_exact_floats(recorded, boundary):
+    log = read_run(recorded)
+    assert not log.truncated
+    assert log.metadata["seed"] == 7 and log.metadata["params"] == {"method": "antnav"}
+    assert log.metadata["time_base_ns"] == 1_700_000_000_000_000_000
+    inputs = log.topic("/antnav/input")
+    assert [m["tick"] for m in inputs] == list(range(40))
+    assert inputs[3]["odometry_delta"] == [0.03, -0.001, 0.1 / 3]  # shortest repr round-trips bit for bit
+    states = log.topic("/antnav/state")
+    assert states[12]["pose"] == {"x": 13.0, "y": 2.0, "theta": math.pi - 0.12}
+    assert states[12]["robot_id"] == "r1" and states[0]["pose"] is None
+    # Log time = time base + robot time; the Foxglove timestamp equals the log time.
+    log_time, tf = log.messages["/tf"][0]
+    assert log_time == 1_700_000_000_000_000_000 + round(0.55e9)
+    assert tf["timestamp"] == {"sec": 1_700_000_000, "nsec": 550_000_000}
+    assert tf["rotation"]["z"] == pytest.approx(math.sin((math.pi - 0.1) / 2))
+    scene = log.topic("/antnav/boundary")[0]
+    line = scene["entities"][0]["lines"][0]
+    assert line["type"] == foxglove.LINE_LOOP and len(line["points"]) == len(boundary.vertices)
+    assert len(log.topic("/antnav/particle_poses")[0]["poses"]) == 400  # 1200 subsampled with stride 3
+    assert log.topic("/antnav/particles")[0]["count"] == 1200
+    assert base64.b64decode(log.topic("/antnav/serial")[0]["data"]) == sample(0.0).raw
+
+
+def test_a_log_cut_anywhere_reads_up_to_the_cut(tmp_path, boundary):
+    path = tmp_path / "run.mcap"
+    with Recorder(path, RUN_INFO, boundary, flush_interval=0.0) as rec:  # a chunk per record: many cut points
+        for i in range(60):
+            rec.tick(tick_record(i))
+    data = path.read_bytes()
+    recovered = []
+    for fraction in np.linspace(0.05, 0.999, 40):
+        cut = tmp_path / "cut.mcap"
+        cut.write_bytes(data[: int(len(data) * fraction)])
+        log = read_run(cut)
+        ticks = [m["tick"] for m in log.topic("/antnav/input")]
+        assert ticks == list(range(len(ticks)))  # a clean prefix, never a gap
+        assert log.truncated == (len(ticks) < 60)  # cut in the summary section: every message is there
+        if log.truncated:
+            assert log.truncation_reason
+        recovered.append(len(ticks))
+    assert recovered == sorted(recovered) and recovered[-1] == 60
+    assert len({n for n in recovered if 0 < n < 60}) >= 5  # many cut points inside the data section
+
+
+def test_not_mcap_and_foreign_mcap_give_one_line_errors(tmp_path):
+    text = tmp_path / "notes.mcap"
+    text.write_text("hello")
+    with pytest.raises(LogFormatError, match="not an MCAP file"):
+        read_run(text)
+    with pytest.raises(LogFormatError, match="not found"):
+        read_run(tmp_path / "missing.mcap")
+    foreign = tmp_path / "foreign.mcap"
+    with open(foreign, "wb") as f:
+        writer = Writer(f)
+        writer.start(profile="ros2")
+        writer.finish()
+    with pytest.raises(LogFormatError, match="not an antnav log") as err:
+        read_run(foreign)
+    assert "\n" not in str(err.value)
+
+
+def test_an_unwritable_path_is_a_recorder_error(tmp_path, boundary):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.raises(RecorderError, match="cannot write the log"):
+        Recorder(blocker / "run.mcap", RUN_INFO, boundary)
+
+
+def test_sigkill_loses_at_most_about_a_second(tmp_path):
+    """A recorder killed mid-run leaves a readable prefix that reaches within ~1 flush of the kill."""
+    path = tmp_path / "killed.mcap"
+    script = textwrap.dedent(
+        f"""
+        import sys, time
+        from hil.recorder import Recorder
+        from localization.boundary_map import load_map
+        sys.path.insert(0, {os.path.dirname(__file__)!r})
+        from test_recorder import tick_record
+        rec = Recorder({str(path)!r}, {{"seed": 1}}, load_map("paper-map-1"), flush_interval=0.2)
+        i = 0
+        while True:
+            rec.tick(tick_record(i))
+            if i % 20 == 0:
+                print(i, flush=True)
+            i += 1
+            time.sleep(0.002)
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        written = 0
+        while written < 400:
+            line = proc.stdout.readline()
+            assert line, "recording subprocess died"
+            written = int(line)
+        time.sleep(0.5)  # more than two flush intervals since tick 400 was queued
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    log = read_run(path)
+    assert log.truncated
+    ticks = [m["tick"] for m in log.topic("/antnav/input")]
+    assert ticks == list(range(len(ticks))) and len(ticks) >= 400
+
+
+def test_foxglove_builders_by_hand():
+    assert foxglove.stamp(1_500_000_001) == {"sec": 1, "nsec": 500_000_001}
+    q = foxglove.quaternion(math.pi / 2)
+    assert q == pytest.approx({"x": 0.0, "y": 0.0, "z": math.sqrt(0.5), "w": math.sqrt(0.5)})
+    poses = np.array([[1.0, 2.0, 0.3], [-1.0, 0.5, -3.0]])
+    many = foxglove.poses_in_frame(5, poses)["poses"]
+    assert many == [foxglove.pose_in_frame(5, p)["pose"] for p in poses]
+    tf = foxglove.frame_transform(5, (1.0, 2.0, 0.0))
+    assert tf["translation"] == {"x": 1.0, "y": 2.0, "z": 0.0} and tf["child_frame_id"] == "base_link"
+    jsonschema.validate(foxglove.log(5, foxglove.LOG_WARNING, "stall"), foxglove.schema("foxglove.Log"))
