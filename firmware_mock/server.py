@@ -1,0 +1,457 @@
+"""Serve the mock Create 2 on a pseudo-terminal or a TCP socket, with robot time running N times real time.
+
+A background thread runs 15 ms slots of robot time (one every 15/N ms of wall time): the world moves,
+stream frames go out, and client bytes are fed to the OI as soon as they arrive. Ground truth goes to
+listeners and a JSON-lines file only, never over the robot's port.
+
+Transport details a client may meet:
+
+- pty: the slave is raw and set to 115200 baud; the mock keeps a slave fd open, so a client can close
+  and reopen the port. The kernel buffers about 17 KB towards a client that does not read; beyond that
+  the mock holds at most :data:`OUTBOX_LIMIT` bytes more and drops the newest (a UART nobody listens to
+  loses bytes too); the sim thread never blocks on a write.
+- Baud (129) on a pty: the robot changes its rate at once. The mock compares it with the rate the
+  client set on its side of the pty (termios); while they differ, bytes the robot sends arrive as
+  random garbage and bytes the client sends are dropped (framing errors). Rates Linux has no constant
+  for (14400, 28800) are not compared. Reset returns the robot to 115200.
+- TCP: 127.0.0.1 only, one client at a time (a second connection is accepted and closed at once); a
+  client may reconnect after it or a disconnect fault dropped it; there is no line rate to mismatch.
+- A disconnect fault on a pty closes the master: the client's reads fail (like a pulled USB cable) and
+  the port cannot be reopened; the robot itself goes on with its last command.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import select
+import socket
+import termios
+import threading
+import time
+import tty
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+from numpy.typing import NDArray
+
+from driver.oi.spec import BAUD_RATES, STREAM_PERIOD
+from firmware_mock.faults import FaultInjector, FaultSpec, parse_faults
+from firmware_mock.oi_robot import DEFAULT_BAUD, BatteryConfig, OIRobot
+from firmware_mock.sensors import CanLineSensor, CanLineSensorConfig, CliffSensorConfig, CliffSensors
+from firmware_mock.session import MockSession
+from firmware_mock.world import SimulatedWorld, WorldConfig, random_start_pose
+from localization.boundary_map import BoundaryMap
+
+#: Bytes the mock holds for a slow client beyond what the kernel buffers.
+OUTBOX_LIMIT = 16384
+TRUTH_PERIOD = 0.05
+TRUTH_FLUSH_EVERY = 20  # lines (1 s of robot time)
+#: Seed-sequence spawn keys of the mock's own random streams (the world spawns 0 and 1 from the seed).
+CLIFF_STREAM, FAULT_STREAM, LINE_NOISE_STREAM = 0xC11F, 0xFA17, 0x11E
+#: If the thread falls this many slots behind the wall clock it lets robot time slip instead of bursting.
+MAX_LAG_SLOTS = 8
+
+TruthListener = Callable[[float, NDArray[np.float64]], None]
+_SPEEDS = {getattr(termios, f"B{rate}"): rate for rate in BAUD_RATES if hasattr(termios, f"B{rate}")}
+
+
+def _rng(seed: int, stream: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(stream,)))
+
+
+class _Outbox:
+    """Bytes waiting for a non-blocking write, bounded so a client that stops reading cannot grow it."""
+
+    def __init__(self, limit: int = OUTBOX_LIMIT) -> None:
+        self.limit = limit
+        self.buffer = bytearray()
+        self.dropped = 0
+
+    def push(self, data: bytes) -> None:
+        room = self.limit - len(self.buffer)
+        if len(data) > room:
+            self.dropped += len(data) - room
+            data = data[:room]
+        self.buffer += data
+
+    def flush(self, write: Callable[[bytes], int]) -> None:
+        while self.buffer:
+            try:
+                written = write(bytes(self.buffer))
+            except (BlockingIOError, InterruptedError):
+                return
+            if written <= 0:
+                return
+            del self.buffer[:written]
+
+
+class _PtyTransport:
+    def __init__(self) -> None:
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        attrs = termios.tcgetattr(self.slave)
+        attrs[4] = attrs[5] = termios.B115200
+        termios.tcsetattr(self.slave, termios.TCSANOW, attrs)
+        os.set_blocking(self.master, False)
+        self.port = os.ttyname(self.slave)
+        self.outbox = _Outbox()
+        self.connected = True
+
+    def fds(self) -> list[int]:
+        return [self.master] if self.connected else []
+
+    def wants_write(self) -> bool:
+        return self.connected and bool(self.outbox.buffer)
+
+    def read(self, readable: list[int]) -> bytes:
+        if not self.connected or self.master not in readable:
+            return b""
+        try:
+            return os.read(self.master, 4096)
+        except (BlockingIOError, InterruptedError):
+            return b""
+
+    def write(self, data: bytes) -> None:
+        if self.connected:
+            self.outbox.push(data)
+            self.outbox.flush(lambda b: os.write(self.master, b))
+
+    def flush(self) -> None:
+        if self.connected:
+            self.outbox.flush(lambda b: os.write(self.master, b))
+
+    def client_baud(self) -> int | None:
+        """The rate the client set on its end of the pty (None when Linux cannot tell it)."""
+        if not self.connected:
+            return None
+        return _SPEEDS.get(termios.tcgetattr(self.slave)[5])
+
+    def disconnect(self) -> None:
+        if self.connected:
+            os.close(self.master)
+            self.connected = False
+
+    def close(self) -> None:
+        self.disconnect()
+        os.close(self.slave)
+
+
+class _TcpTransport:
+    def __init__(self, host: str, port: int) -> None:
+        if host not in ("127.0.0.1", "localhost"):
+            raise ValueError(f"the TCP mock listens on 127.0.0.1 only, not {host!r} (it has no authentication)")
+        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self.listener.bind(("127.0.0.1", port))
+        except OSError as exc:
+            self.listener.close()
+            raise ValueError(f"cannot listen on 127.0.0.1:{port}: {exc.strerror}; choose another port") from None
+        self.listener.listen(1)
+        self.listener.setblocking(False)
+        self.port = f"socket://127.0.0.1:{self.listener.getsockname()[1]}"
+        self.client: socket.socket | None = None
+        self.outbox = _Outbox()
+
+    def fds(self) -> list[int]:
+        fds = [self.listener.fileno()]
+        if self.client is not None:
+            fds.append(self.client.fileno())
+        return fds
+
+    def wants_write(self) -> bool:
+        return self.client is not None and bool(self.outbox.buffer)
+
+    def read(self, readable: list[int]) -> bytes:
+        if self.listener.fileno() in readable:
+            self._accept()
+        if self.client is None or self.client.fileno() not in readable:
+            return b""
+        try:
+            data = self.client.recv(4096)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except OSError:
+            data = b""
+        if not data:
+            self.disconnect()
+        return data
+
+    def _accept(self) -> None:
+        try:
+            conn, _ = self.listener.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        if self.client is not None:
+            conn.close()  # one client at a time
+            return
+        conn.setblocking(False)
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.client = conn
+        self.outbox = _Outbox()
+
+    def write(self, data: bytes) -> None:
+        if self.client is not None:
+            self.outbox.push(data)
+            self.flush()
+
+    def flush(self) -> None:
+        if self.client is None:
+            return
+        try:
+            self.outbox.flush(self.client.send)
+        except OSError:
+            self.disconnect()
+
+    def client_baud(self) -> int | None:
+        return None
+
+    def disconnect(self) -> None:
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+
+    def close(self) -> None:
+        self.disconnect()
+        self.listener.close()
+
+
+class MockHandle:
+    """A running mock robot: its port, its robot time and the ground truth no driver may see."""
+
+    def __init__(
+        self,
+        session: MockSession,
+        transport: _PtyTransport | _TcpTransport,
+        speed: float,
+        line_noise: np.random.Generator,
+        truth_out: IO[str] | None,
+        on_close: Callable[[], None] | None = None,
+    ) -> None:
+        self.session = session
+        self.oi: OIRobot = session.robot
+        self.world: SimulatedWorld = session.robot.world
+        self.port = transport.port
+        self.speed = speed
+        #: Held by the sim thread while it touches the robot; hold it to inspect or change ``oi``/``world``.
+        self.lock = threading.RLock()
+        self._transport: _PtyTransport | _TcpTransport | None = transport
+        self._line_noise = line_noise
+        self._truth_out = truth_out
+        self._truth_lines = 0
+        self._on_close = on_close
+        self._listeners: list[TruthListener] = []
+        self._truth = (0.0, self.world.pose.copy())
+        self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._write_truth(0.0, self.world.pose)
+        self.oi.add_observer(TRUTH_PERIOD, self._on_truth)
+        self._thread = threading.Thread(target=self._run, name="antnav-mock", daemon=True)
+        self._thread.start()
+
+    # -- public API ----------------------------------------------------------------------------------
+    @property
+    def robot_time(self) -> float:
+        return self.session.robot_time
+
+    @property
+    def baud(self) -> int:
+        """The robot's current serial rate (changed by Baud, 129)."""
+        return self.oi.baud
+
+    def truth(self) -> tuple[float, NDArray[np.float64]]:
+        """(robot_time, true pose (x, y, theta)) at the last 50 ms grid point."""
+        with self.lock:
+            t, pose = self._truth
+            return t, pose.copy()
+
+    def add_truth_listener(self, listener: TruthListener) -> None:
+        """Call ``listener(robot_time, pose)`` every 50 ms of robot time (from the sim thread: be quick)."""
+        with self.lock:
+            self._listeners.append(listener)
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until the sim thread ends (it only ends on stop() or an error); True if it ended."""
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    def stop(self) -> None:
+        """Stop the thread and close the port and files; re-raises an error the sim thread died of."""
+        self._stop.set()
+        if self._thread is not threading.current_thread():
+            self._thread.join()
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+        if self._truth_out is not None:
+            self._truth_out.close()
+            self._truth_out = None
+        if self._on_close is not None:
+            self._on_close()
+            self._on_close = None
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
+
+    # -- sim thread ----------------------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            self._loop()
+        except BaseException as exc:  # surfaced by stop(); the thread must not die silently
+            self._error = exc
+
+    def _loop(self) -> None:
+        period = STREAM_PERIOD / self.speed
+        transport = self._transport
+        assert transport is not None
+        next_slot = time.monotonic() + period
+        while not self._stop.is_set():
+            timeout = max(0.0, next_slot - time.monotonic())
+            fds = transport.fds()
+            writers = fds[-1:] if transport.wants_write() else []
+            if fds:
+                readable, _, _ = select.select(fds, writers, [], timeout)
+            else:
+                time.sleep(timeout)
+                readable = []
+            data = transport.read(readable)
+            if data and self._baud_matches(transport):
+                with self.lock:
+                    answer = self.session.receive(data)
+                self._send(transport, answer)
+            transport.flush()
+            now = time.monotonic()
+            if now >= next_slot:
+                with self.lock:
+                    result = self.session.slot()
+                self._send(transport, result.data)
+                if result.disconnect:
+                    transport.disconnect()
+                next_slot += period
+                if now - next_slot > MAX_LAG_SLOTS * period:
+                    next_slot = now + period
+
+    def _baud_matches(self, transport: _PtyTransport | _TcpTransport) -> bool:
+        client = transport.client_baud()
+        return client is None or client == self.oi.baud
+
+    def _send(self, transport: _PtyTransport | _TcpTransport, data: bytes) -> None:
+        if not data:
+            return
+        if not self._baud_matches(transport):
+            data = self._line_noise.integers(0, 256, len(data), dtype=np.uint8).tobytes()
+        transport.write(data)
+
+    def _on_truth(self, robot_time: float) -> None:
+        pose = self.world.pose.copy()
+        self._truth = (robot_time, pose)
+        self._write_truth(robot_time, pose)
+        for listener in self._listeners:
+            listener(robot_time, pose.copy())
+
+    def _write_truth(self, robot_time: float, pose: NDArray[np.float64]) -> None:
+        if self._truth_out is None:
+            return
+        line = {"robot_time": round(robot_time, 6), "x": float(pose[0]), "y": float(pose[1]), "theta": float(pose[2])}
+        self._truth_out.write(json.dumps(line) + "\n")
+        self._truth_lines += 1
+        if self._truth_lines % TRUTH_FLUSH_EVERY == 0:
+            self._truth_out.flush()
+
+
+def build_session(
+    boundary: BoundaryMap,
+    *,
+    noise: float = 0.1,
+    seed: int = 0,
+    start: Sequence[float] | None = None,
+    faults: str | FaultSpec | None = None,
+    cliff: CliffSensorConfig | None = None,
+    battery: BatteryConfig | None = None,
+) -> MockSession:
+    """The sans-I/O robot :func:`serve_mock` serves, for tests that step it with robot time."""
+    if not 0.0 <= noise <= 1.0:
+        raise ValueError(f"noise factor {noise} must be within 0..1")
+    rng = np.random.default_rng(seed)
+    if start is None:
+        pose = random_start_pose(boundary, rng)
+    else:
+        pose = np.asarray(start, dtype=float)
+        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+            raise ValueError(f"start pose must be three finite numbers x,y,theta, got {start!r}")
+    world = SimulatedWorld(boundary, pose, rng, WorldConfig(noise_factor=noise))
+    cliff_config = cliff or CliffSensorConfig(noise_factor=noise)
+    robot = OIRobot(world, CliffSensors(cliff_config, _rng(seed, CLIFF_STREAM)), battery)
+    spec = faults if isinstance(faults, FaultSpec) else parse_faults(faults)
+    injector = None if spec.empty else FaultInjector(spec, _rng(seed, FAULT_STREAM))
+    return MockSession(robot, injector)
+
+
+@contextmanager
+def serve_mock(
+    boundary: BoundaryMap,
+    *,
+    transport: str = "pty",
+    host: str = "127.0.0.1",
+    port: int = 0,
+    speed: float = 1.0,
+    noise: float = 0.1,
+    seed: int = 0,
+    start: Sequence[float] | None = None,
+    faults: str | FaultSpec | None = None,
+    truth_file: str | Path | None = None,
+    can: CanLineSensorConfig | None = None,
+    cliff: CliffSensorConfig | None = None,
+    battery: BatteryConfig | None = None,
+) -> Iterator[MockHandle]:
+    """Run a mock Create 2 until the ``with`` block ends; yields its :class:`MockHandle`.
+
+    ``speed`` N runs robot time N times faster than the wall clock. ``start`` None draws a random start
+    pose from ``seed``. ``faults`` is a spec string (firmware_mock.faults). ``can`` adds the external
+    line sensor on a python-can bus.
+    """
+    if not (math.isfinite(speed) and speed > 0.0):
+        raise ValueError(f"speed {speed} must be a positive number (1 = real time)")
+    if transport not in ("pty", "tcp"):
+        raise ValueError(f"transport {transport!r} must be 'pty' or 'tcp'")
+    session = build_session(boundary, noise=noise, seed=seed, start=start, faults=faults, cliff=cliff, battery=battery)
+    link = _PtyTransport() if transport == "pty" else _TcpTransport(host, port)
+    truth_out = None
+    bus = None
+    try:
+        truth_out = open(truth_file, "w", encoding="utf-8") if truth_file is not None else None  # noqa: SIM115
+        if can is not None:
+            import can as python_can
+
+            bus = python_can.Bus(interface=can.interface, channel=can.channel)
+            line_sensor = CanLineSensor(can, bus, noise)
+            session.robot.add_observer(can.period, lambda t: line_sensor.sample(session.robot.world, t))
+    except BaseException:
+        link.close()
+        if truth_out is not None:
+            truth_out.close()
+        raise
+    handle = MockHandle(
+        session,
+        link,
+        speed,
+        _rng(seed, LINE_NOISE_STREAM),
+        truth_out,
+        on_close=bus.shutdown if bus is not None else None,
+    )
+    try:
+        yield handle
+    finally:
+        handle.stop()
+
+
+__all__ = ["DEFAULT_BAUD", "MockHandle", "build_session", "serve_mock"]

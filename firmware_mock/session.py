@@ -1,0 +1,55 @@
+"""One mock robot session without I/O: the OI state machine, its world and the fault injector, slot by slot.
+
+The server moves bytes between this and a pty or socket; tests call it directly with robot time, so the
+whole robot (commands, world trajectory, stream, faults) is checked deterministically without a clock.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from driver.oi.spec import STREAM_PERIOD
+from firmware_mock.faults import FaultInjector
+from firmware_mock.oi_robot import OIRobot
+
+
+@dataclass(frozen=True)
+class SlotOutput:
+    data: bytes
+    #: A disconnect fault fired in this slot: the transport must cut the connection.
+    disconnect: bool = False
+
+
+class MockSession:
+    """Steps an :class:`OIRobot` in 15 ms slots and passes everything it sends through the faults."""
+
+    def __init__(self, robot: OIRobot, faults: FaultInjector | None = None) -> None:
+        self.robot = robot
+        self.faults = faults
+        self.slots = 0
+
+    @property
+    def robot_time(self) -> float:
+        return self.slots * STREAM_PERIOD
+
+    def receive(self, data: bytes) -> bytes:
+        """Bytes from the client, at the current robot time; returns what the robot answers."""
+        return self._send(self.robot.feed(data, self.robot_time))
+
+    def slot(self) -> SlotOutput:
+        """Run the next 15 ms slot of robot time."""
+        self.slots += 1
+        t = self.robot_time
+        disconnect = self.faults.apply_events(self.robot, t) if self.faults else False
+        frame = self.robot.tick(t)
+        if frame and self.faults:
+            frame = self.faults.garbage() + frame
+        return SlotOutput(self._send(frame), disconnect)
+
+    def _send(self, data: bytes) -> bytes:
+        if not data or self.faults is None:
+            return data
+        if self.faults.stalled(self.robot_time):
+            self.faults.counts["stall"] += 1
+            return b""
+        return self.faults.corrupt(data)
