@@ -28,7 +28,7 @@ import shapely
 from numpy.typing import ArrayLike, NDArray
 
 from localization.boundary_map import BoundaryMap
-from localization.geometry import sensor_points, wrap_angle
+from localization.geometry import TWO_PI, sensor_points, wrap_angle
 
 #: Odometry motion model alphas of the paper's table (Thrun's rot1-trans-rot2 decomposition).
 PAPER_ODOMETRY_ALPHAS: tuple[float, float, float, float] = (0.0849, 0.0412, 0.0316, 0.0173)
@@ -103,10 +103,13 @@ def low_variance_resample(weights: ArrayLike, rng: np.random.Generator, n: int |
     if w.ndim != 1 or w.size == 0 or not np.isfinite(total) or total <= 0.0 or (w < 0.0).any():
         raise ValueError("weights must be a non-empty 1-d array of non-negative finite numbers with a positive sum")
     count = w.size if n is None else int(n)
-    cumulative = np.cumsum(w / total)
-    pointers = (rng.random() + np.arange(count)) / count
-    # Rounding can leave the last cumulative weight a hair below 1; clip so no pointer runs past the end.
-    return np.minimum(np.searchsorted(cumulative, pointers, side="right"), w.size - 1)
+    if count < 1:
+        raise ValueError(f"the number of resampled particles must be at least 1, got {count}")
+    # Pointer k sits at (u + k) / count; particle i receives the pointers below its cumulative weight C_i,
+    # i.e. those with k < count * C_i - u. Counting them per particle beats a search per pointer.
+    ends = np.minimum(np.ceil(count * np.cumsum(w / total) - rng.random()).astype(np.intp), count)
+    ends[-1] = count  # rounding can leave C_n a hair below 1: the last pointers still belong to the last particle
+    return np.repeat(np.arange(w.size), np.diff(ends, prepend=0))
 
 
 def _resultant(angles: ArrayLike, weights: ArrayLike | None) -> tuple[float, float]:
@@ -134,7 +137,10 @@ def circular_std(angles: ArrayLike, weights: ArrayLike | None = None) -> float:
     Equals the ordinary standard deviation for a narrow wrapped normal distribution and grows to
     infinity as the angles spread uniformly around the circle.
     """
-    c, s = _resultant(angles, weights)
+    return _std_from_resultant(*_resultant(angles, weights))
+
+
+def _std_from_resultant(c: float, s: float) -> float:
     r = min(math.hypot(c, s), 1.0)
     return math.inf if r <= 0.0 else math.sqrt(-2.0 * math.log(r))
 
@@ -188,7 +194,7 @@ def sample_odometry_motion(
     else:
         rot1_hat, trans_hat, rot2_hat = np.full(n, rot1), np.full(n, trans), np.full(n, rot2)
     direction = p[:, 2] + rot1_hat
-    out = np.empty_like(p)
+    out = np.empty(p.shape, order="F")  # column-major: every per-coordinate operation runs on contiguous memory
     out[:, 0] = p[:, 0] + trans_hat * np.cos(direction)
     out[:, 1] = p[:, 1] + trans_hat * np.sin(direction)
     out[:, 2] = wrap_angle(direction + rot2_hat)
@@ -222,14 +228,55 @@ class ParticleFilter:
         # coordinate arrays skips the stacking. It beat a vectorised numpy even-odd test (see the benchmark).
         self._polygon = boundary.polygon
         self._alphas = self.config.scaled_alphas
-        self.particles: NDArray[np.float64] = np.zeros((0, 3))
-        self.weights: NDArray[np.float64] = np.zeros(0)
+        self._particles: NDArray[np.float64] = np.zeros((0, 3))
+        self._weights: NDArray[np.float64] = np.zeros(0)
+        #: (mean pose, covariance, heading std) of the current particles and weights, computed on demand.
+        self._stats: tuple[NDArray[np.float64], NDArray[np.float64], float] | None = None
         #: Smoothed predictive probability of the received readings (see ``agreement``).
         self._agreement = self.config.w_hat
         #: Updates since the last seeding; lets the caller wait until ``agreement`` means something.
         self.updates_since_seed = 0
         #: Resampling steps since the last seeding (diagnostic).
         self.resample_count = 0
+
+    # -- state ---------------------------------------------------------------------------------------------
+    @property
+    def particles(self) -> NDArray[np.float64]:
+        """(N, 3) poses x, y, theta in the map frame, theta wrapped to (-pi, pi].
+
+        Read-only (the statistics are cached per state); assign a new array to replace the particles.
+        """
+        return self._particles
+
+    @particles.setter
+    def particles(self, poses: ArrayLike) -> None:
+        p = np.array(poses, dtype=float)
+        if p.ndim != 2 or p.shape[1] != 3 or len(p) != len(self._weights) or not np.isfinite(p).all():
+            raise ValueError(f"particles must be finite poses of shape ({len(self._weights)}, 3), got {p.shape}")
+        p[:, 2] = wrap_angle(p[:, 2])
+        self._set_state(p, self._weights)
+
+    @property
+    def weights(self) -> NDArray[np.float64]:
+        """(N,) normalised weights (sum 1); read-only, assign a new array (it is normalised) to replace."""
+        return self._weights
+
+    @weights.setter
+    def weights(self, weights: ArrayLike) -> None:
+        w = np.array(weights, dtype=float)
+        total = w.sum()
+        if w.shape != self._weights.shape or (w < 0.0).any() or not (np.isfinite(total) and total > 0.0):
+            raise ValueError(f"weights must be {len(self._weights)} non-negative numbers with a positive sum")
+        self._set_state(self._particles, w / total)
+
+    def _set_state(self, particles: NDArray[np.float64], weights: NDArray[np.float64]) -> None:
+        # Stored column-major: x, y and theta are each contiguous, which halves the cost of the
+        # trigonometry and arithmetic per coordinate (no copy when the array is column-major already).
+        particles = np.asfortranarray(particles)
+        particles.flags.writeable = False
+        weights.flags.writeable = False
+        self._particles, self._weights = particles, weights
+        self._stats = None
 
     # -- seeding ---------------------------------------------------------------------------------------
     def seed_gaussian(
@@ -291,8 +338,7 @@ class ParticleFilter:
         return count
 
     def _reset(self, poses: NDArray[np.float64]) -> None:
-        self.particles = poses
-        self.weights = np.full(len(poses), 1.0 / len(poses))
+        self._set_state(poses, np.full(len(poses), 1.0 / len(poses)))
         self._agreement = self.config.w_hat
         self.updates_since_seed = 0
         self.resample_count = 0
@@ -301,11 +347,11 @@ class ParticleFilter:
     def predict(self, delta: ArrayLike) -> None:
         """Move every particle by the odometry increment (dx, dy, dtheta) (robot frame of the previous
         odometry pose), sampling the odometry motion model with the scaled alphas."""
-        self.particles = sample_odometry_motion(self.particles, delta, self._alphas, self.rng)
+        self._set_state(sample_odometry_motion(self._particles, delta, self._alphas, self.rng), self._weights)
 
     def sensor_inside(self) -> NDArray[np.bool_]:
         """For each particle: would its sensor point be over the field (holes and boundary are outside)?"""
-        s = sensor_points(self.particles, self.sensor_offset)
+        s = sensor_points(self._particles, self.sensor_offset)
         return shapely.contains_xy(self._polygon, s[:, 0], s[:, 1])
 
     def update(self, measurement: bool) -> None:
@@ -313,31 +359,29 @@ class ParticleFilter:
         cfg = self.config
         agrees = self.sensor_inside() == bool(measurement)
         likelihood = np.where(agrees, cfg.w_hat, 1.0 - cfg.w_hat)
-        predictive = float(np.dot(self.weights, likelihood))  # p(z | z_1:t-1) under the filter
+        predictive = float(np.dot(self._weights, likelihood))  # p(z | z_1:t-1) under the filter
         s = cfg.agreement_smoothing
         self._agreement = s * self._agreement + (1.0 - s) * predictive
         self.updates_since_seed += 1
-        if cfg.accumulate_weights:
-            # The normaliser is the predictive probability itself, >= 1 - w_hat > 0: the weights can never
-            # all vanish. Single weights may underflow to 0 after hundreds of disagreements; that particle
-            # is then simply never resampled again.
-            self.weights = self.weights * likelihood / predictive
-        else:
-            self.weights = likelihood / likelihood.sum()
-        if self.ess < cfg.resample_ess_fraction * len(self.weights):
+        # Accumulating, the normaliser is the predictive probability itself, >= 1 - w_hat > 0: the weights
+        # can never all vanish. Single weights may underflow to 0 after hundreds of disagreements; that
+        # particle is then simply never resampled again. The paper-era variant overwrites them instead.
+        prior = self._weights if cfg.accumulate_weights else 1.0
+        weights = prior * likelihood
+        self._set_state(self._particles, weights / weights.sum())
+        if self.ess < cfg.resample_ess_fraction * len(weights):
             self.resample()
 
     def resample(self) -> None:
         """Low-variance resampling to uniform weights, followed by the roughening jitter."""
         cfg = self.config
-        n = len(self.weights)
-        poses = self.particles[low_variance_resample(self.weights, self.rng)]
+        n = len(self._weights)
+        poses = self._particles[low_variance_resample(self._weights, self.rng)]
         if cfg.min_position_sigma > 0.0 or cfg.min_heading_sigma > 0.0:
             jitter = np.array([cfg.min_position_sigma, cfg.min_position_sigma, cfg.min_heading_sigma])
             poses = poses + self.rng.standard_normal((n, 3)) * jitter
             poses[:, 2] = wrap_angle(poses[:, 2])
-        self.particles = poses
-        self.weights = np.full(n, 1.0 / n)
+        self._set_state(poses, np.full(n, 1.0 / n))
         self.resample_count += 1
 
     # -- statistics ------------------------------------------------------------------------------------
@@ -347,36 +391,42 @@ class ParticleFilter:
         Heading deviations are taken around the circular mean and wrapped, so a cloud across +-pi has a
         small heading variance. The covariance is the weighted second moment sum_i w_i d_i d_i^T.
         """
-        w = self.weights
-        mean = np.empty(3)
-        mean[:2] = w @ self.particles[:, :2]
-        mean[2] = circular_mean(self.particles[:, 2], w)
-        dev = self.particles - mean
-        dev[:, 2] = wrap_angle(dev[:, 2])
-        cov = (dev * w[:, None]).T @ dev
-        return mean, cov
+        mean, cov, _ = self._statistics()
+        return mean.copy(), cov.copy()
+
+    def _statistics(self) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+        """Mean, covariance and circular heading std, computed once per state: a localizer reads all
+        of them every step, and they share the weighted sums."""
+        if self._stats is None:
+            w, p = self._weights, self._particles
+            c, s = _resultant(p[:, 2], w)
+            mean = w @ p
+            mean[2] = wrap_angle(math.atan2(s, c))
+            dev = p - mean
+            dev[:, 2] -= TWO_PI * np.round(dev[:, 2] / TWO_PI)  # nearest representative of each deviation
+            cov = (dev.T * w) @ dev
+            self._stats = (mean, cov, _std_from_resultant(c, s))
+        return self._stats
 
     @property
     def n_particles(self) -> int:
-        return len(self.weights)
+        return len(self._weights)
 
     @property
     def ess(self) -> float:
         """Effective sample size 1 / sum(w_i^2): N for uniform weights, 1 when one particle holds all."""
-        return float(1.0 / np.dot(self.weights, self.weights))
+        return float(1.0 / np.dot(self._weights, self._weights))
 
     @property
     def position_std(self) -> float:
         """sqrt(var_x + var_y) (m): the RMS distance of the particles from their weighted mean position."""
-        w = self.weights
-        xy = self.particles[:, :2]
-        dev = xy - w @ xy
-        return float(math.sqrt(max(float(w @ (dev * dev).sum(axis=1)), 0.0)))
+        cov = self._statistics()[1]
+        return math.sqrt(max(float(cov[0, 0] + cov[1, 1]), 0.0))
 
     @property
     def heading_std(self) -> float:
         """Weighted circular standard deviation of the headings (rad)."""
-        return circular_std(self.particles[:, 2], self.weights)
+        return self._statistics()[2]
 
     @property
     def agreement(self) -> float:
@@ -393,4 +443,4 @@ class ParticleFilter:
 
     def predicted_inside_fraction(self) -> float:
         """Weighted fraction of particles whose sensor point is over the field (diagnostic)."""
-        return float(np.dot(self.weights, self.sensor_inside()))
+        return float(np.dot(self._weights, self.sensor_inside()))

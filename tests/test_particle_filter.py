@@ -252,7 +252,9 @@ def test_roughening_separates_resampled_copies(map1):
 def test_sensor_inside_agrees_with_boundary_map_including_holes(holed_map):
     pf = make_filter(holed_map, seed=9)
     pf.seed_uniform(n=5000)
-    pf.particles[:, :2] += np.random.default_rng(1).normal(0.0, 1.0, (5000, 2))  # some sensors end up outside
+    moved = pf.particles.copy()
+    moved[:, :2] += np.random.default_rng(1).normal(0.0, 1.0, (5000, 2))  # some sensors end up outside
+    pf.particles = moved
     expected = holed_map.contains(sensor_points(pf.particles, OFFSET))
     np.testing.assert_array_equal(pf.sensor_inside(), expected)
     assert 0.05 < expected.mean() < 0.95
@@ -301,6 +303,23 @@ def test_estimate_uses_circular_heading_and_wrapped_covariance(map1):
     np.testing.assert_allclose(cov, [[1.0, 0.0, d], [0.0, 1.0, 0.0], [d, 0.0, d * d]], atol=1e-12)
     assert pf.position_std == pytest.approx(math.sqrt(2.0))
     assert pf.heading_std == pytest.approx(math.sqrt(-2 * math.log(math.cos(d))))
+
+
+def test_state_is_read_only_and_assignment_refreshes_the_statistics(map1):
+    pf = make_filter(map1)
+    pf.seed_gaussian((2.0, 1.0, 0.0), (0.1, 0.1, 0.1), n=100)
+    with pytest.raises(ValueError, match="read-only"):
+        pf.particles[0, 0] = 5.0
+    assert pf.position_std > 0.05
+    pf.particles = np.tile([3.0, 2.0, 4.0], (100, 1))  # heading wrapped on assignment
+    assert pf.position_std == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_allclose(pf.estimate()[0], [3.0, 2.0, 4.0 - 2 * math.pi])
+    pf.weights = np.arange(100.0)  # normalised on assignment
+    assert pf.weights.sum() == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="particles"):
+        pf.particles = np.zeros((99, 3))
+    with pytest.raises(ValueError, match="weights"):
+        pf.weights = np.zeros(100)
 
 
 def test_config_rejects_bad_values():
