@@ -2,6 +2,11 @@
 
 The server moves bytes between this and a pty or socket; tests call it directly with robot time, so the
 whole robot (commands, world trajectory, stream, faults) is checked deterministically without a clock.
+
+A stream frame longer than the serial line carries in one 15 ms slot at the robot's current rate
+(172 bytes at 115200 baud, 28 at 19200; spec p.22) loses its tail: the spec only promises that such a
+stream "will eventually become corrupted", and cutting every over-long frame makes the mistake visible
+at once instead of after a while.
 """
 
 from __future__ import annotations
@@ -11,6 +16,11 @@ from dataclasses import dataclass
 from driver.oi.spec import STREAM_PERIOD
 from firmware_mock.faults import FaultInjector
 from firmware_mock.oi_robot import OIRobot
+
+
+def slot_capacity(baud: int) -> int:
+    """Bytes one 15 ms slot carries at ``baud`` with 8N1 framing (10 bits a byte)."""
+    return int(baud * STREAM_PERIOD / 10)
 
 
 @dataclass(frozen=True)
@@ -27,6 +37,8 @@ class MockSession:
         self.robot = robot
         self.faults = faults
         self.slots = 0
+        #: Stream frames that did not fit their slot and were cut.
+        self.overruns = 0
 
     @property
     def robot_time(self) -> float:
@@ -42,6 +54,10 @@ class MockSession:
         t = self.robot_time
         disconnect = self.faults.apply_events(self.robot, t) if self.faults else False
         frame = self.robot.tick(t)
+        capacity = slot_capacity(self.robot.baud)
+        if len(frame) > capacity:
+            self.overruns += 1
+            frame = frame[:capacity]
         if frame and self.faults:
             frame = self.faults.garbage() + frame
         return SlotOutput(self._send(frame), disconnect)
