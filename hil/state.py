@@ -48,7 +48,7 @@ class TickRecord:
     frames_good: int
     frames_bad: int
     compute_time: float  # s of wall time from the closing sample to the command sent
-    overrun: bool  # the tick's work took longer than a tick period
+    overruns: int  # ticks so far whose work took longer than a tick period
 
     def input_message(self) -> dict[str, Any]:
         """The per-tick localizer input: everything replay needs to re-run the step."""
@@ -75,7 +75,7 @@ class TickRecord:
             "frames_good": self.frames_good,
             "frames_bad": self.frames_bad,
             "compute_ms": round(self.compute_time * 1e3, 3),
-            "overrun": self.overrun,
+            "overruns": self.overruns,
         }
 
 

@@ -43,7 +43,7 @@ def tick_record(i: int, pose=None) -> TickRecord:
         frames_good=3 * i,
         frames_bad=0,
         compute_time=0.0004,
-        overrun=False,
+        overruns=0,
     )
 
 

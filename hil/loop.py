@@ -1,0 +1,448 @@
+"""The onboard loop: every 50 ms of robot time, samples -> odometry -> localizer -> drive -> publish, record.
+
+The clock is the robot's (``RobotSample.robot_time``), not the laptop's: ticks fall on a 50 ms grid of
+robot time even though a Create 2 streams every 15 ms, so a mock running N times faster clocks the loop
+N times faster and a slow laptop never changes the maths. The loop talks to :class:`driver.interface.Robot`
+only and never knows whether a serial Create 2 or the in-process simulator is behind it.
+
+Safety: every exit of :meth:`Loop.run` (localized, timeout, remote stop, an exception, Ctrl-C, SIGTERM via
+:func:`raise_on_sigterm`) stops the wheels in ``finally``. A stream that goes quiet for
+``stall_timeout`` wall seconds stops the wheels at once (a Create 2 keeps its last velocity otherwise) and
+after ``lost_timeout`` the run ends with :class:`RobotTimeout`. The checks run on every tick, overrun or
+not; an overrun only defers the optional extras (particles).
+
+The hot path is lean: one small JSON state message per tick on the bus; records are handed to the
+recorder's own thread; particles go out at most every ``particle_period`` of robot time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from driver.interface import Robot, RobotSample, RobotTimeout
+from driver.odometry import encoder_delta, wheel_increment
+from hil import foxglove
+from hil.recorder import Recorder
+from hil.state import TickRecord, particles_message, pose_dict
+from hil.zenoh_bus import Bus
+from localization.boundary_map import BoundaryMap
+from localization.geometry import compose
+
+#: The paper's (and the localizer's) step: 20 Hz of robot time.
+TICK_PERIOD = 0.05
+#: Particles are published and recorded at most this often (robot seconds): 5 Hz.
+PARTICLE_PERIOD = 0.2
+#: Tolerance on the tick grid (simulators accumulate 0.05 in floating point).
+GRID_EPSILON = 1e-6
+
+
+class Terminated(Exception):
+    """SIGTERM arrived; raised inside the loop so ``finally`` stops the wheels."""
+
+
+@contextlib.contextmanager
+def raise_on_sigterm() -> Iterator[None]:
+    """Turn SIGTERM into :class:`Terminated` in the main thread for the duration (restored afterwards)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        raise Terminated("terminated by SIGTERM")
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+class Command(Protocol):
+    v: float
+    omega: float
+
+
+class Estimate(Protocol):
+    pose: NDArray[np.float64]
+    cov: NDArray[np.float64]
+
+
+class Localizer(Protocol):
+    """What the loop needs from :class:`localization.localizer.Localizer`."""
+
+    phase: Any  # a str Enum
+    localized: bool
+    particles: NDArray[np.float64] | None
+    weights: NDArray[np.float64] | None
+
+    def step(self, odometry_delta: tuple[float, float, float], binary_measurement: bool) -> tuple[Any, Any]: ...
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+
+def phase_name(phase: Any) -> str:
+    return str(phase.value) if isinstance(phase, Enum) else str(phase)
+
+
+class RemoteControl:
+    """pause / resume / stop from ``antnav/<robot-id>/command`` (only with ``--allow-remote-control``).
+
+    The zenoh callback only sets flags; the loop reads them at its next tick. ``stop`` wins over
+    everything and cannot be undone by a later ``resume``.
+    """
+
+    COMMANDS = ("pause", "resume", "stop")
+
+    def __init__(self) -> None:
+        self.paused = False
+        self.stop_requested = False
+        self.rejected = 0
+
+    def handle(self, message: Any) -> None:
+        name = message.get("command") if isinstance(message, dict) else message
+        if name == "stop":
+            self.stop_requested = True
+        elif name == "pause":
+            self.paused = True
+        elif name == "resume":
+            self.paused = False
+        else:
+            self.rejected += 1
+
+
+@dataclass
+class LoopStats:
+    """Per-tick timing on the loop's wall clock: when each tick started, its robot time, how long it took."""
+
+    tick_wall: list[float] = field(default_factory=list)
+    tick_robot: list[float] = field(default_factory=list)
+    compute: list[float] = field(default_factory=list)  # closing sample -> command sent
+    busy: list[float] = field(default_factory=list)  # the whole tick, publishing and recording included
+    overruns: int = 0  # ticks whose work took longer than a tick period of the stream
+    missed_ticks: int = 0  # grid points skipped because no sample fell into them (stream gaps)
+    stalls: int = 0  # times the stream went quiet and the wheels were stopped
+
+    def wall_per_robot_second(self) -> float:
+        """Wall seconds per robot second over the run (1/speed of a mock running as fast as it streams)."""
+        if len(self.tick_robot) < 2 or self.tick_robot[-1] <= self.tick_robot[0]:
+            return 1.0
+        return (self.tick_wall[-1] - self.tick_wall[0]) / (self.tick_robot[-1] - self.tick_robot[0])
+
+    def jitter(self) -> NDArray[np.float64]:
+        """|wall interval between ticks - robot interval scaled to wall|, seconds, per tick after the first.
+
+        Scaling by the run's wall-per-robot ratio removes both the mock's speed-up and the 15 ms frame
+        grid of the Create 2 (ticks close on frames 45 or 60 ms apart): what remains is the loop's lateness.
+        """
+        if len(self.tick_wall) < 3:
+            return np.zeros(0)
+        ratio = self.wall_per_robot_second()
+        return np.abs(np.diff(self.tick_wall) - ratio * np.diff(self.tick_robot))
+
+    def summary(self) -> dict[str, Any]:
+        """Numbers for reports: milliseconds, percentiles over the run."""
+
+        def pct(values: Any, q: float, scale: float = 1e3) -> float | None:
+            a = np.asarray(values, dtype=float)
+            return round(float(np.percentile(a, q)) * scale, 3) if a.size else None
+
+        jitter = self.jitter()
+        robot_span = self.tick_robot[-1] - self.tick_robot[0] if len(self.tick_robot) > 1 else 0.0
+        wall_span = self.tick_wall[-1] - self.tick_wall[0] if len(self.tick_wall) > 1 else 0.0
+        return {
+            "ticks": len(self.tick_robot),
+            "overruns": self.overruns,
+            "missed_ticks": self.missed_ticks,
+            "stalls": self.stalls,
+            "jitter_ms_p50": pct(jitter, 50),
+            "jitter_ms_p99": pct(jitter, 99),
+            "jitter_ms_max": pct(jitter, 100),
+            "compute_ms_p50": pct(self.compute, 50),
+            "compute_ms_p99": pct(self.compute, 99),
+            "busy_ms_p50": pct(self.busy, 50),
+            "busy_ms_p99": pct(self.busy, 99),
+            "busy_ms_max": pct(self.busy, 100),
+            "realtime_factor": round(robot_span / wall_span, 3) if wall_span > 0 else None,
+        }
+
+
+@dataclass(frozen=True)
+class LoopResult:
+    """How a run ended: ``reason`` is ``localized``, ``timeout`` or ``stopped`` (remote stop)."""
+
+    reason: str
+    last: TickRecord | None
+    stats: LoopStats
+
+    @property
+    def localized(self) -> bool:
+        return self.last is not None and self.last.localized
+
+
+@dataclass
+class LoopConfig:
+    robot_id: str = "robot"
+    #: ``localized``: end once the localizer says so; ``forever``: run until timeout, stop or Ctrl-C.
+    until: str = "localized"
+    #: Robot seconds after the first sample at which the run ends (None: no limit).
+    timeout: float | None = None
+    #: Wall seconds without a sample after which the wheels are stopped while waiting.
+    stall_timeout: float = 0.2
+    #: Wall seconds without a sample after which the stream counts as lost (RobotTimeout).
+    lost_timeout: float = 2.0
+    particle_period: float = PARTICLE_PERIOD
+
+
+class Loop:
+    """Runs one localization session on a robot; see the module docstring for the guarantees."""
+
+    def __init__(
+        self,
+        robot: Robot,
+        localizer: Localizer,
+        boundary: BoundaryMap,
+        config: LoopConfig | None = None,
+        *,
+        bus: Bus | None = None,
+        recorder: Recorder | None = None,
+        remote: RemoteControl | None = None,
+        truth: Callable[[], tuple[float, Any]] | None = None,
+        on_tick: Callable[[TickRecord], None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.robot = robot
+        self.localizer = localizer
+        self.boundary = boundary
+        self.config = config or LoopConfig()
+        self.bus = bus
+        self.recorder = recorder
+        self.remote = remote
+        self.truth = truth
+        self.on_tick = on_tick
+        self.clock = clock
+        self.stats = LoopStats()
+        self._odom_pose = np.zeros(3)
+        self._counts: tuple[int, int] | None = None
+        self._first: RobotSample | None = None
+        self._next_index = 0
+        self._last_extras = -math.inf
+        self._phase = ""
+        self._command = (0.0, 0.0)
+        self._last: TickRecord | None = None
+        self._tick = 0
+        self._presence: list[Any] = []  # map queryable, liveliness token, command subscriber
+
+    # -- the run ----------------------------------------------------------------------------------
+    def run(self) -> LoopResult:
+        """Drive until the end condition; the wheels are stopped on every way out."""
+        reason = "error"
+        try:
+            self._announce()
+            while True:
+                sample = self._next_tick_sample()
+                reason = self._check_end(sample)
+                if reason:
+                    break
+                record = self._tick_once(sample)
+                if self.config.until == "localized" and record.localized:
+                    reason = "localized"
+                    break
+            return LoopResult(reason, self._last, self.stats)
+        except BaseException as exc:
+            reason = f"{type(exc).__name__}: {exc}"
+            raise
+        finally:
+            self.robot.stop()
+            self._finish(reason)
+
+    def _announce(self) -> None:
+        if self.bus is not None:
+            geojson = self.boundary.to_geojson()
+            self._presence = [self.bus.declare_queryable("map", lambda: geojson), self.bus.liveliness_token()]
+            if self.remote is not None:
+                self._presence.append(self.bus.declare_subscriber("command", self.remote.handle))
+        self._log(foxglove.LOG_INFO, f"loop started on map {self.boundary.name!r}", 0.0)
+
+    def _finish(self, reason: str) -> None:
+        for entity in self._presence:  # the liveliness token means "a loop runs": withdraw it now
+            with contextlib.suppress(Exception):
+                entity.undeclare()
+        self._presence.clear()
+        if self.recorder is None:
+            return
+        robot_time = self._last.robot_time if self._last is not None else 0.0
+        with contextlib.suppress(Exception):  # the wheels are already stopped; the log is best effort now
+            self.recorder.localizer_state(robot_time, phase_name(self.localizer.phase), self.localizer.state_dict())
+            level = foxglove.LOG_INFO if reason in ("localized", "timeout", "stopped") else foxglove.LOG_ERROR
+            self.recorder.log(robot_time, level, f"loop ended: {reason}; wheels stopped")
+
+    def _check_end(self, sample: RobotSample) -> str:
+        """End conditions checked on every tick, overrun or not, before any new command goes out."""
+        if self.remote is not None and self.remote.stop_requested:
+            return "stopped"
+        timeout = self.config.timeout
+        if timeout is not None and self._first is not None and sample.robot_time - self._first.robot_time >= timeout:
+            return "timeout"
+        return ""
+
+    # -- samples and the tick grid ----------------------------------------------------------------------
+    def _wait_sample(self) -> RobotSample:
+        """The next sample; a quiet stream stops the wheels at once and ends the run when lost."""
+        try:
+            return self.robot.next_sample(self.config.stall_timeout)
+        except RobotTimeout:
+            pass
+        self.robot.stop()
+        self.stats.stalls += 1
+        self._command = (0.0, 0.0)
+        self._log(foxglove.LOG_WARNING, f"no sensor data for {self.config.stall_timeout} s: wheels stopped")
+        remaining = self.config.lost_timeout - self.config.stall_timeout
+        sample = self.robot.next_sample(max(remaining, 0.0))  # RobotTimeout propagates: the stream is lost
+        self._log(foxglove.LOG_INFO, "sensor stream back")
+        return sample
+
+    def _next_tick_sample(self) -> RobotSample:
+        """Consume samples until one reaches the next 50 ms grid point of robot time."""
+        while True:
+            sample = self._wait_sample()
+            if self.recorder is not None:
+                self.recorder.sample(sample)
+            if self._first is None:  # the first sample sets the encoder reference and the grid origin
+                self._first = sample
+                self._counts = (sample.left_counts, sample.right_counts)
+                self._next_index = math.floor(sample.robot_time / TICK_PERIOD + GRID_EPSILON) + 1
+                continue
+            if sample.robot_time >= self._next_index * TICK_PERIOD - GRID_EPSILON:
+                reached = math.floor(sample.robot_time / TICK_PERIOD + GRID_EPSILON)
+                self.stats.missed_ticks += max(0, reached - self._next_index)
+                self._next_index = reached + 1
+                return sample
+
+    def _tick_period_wall(self, sample: RobotSample) -> float:
+        """One tick period in wall seconds at the pace the robot streams (50 ms / speed of a mock)."""
+        first = self._first
+        if first is None or sample.robot_time - first.robot_time < TICK_PERIOD:
+            return TICK_PERIOD
+        return TICK_PERIOD * (sample.wall_time - first.wall_time) / (sample.robot_time - first.robot_time)
+
+    # -- one tick -------------------------------------------------------------------------------------
+    def _tick_once(self, sample: RobotSample) -> TickRecord:
+        started = self.clock()
+        if self.remote is not None and self.remote.paused:
+            # No step and no odometry update: the encoder counts since the pause go into the next step.
+            self.robot.stop()
+            self._command = (0.0, 0.0)
+            delta, estimate = (0.0, 0.0, 0.0), None
+            phase = "paused"
+        else:
+            delta = self._odometry_increment(sample)
+            command, estimate = self.localizer.step(delta, bool(sample.floor))
+            self._command = (float(command.v), float(command.omega))
+            self.robot.drive(*self._command)
+            phase = phase_name(self.localizer.phase)
+        compute = self.clock() - started
+        record = self._record(sample, delta, phase, estimate, compute)
+        period = self._tick_period_wall(sample)
+        self._publish(record, extras_allowed=self.clock() - started < 0.5 * period)
+        busy = self.clock() - started
+        stats = self.stats
+        stats.tick_wall.append(started)
+        stats.tick_robot.append(sample.robot_time)
+        stats.compute.append(compute)
+        stats.busy.append(busy)
+        stats.overruns += busy > period
+        return record
+
+    def _odometry_increment(self, sample: RobotSample) -> tuple[float, float, float]:
+        """(dx, dy, dtheta) since the previous step, in the odometry frame of the previous step."""
+        assert self._counts is not None
+        d_left = encoder_delta(self._counts[0], sample.left_counts)
+        d_right = encoder_delta(self._counts[1], sample.right_counts)
+        self._counts = (sample.left_counts, sample.right_counts)
+        delta = wheel_increment(d_left, d_right)
+        self._odom_pose = compose(self._odom_pose, delta)
+        return delta
+
+    def _record(
+        self, sample: RobotSample, delta: tuple[float, float, float], phase: str, estimate: Any, compute: float
+    ) -> TickRecord:
+        paused = phase == "paused"
+        if estimate is not None:
+            pose = (float(estimate.pose[0]), float(estimate.pose[1]), float(estimate.pose[2]))
+            cov = tuple(tuple(float(v) for v in row) for row in np.asarray(estimate.cov))
+        elif paused and self._last is not None:
+            pose, cov = self._last.pose, self._last.cov
+        else:
+            pose = cov = None
+        record = TickRecord(
+            tick=self._tick,
+            robot_time=sample.robot_time,
+            wall_time=sample.wall_time,
+            odometry_delta=delta,
+            floor=bool(sample.floor),
+            odom_pose=(float(self._odom_pose[0]), float(self._odom_pose[1]), float(self._odom_pose[2])),
+            command=self._command,
+            phase=phase,
+            localized=bool(self.localizer.localized),
+            pose=pose,
+            cov=cov,
+            frames_good=sample.frames_good,
+            frames_bad=sample.frames_bad,
+            compute_time=compute,
+            overruns=self.stats.overruns,
+        )
+        if not paused:  # tick numbers count localizer steps: the index replay uses
+            self._tick += 1
+        self._last = record
+        return record
+
+    # -- the outside world ------------------------------------------------------------------------------
+    def _publish(self, record: TickRecord, extras_allowed: bool) -> None:
+        paused = record.phase == "paused"
+        if self.recorder is not None and not paused:
+            self.recorder.tick(record)
+        if self.bus is not None:
+            self.bus.publish("state", record.state_message(self.config.robot_id))
+        if record.phase != self._phase:
+            self._phase = record.phase
+            self._log(foxglove.LOG_INFO, f"phase {record.phase}", record.robot_time)
+            if self.recorder is not None and not paused:
+                self.recorder.localizer_state(record.robot_time, record.phase, self.localizer.state_dict())
+        due = record.robot_time - self._last_extras >= self.config.particle_period - GRID_EPSILON
+        if due and extras_allowed:  # deferred to a later tick when this one is already late
+            self._last_extras = record.robot_time
+            self._publish_extras(record)
+        if self.on_tick is not None:
+            self.on_tick(record)
+
+    def _publish_extras(self, record: TickRecord) -> None:
+        """The 5 Hz extras: particles and, from a mock, the ground truth."""
+        particles = getattr(self.localizer, "particles", None)
+        if particles is not None:
+            weights = getattr(self.localizer, "weights", None)
+            if self.recorder is not None:
+                self.recorder.particles(record.robot_time, particles, weights)
+            if self.bus is not None and self.bus.has_subscribers("particles"):
+                self.bus.publish("particles", particles_message(record.robot_time, particles, weights))
+        if self.truth is not None:
+            truth_time, truth_pose = self.truth()
+            if self.recorder is not None:
+                self.recorder.truth(record.robot_time, truth_pose)
+            if self.bus is not None:
+                self.bus.publish("truth", {"robot_time": truth_time, "pose": pose_dict(truth_pose)})
+
+    def _log(self, level: int, message: str, robot_time: float | None = None) -> None:
+        if self.recorder is not None:
+            t = robot_time if robot_time is not None else (self._last.robot_time if self._last else 0.0)
+            self.recorder.log(t, level, message)

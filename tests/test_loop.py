@@ -1,0 +1,345 @@
+"""The onboard loop against the Robot protocol: tick grid, odometry, safety on every exit, remote control."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import time
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+import pytest
+import zenoh
+
+from driver.interface import RobotSample, RobotTimeout, SafetyStop
+from driver.odometry import wheel_increment
+from firmware_mock.sim_robot import SimulatedRobot
+from firmware_mock.world import SimulatedWorld
+from hil.loop import TICK_PERIOD, Loop, LoopConfig, RemoteControl, Terminated, raise_on_sigterm
+from hil.recorder import Recorder, read_run
+from hil.zenoh_bus import Bus, free_tcp_endpoint, make_config
+from localization.boundary_map import load_map
+from localization.geometry import compose
+
+
+class Phase(StrEnum):
+    DRIVING = "driving"
+    LOCALIZED = "localized"
+
+
+@dataclass
+class Cmd:
+    v: float
+    omega: float
+
+
+@dataclass
+class Est:
+    pose: np.ndarray
+    cov: np.ndarray
+
+
+class ScriptedLocalizer:
+    """Drives a fixed arc and 'localizes' after ``localize_after`` steps by dead reckoning from ``start``."""
+
+    def __init__(self, start=(0.0, 0.0, 0.0), localize_after: int | None = 20, n_particles: int = 50, on_step=None):
+        self.pose = np.array(start, dtype=float)
+        self.localize_after = localize_after
+        self.steps = 0
+        self.received: list[tuple[tuple[float, float, float], bool]] = []
+        self.phase = Phase.DRIVING
+        self.localized = False
+        self.particles = np.zeros((n_particles, 3))
+        self.weights = np.full(n_particles, 1.0 / n_particles)
+        self.on_step = on_step
+
+    def step(self, odometry_delta, binary_measurement):
+        if self.on_step is not None:
+            self.on_step(self)
+        self.received.append((tuple(odometry_delta), binary_measurement))
+        self.steps += 1
+        self.pose = compose(self.pose, odometry_delta)
+        self.particles = self.pose + np.zeros_like(self.particles)
+        if self.localize_after is not None and self.steps >= self.localize_after:
+            self.localized, self.phase = True, Phase.LOCALIZED
+        estimate = Est(self.pose.copy(), np.eye(3) * 0.01) if self.steps >= 5 else None
+        return Cmd(0.2, 0.1), estimate
+
+    def state_dict(self):
+        return {"steps": self.steps}
+
+
+class StreamRobot:
+    """A Create 2-like backend: one sample every 15 ms of robot time, scripted failures, a call log."""
+
+    sensor_offset = (0.07, -0.14)
+
+    def __init__(self, counts_per_frame=(3, 5), fail_at: dict[int, BaseException] | None = None, frames=10_000):
+        self.frame = 0
+        self.counts = [65530, 10]  # left wraps after two frames
+        self.per_frame = counts_per_frame
+        self.fail_at = fail_at or {}
+        self.frames = frames
+        self.calls: list[tuple] = []
+
+    def next_sample(self, timeout):
+        self.calls.append(("next_sample", timeout))
+        if self.frame in self.fail_at:
+            raise self.fail_at.pop(self.frame)
+        if self.frame >= self.frames:
+            raise RobotTimeout("stream lost")
+        self.frame += 1
+        self.counts = [(c + d) % 65536 for c, d in zip(self.counts, self.per_frame, strict=True)]
+        t = 0.015 * self.frame
+        return RobotSample(
+            t, time.monotonic(), self.counts[0], self.counts[1], self.frame % 2 == 0, frames_good=self.frame
+        )
+
+    def drive(self, v, omega):
+        self.calls.append(("drive", v, omega))
+
+    def stop(self):
+        self.calls.append(("stop",))
+
+    def close(self):
+        self.stop()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def wait_until(predicate, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while not predicate() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return predicate()
+
+
+@pytest.fixture
+def boundary():
+    return load_map("paper-map-1")
+
+
+def sim_robot(boundary, seed=0):
+    world = SimulatedWorld(boundary, (3.0, 3.0, 0.0), np.random.default_rng(seed))
+    return SimulatedRobot(world), world
+
+
+def test_ticks_fall_on_the_50ms_grid_of_robot_time_and_odometry_spans_the_tick(boundary):
+    robot = StreamRobot()
+    localizer = ScriptedLocalizer(localize_after=6)
+    result = Loop(robot, localizer, boundary).run()
+    assert result.reason == "localized" and result.localized
+    # Frames every 15 ms from 0.015; the first sets the reference; ticks close on the first frame at or
+    # after each 50 ms grid point: 0.06, 0.105, 0.15, 0.21, 0.255, 0.3.
+    times = result.stats.tick_robot
+    assert times == pytest.approx([0.06, 0.105, 0.15, 0.21, 0.255, 0.3])
+    frames_per_tick = [3, 3, 3, 4, 3, 3]  # frames since the previous tick (the first: since frame 1)
+    expected = [wheel_increment(3 * n, 5 * n) for n in frames_per_tick]  # the left wrap is invisible
+    assert [d for d, _ in localizer.received] == expected
+    assert [f for _, f in localizer.received] == [True, False, True, True, False, True]  # frames 4, 7, 10, 14, 17, 20
+    assert result.last.pose == pytest.approx(tuple(localizer.pose))
+    assert result.stats.missed_ticks == 0
+
+
+def test_the_wheels_stop_after_localizing(boundary):
+    robot, world = sim_robot(boundary)
+    result = Loop(robot, ScriptedLocalizer(localize_after=30), boundary).run()
+    assert result.reason == "localized" and result.last.tick == 29
+    assert world.command == (0.0, 0.0)
+    assert result.last.robot_time == pytest.approx(31 * TICK_PERIOD)  # first sample = reference, then 30 ticks
+
+
+def test_odometry_pose_matches_the_encoders_of_the_simulated_world(boundary):
+    robot, _ = sim_robot(boundary)
+    result = Loop(robot, ScriptedLocalizer(localize_after=100), boundary).run()
+    # The world's encoders count the commanded wheel travel; integrated odometry follows the commanded arc,
+    # driven for 99 tick periods (the first command goes out at the first tick).
+    v, omega = 0.2, 0.1
+    t = 99 * TICK_PERIOD
+    expected = np.array([v / omega * math.sin(omega * t), v / omega * (1 - math.cos(omega * t)), omega * t])
+    assert np.array(result.last.odom_pose) == pytest.approx(expected, abs=3e-3)  # whole encoder counts
+
+
+@pytest.mark.parametrize(
+    "failure",
+    [SafetyStop("wheel drop: lift"), RobotTimeout("no data"), KeyboardInterrupt(), RuntimeError("bug")],
+    ids=["safety-stop", "robot-timeout", "ctrl-c", "bug"],
+)
+def test_every_exception_stops_the_wheels(boundary, failure):
+    robot = StreamRobot(fail_at={30: failure} if not isinstance(failure, RobotTimeout) else {})
+    if isinstance(failure, RobotTimeout):
+        robot.frames = 30  # the stream ends: first a stall (wheels stopped), then lost
+    with pytest.raises(type(failure)):
+        Loop(robot, ScriptedLocalizer(localize_after=None), boundary).run()
+    assert robot.calls[-1] == ("stop",)
+    drives = [c for c in robot.calls if c[0] == "drive"]
+    assert drives, "the loop never drove"
+
+
+def test_a_localizer_crash_stops_the_wheels(boundary):
+    robot = StreamRobot()
+
+    def boom(loc):
+        if loc.steps == 10:
+            raise ValueError("localizer bug")
+
+    with pytest.raises(ValueError, match="localizer bug"):
+        Loop(robot, ScriptedLocalizer(localize_after=None, on_step=boom), boundary).run()
+    assert robot.calls[-1] == ("stop",)
+
+
+def test_sigterm_raises_inside_the_loop_and_stops_the_wheels(boundary):
+    robot = StreamRobot()
+
+    def send_sigterm(loc):
+        if loc.steps == 5:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    previous = signal.getsignal(signal.SIGTERM)
+    with raise_on_sigterm(), pytest.raises(Terminated):
+        Loop(robot, ScriptedLocalizer(localize_after=None, on_step=send_sigterm), boundary).run()
+    assert signal.getsignal(signal.SIGTERM) is previous
+    assert robot.calls[-1] == ("stop",)
+
+
+def test_a_stall_stops_the_wheels_before_waiting_and_the_run_goes_on(boundary):
+    robot = StreamRobot(fail_at={20: RobotTimeout("quiet")})
+    result = Loop(robot, ScriptedLocalizer(localize_after=15), boundary, LoopConfig(stall_timeout=0.1)).run()
+    assert result.localized and result.stats.stalls == 1
+    stall = next(k for k, c in enumerate(robot.calls) if c == ("stop",))
+    assert robot.calls[stall + 1] == ("next_sample", pytest.approx(1.9))  # then waits for the rest of lost_timeout
+    assert all(c[0] != "drive" for c in robot.calls[stall : stall + 2])
+
+
+def test_a_lost_stream_never_drives_on(boundary):
+    robot = StreamRobot(frames=40)
+    with pytest.raises(RobotTimeout):
+        Loop(robot, ScriptedLocalizer(localize_after=None), boundary).run()
+    last_sample = max(k for k, c in enumerate(robot.calls) if c[0] == "next_sample")
+    assert all(c[0] != "drive" for c in robot.calls[last_sample - 1 :])
+    assert ("stop",) in robot.calls[last_sample - 1 :]
+
+
+def test_timeout_is_in_robot_seconds(boundary):
+    robot, world = sim_robot(boundary)
+    result = Loop(robot, ScriptedLocalizer(localize_after=None), boundary, LoopConfig(timeout=2.0)).run()
+    assert result.reason == "timeout" and not result.localized
+    assert result.last.robot_time == pytest.approx(2.0)  # the tick at t0 + 2.0 ends the run without a step
+    assert world.command == (0.0, 0.0)
+
+
+def test_remote_pause_resume_stop(boundary):
+    robot = StreamRobot()
+    remote = RemoteControl()
+    seen_paused = []
+
+    def script(loc):
+        if loc.steps == 3:
+            remote.handle({"command": "pause"})
+        if loc.steps == 4:
+            remote.handle("stop")
+
+    def on_tick(record):
+        seen_paused.append(record.phase)
+        if record.phase == "paused" and seen_paused.count("paused") == 3:
+            remote.handle({"command": "resume"})
+
+    result = Loop(
+        robot, ScriptedLocalizer(localize_after=None, on_step=script), boundary, remote=remote, on_tick=on_tick
+    ).run()
+    assert result.reason == "stopped"
+    assert seen_paused == ["driving"] * 4 + ["paused"] * 3 + ["driving"]
+    paused_ticks = [c for c in robot.calls if c[0] in ("drive", "stop")][4:7]
+    assert paused_ticks == [("stop",)] * 3
+    remote.handle({"command": "resume"})
+    assert remote.stop_requested  # stop cannot be undone
+    remote.handle({"command": "dance"})
+    assert remote.rejected == 1
+
+
+def test_pause_folds_the_paused_odometry_into_the_next_step(boundary):
+    robot = StreamRobot()
+    remote = RemoteControl()
+    ticks = []
+
+    def on_tick(record):
+        ticks.append(record)
+        if len(ticks) == 2:
+            remote.handle("pause")
+        if len(ticks) == 4:
+            remote.handle("resume")
+
+    localizer = ScriptedLocalizer(localize_after=4)
+    Loop(robot, localizer, boundary, remote=remote, on_tick=on_tick).run()
+    # Ticks close on frames 4, 7, 10, 14, 17, 20: two paused ticks, then one step over frames 7 -> 17.
+    assert [d for d, _ in localizer.received][2] == wheel_increment(30, 50)
+
+
+def test_state_particles_and_map_over_zenoh(boundary):
+    endpoint = free_tcp_endpoint()
+    with Bus("r9", make_config(listen=[endpoint])) as bus:
+        viewer = zenoh.open(make_config(connect=[endpoint]))
+        try:
+            states, particles = [], []
+            subs = [
+                viewer.declare_subscriber("antnav/r9/state", lambda s: states.append(json.loads(s.payload.to_bytes()))),
+                viewer.declare_subscriber("antnav/r9/particles", lambda s: particles.append(s.payload.to_bytes())),
+            ]
+            assert wait_until(lambda: bus.has_subscribers("particles"))
+            robot, _ = sim_robot(boundary)
+            loop = Loop(robot, ScriptedLocalizer(localize_after=40), boundary, LoopConfig(robot_id="r9"), bus=bus)
+            alive_during, replies = [], []
+
+            def query_while_running(record):
+                if record.tick == 5:  # declarations need a moment to propagate: wait inside the tick
+                    wait_until(lambda: list(viewer.liveliness().get("antnav/r9/**")))
+                    alive_during.append(len(list(viewer.liveliness().get("antnav/r9/**"))))
+                    wait_until(lambda: [r for r in viewer.get("antnav/r9/map") if r.ok])
+                    replies.extend(r.ok.payload.to_bytes() for r in viewer.get("antnav/r9/map") if r.ok)
+
+            loop.on_tick = query_while_running
+            result = loop.run()
+            assert wait_until(lambda: len(states) == 40)
+            assert json.loads(replies[0]) == boundary.to_geojson()
+            assert len(states) == result.stats.summary()["ticks"] == 40
+            last = states[-1]
+            assert last["localized"] and last["phase"] == "localized" and last["tick"] == 39
+            assert set(last) >= {"robot_time", "phase", "pose", "cov", "odom_pose", "floor", "command", "frames_good"}
+            assert len(particles) == 10  # 2 s of robot time at 5 Hz
+            assert alive_during[-1] == 1  # present while the loop runs ...
+            assert wait_until(lambda: not list(viewer.liveliness().get("antnav/r9/**")))  # ... and gone after it
+            for sub in subs:
+                sub.undeclare()
+        finally:
+            viewer.close()
+
+
+def test_recorded_inputs_are_what_the_localizer_received(boundary, tmp_path):
+    robot, _ = sim_robot(boundary)
+    localizer = ScriptedLocalizer(localize_after=50)
+    with Recorder(tmp_path / "run.mcap", {"seed": 0}, boundary) as rec:
+        Loop(robot, localizer, boundary, recorder=rec, truth=lambda: (0.0, robot.truth)).run()
+    log = read_run(tmp_path / "run.mcap")
+    inputs = log.topic("/antnav/input")
+    assert [(tuple(m["odometry_delta"]), m["floor"]) for m in inputs] == localizer.received
+    assert len(log.topic("/antnav/state")) == 50 and len(log.topic("/antnav/particles")) == 13
+    assert len(log.topic("/antnav/truth")) == 13 and len(log.topic("/antnav/sensors")) == 51
+    messages = [m["message"] for m in log.topic("/antnav/log")]
+    assert messages[0].startswith("loop started") and messages[-1] == "loop ended: localized; wheels stopped"
+    assert [m["phase"] for m in log.topic("/antnav/localizer")] == ["driving", "localized", "localized"]
+
+
+def test_stats_report_jitter_compute_and_realtime_factor(boundary):
+    robot, _ = sim_robot(boundary)
+    result = Loop(robot, ScriptedLocalizer(localize_after=100), boundary).run()
+    summary = result.stats.summary()
+    assert summary["ticks"] == 100 and summary["overruns"] == 0 and summary["missed_ticks"] == 0
+    assert summary["compute_ms_p50"] > 0 and summary["realtime_factor"] > 1  # the simulator is not real time
+    assert result.stats.jitter().shape == (99,)
