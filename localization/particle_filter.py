@@ -150,12 +150,13 @@ def odometry_decomposition(delta: ArrayLike) -> tuple[float, float, float]:
 
     Backwards motion gets a negative ``trans`` and the rotations of the forward-facing robot, so that
     reversing does not look like a half turn. Below ``MIN_TRANSLATION_FOR_ROT1`` the motion is a turn
-    on the spot: rot1 = 0 and the whole rotation goes into rot2.
+    on the spot: rot1 = 0, the whole rotation goes into rot2, and the sub-millimetre translation keeps
+    only its sign (forward or back along the heading).
     """
     dx, dy, dtheta = (float(v) for v in np.asarray(delta, dtype=float).reshape(3))
     trans = math.hypot(dx, dy)
     if trans < MIN_TRANSLATION_FOR_ROT1:
-        return 0.0, trans, float(wrap_angle(dtheta))
+        return 0.0, math.copysign(trans, dx), float(wrap_angle(dtheta))
     if dx < 0.0:
         trans = -trans
         rot1 = math.atan2(-dy, -dx)
@@ -178,6 +179,8 @@ def sample_odometry_motion(
     """
     p = np.asarray(particles, dtype=float)
     rot1, trans, rot2 = odometry_decomposition(delta)
+    if rot1 == trans == rot2 == 0.0:
+        return p.copy(order="F")
     a1, a2, a3, a4 = alphas
     abs_trans = abs(trans)
     sigmas = np.array(
@@ -337,6 +340,10 @@ class ParticleFilter:
             raise ValueError(f"the number of particles must be at least 1, got {count}")
         return count
 
+    def _require_particles(self) -> None:
+        if not len(self._weights):
+            raise RuntimeError("the particle filter has no particles yet; call seed_gaussian or seed_uniform first")
+
     def _reset(self, poses: NDArray[np.float64]) -> None:
         self._set_state(poses, np.full(len(poses), 1.0 / len(poses)))
         self._agreement = self.config.w_hat
@@ -346,7 +353,10 @@ class ParticleFilter:
     # -- the two filter steps --------------------------------------------------------------------------
     def predict(self, delta: ArrayLike) -> None:
         """Move every particle by the odometry increment (dx, dy, dtheta) (robot frame of the previous
-        odometry pose), sampling the odometry motion model with the scaled alphas."""
+        odometry pose), sampling the odometry motion model with the scaled alphas. A standing robot
+        (zero increment) changes nothing."""
+        if not np.any(delta):
+            return
         self._set_state(sample_odometry_motion(self._particles, delta, self._alphas, self.rng), self._weights)
 
     def sensor_inside(self) -> NDArray[np.bool_]:
@@ -357,6 +367,7 @@ class ParticleFilter:
     def update(self, measurement: bool) -> None:
         """Weight the particles by the binary reading, track ``agreement``, resample when ESS is low."""
         cfg = self.config
+        self._require_particles()
         agrees = self.sensor_inside() == bool(measurement)
         likelihood = np.where(agrees, cfg.w_hat, 1.0 - cfg.w_hat)
         predictive = float(np.dot(self._weights, likelihood))  # p(z | z_1:t-1) under the filter
@@ -398,6 +409,7 @@ class ParticleFilter:
         """Mean, covariance and circular heading std, computed once per state: a localizer reads all
         of them every step, and they share the weighted sums."""
         if self._stats is None:
+            self._require_particles()
             w, p = self._weights, self._particles
             c, s = _resultant(p[:, 2], w)
             mean = w @ p

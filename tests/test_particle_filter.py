@@ -113,6 +113,18 @@ def test_circular_std_hand_computed():
     assert circular_std([0.1, -0.1, 2.0], [1.0, 1.0, 0.0]) == pytest.approx(math.sqrt(-2 * math.log(math.cos(0.1))))
 
 
+@settings(max_examples=100, deadline=None)
+@given(
+    st.lists(st.floats(-0.5, 0.5), min_size=1, max_size=20),
+    st.floats(-math.pi, math.pi),
+    st.floats(-10.0, 10.0),
+)
+def test_circular_mean_rotates_with_the_angles(deviations, centre, shift):
+    angles = np.asarray(deviations) + centre
+    expected = wrap_angle(circular_mean(angles) + shift)
+    assert abs(wrap_angle(circular_mean(wrap_angle(angles + shift)) - expected)) < 1e-9
+
+
 # -- odometry motion model -------------------------------------------------------------------------------
 
 
@@ -124,6 +136,7 @@ def test_circular_std_hand_computed():
         ((-1.0, 0.0, 0.0), (0.0, -1.0, 0.0)),  # reversing is not a half turn
         ((-1.0, -1.0, 0.0), (math.pi / 4, -math.sqrt(2), -math.pi / 4)),
         ((1e-4, 1e-4, 0.5), (0.0, math.sqrt(2) * 1e-4, 0.5)),  # turn on the spot: rot1 undefined -> 0
+        ((-5e-4, 0.0, -0.2), (0.0, -5e-4, -0.2)),  # ... and a tiny backward creep stays backward
         ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
     ],
 )
@@ -139,6 +152,20 @@ def test_zero_noise_reproduces_the_odometry_increment_exactly(delta):
     expected = np.array([compose(p, delta) for p in poses])
     np.testing.assert_allclose(moved[:, :2], expected[:, :2], atol=1e-12)
     np.testing.assert_allclose(wrap_angle(moved[:, 2] - expected[:, 2]), 0.0, atol=1e-12)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(-3.0, 3.0), st.floats(-math.pi, math.pi))
+def test_zero_noise_motion_is_compose_for_any_increment(dx, dy, dtheta, heading):
+    pose = np.array([[1.0, -2.0, heading]])
+    moved = sample_odometry_motion(pose, (dx, dy, dtheta), (0.0, 0.0, 0.0, 0.0), np.random.default_rng(0))[0]
+    expected = compose(pose[0], (dx, dy, dtheta))
+    if math.hypot(dx, dy) >= 1e-3:  # below that the direction of a creep is deliberately ignored
+        np.testing.assert_allclose(moved[:2], expected[:2], atol=1e-12)
+    else:
+        assert np.hypot(*(moved[:2] - expected[:2])) <= 2e-3
+    assert abs(wrap_angle(moved[2] - expected[2])) < 1e-12
+    assert -math.pi < moved[2] <= math.pi
 
 
 def test_motion_noise_statistics_match_the_model_for_a_straight_move():
@@ -181,6 +208,9 @@ def test_zero_increment_moves_nothing_and_draws_nothing(map1):
     state = pf.rng.bit_generator.state
     pf.predict((0.0, 0.0, 0.0))
     np.testing.assert_array_equal(pf.particles, before)
+    assert pf.rng.bit_generator.state == state
+    moved = sample_odometry_motion(before, (0.0, 0.0, 0.0), (0.1, 0.1, 0.1, 0.1), pf.rng)
+    np.testing.assert_array_equal(moved, before)
     assert pf.rng.bit_generator.state == state
 
 
@@ -333,6 +363,14 @@ def test_config_rejects_bad_values():
         ParticleFilterConfig(odometry_alphas=(0.1, -0.1, 0.0, 0.0))
     with pytest.raises(ValueError, match="resample_ess_fraction"):
         ParticleFilterConfig(resample_ess_fraction=1.5)
+
+
+def test_unseeded_filter_says_so(map1):
+    pf = make_filter(map1)
+    with pytest.raises(RuntimeError, match="seed"):
+        pf.update(True)
+    with pytest.raises(RuntimeError, match="seed"):
+        pf.estimate()
 
 
 def test_seed_rejects_bad_shapes(map1):
