@@ -279,6 +279,19 @@ def test_roughening_separates_resampled_copies(map1):
     assert pf.heading_std == pytest.approx(0.005, rel=0.1)
 
 
+@pytest.mark.parametrize(("sigma", "alive"), [(0.0, False), (0.003, True)])
+def test_roughening_keeps_a_standing_robots_cloud_from_collapsing(map1, sigma, alive):
+    pf = make_filter(map1, seed=7, min_position_sigma=sigma, min_heading_sigma=sigma)
+    pf.seed_gaussian((5.0, -0.3, math.pi / 2), (0.05, 0.05, 0.02), n=1000)  # sensors straddle the bottom edge
+    readings = np.random.default_rng(8).random(300) < 0.95  # standing with the sensor just inside, noise 0.1
+    for reading in readings:
+        pf.predict((0.0, 0.0, 0.0))  # standing still: no odometry noise to separate copies
+        pf.update(bool(reading))
+    assert pf.resample_count >= 1
+    distinct = np.unique(pf.particles, axis=0).shape[0]
+    assert (distinct == 1000) if alive else (distinct < 700)
+
+
 def test_sensor_inside_agrees_with_boundary_map_including_holes(holed_map):
     pf = make_filter(holed_map, seed=9)
     pf.seed_uniform(n=5000)
