@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from localization.boundary_map import BoundaryMap
+from localization.geometry import wrap_angle
 
 MAP_FRAME = "map"
 BASE_FRAME = "base_link"
@@ -54,6 +55,12 @@ def quaternion(theta: float) -> dict[str, float]:
 def pose3d(pose: ArrayLike) -> dict[str, Any]:
     x, y, theta = (float(v) for v in np.asarray(pose, dtype=float))
     return {"position": {"x": x, "y": y, "z": 0.0}, "orientation": quaternion(theta)}
+
+
+def planar_pose(pose: dict[str, Any]) -> np.ndarray:
+    """foxglove.Pose -> (x, y, theta), the inverse of :func:`pose3d` for rotations about +z."""
+    q = pose["orientation"]
+    return np.array([pose["position"]["x"], pose["position"]["y"], wrap_angle(2.0 * math.atan2(q["z"], q["w"]))])
 
 
 def frame_transform(log_time_ns: int, pose: ArrayLike, parent: str = MAP_FRAME, child: str = BASE_FRAME) -> dict:

@@ -295,6 +295,16 @@ class RunLog:
     def topic(self, name: str) -> list[dict[str, Any]]:
         return [message for _, message in self.messages.get(name, [])]
 
+    def robot_time(self, log_time: int) -> float:
+        """Robot seconds of a message's log time (log times are the time base plus the robot time)."""
+        return (log_time - int(self.metadata.get("time_base_ns", 0))) / 1e9
+
+    def truths(self) -> list[tuple[float, np.ndarray]]:
+        """The mock's ground truth as (robot time, planar pose) pairs."""
+        return [
+            (self.robot_time(t), foxglove.planar_pose(m["pose"])) for t, m in self.messages.get("/antnav/truth", [])
+        ]
+
 
 def read_run(path: str | Path) -> RunLog:
     """Read an antnav log linearly; a truncated file yields what was flushed before the cut.

@@ -226,3 +226,15 @@ def test_foxglove_builders_by_hand():
     tf = foxglove.frame_transform(5, (1.0, 2.0, 0.0))
     assert tf["translation"] == {"x": 1.0, "y": 2.0, "z": 0.0} and tf["child_frame_id"] == "base_link"
     jsonschema.validate(foxglove.log(5, foxglove.LOG_WARNING, "stall"), foxglove.schema("foxglove.Log"))
+
+
+@pytest.mark.parametrize("theta", [0.0, 1.0, -2.5, math.pi, -math.pi + 1e-9])
+def test_planar_pose_inverts_pose3d(theta):
+    back = foxglove.planar_pose(foxglove.pose3d((1.5, -2.0, theta)))
+    assert back[:2] == pytest.approx([1.5, -2.0])
+    assert math.cos(back[2] - theta) == pytest.approx(1.0) and -math.pi < back[2] <= math.pi
+
+
+def test_truths_come_back_on_robot_time(recorded):
+    ((t, pose),) = read_run(recorded).truths()
+    assert t == pytest.approx(1.0) and pose == pytest.approx([1.0, 2.0, 3.0])
