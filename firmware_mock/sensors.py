@@ -13,12 +13,16 @@ Noise is the paper's model plus sensor noise: Gaussian noise on the signal, and 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from driver.robot_model import CLIFF_SENSOR_POSITIONS
 from firmware_mock.world import SimulatedWorld
+
+if TYPE_CHECKING:
+    import can
 
 #: Order of the cliff sensors in packets 9-12 and 28-31 (spec p.23-29).
 CLIFF_ORDER: tuple[str, ...] = ("left", "front-left", "front-right", "right")
@@ -137,19 +141,19 @@ class CanLineSensorConfig:
 class CanLineSensor:
     """Sends the binary "inside" reading of :class:`CanLineSensorConfig` on an open python-can bus."""
 
-    def __init__(self, config: CanLineSensorConfig, bus, noise_factor: float) -> None:  # bus: can.BusABC
+    def __init__(self, config: CanLineSensorConfig, bus: can.BusABC, noise_factor: float) -> None:
         self.config = config
         self.bus = bus
         self.noise_factor = noise_factor if config.noise_factor is None else config.noise_factor
 
-    def sample(self, world: SimulatedWorld, robot_time: float) -> None:
-        import can
+    def sample(self, world: SimulatedWorld) -> None:
+        """Send one frame with the sensor's current (noisy) reading."""
+        import can  # only when a CAN sensor is configured: python-can is slow to import
 
         inside = world.binary_reading(self.config.offset, self.noise_factor)
         message = can.Message(
             arbitration_id=self.config.arbitration_id,
             data=self.config.payload(inside),
             is_extended_id=False,
-            timestamp=robot_time,
         )
         self.bus.send(message)

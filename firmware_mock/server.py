@@ -434,7 +434,7 @@ def serve_mock(
 
             bus = python_can.Bus(interface=can.interface, channel=can.channel)
             line_sensor = CanLineSensor(can, bus, noise)
-            session.robot.add_observer(can.period, lambda t: line_sensor.sample(session.robot.world, t))
+            session.robot.add_observer(can.period, lambda t: line_sensor.sample(session.robot.world))
     except BaseException:
         link.close()
         if truth_out is not None:

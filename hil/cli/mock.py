@@ -1,9 +1,201 @@
-"""`antnav mock` (work in progress: see the issue tracker)."""
+"""`antnav mock`: a simulated Create 2 speaking the Open Interface on a pty or a loopback TCP port.
+
+The first line on stdout is the port to open (``port: /dev/pts/7`` or ``port: socket://127.0.0.1:PORT``),
+so scripts can read it and start a driver; the mock then serves until Ctrl-C or SIGTERM.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
 
 import click
+import numpy as np
+
+from firmware_mock.faults import FaultSpec, FaultSpecError, parse_faults
+from firmware_mock.sensors import CanLineSensorConfig
+from firmware_mock.server import MockHandle, serve_mock
+from hil.cli.common import map_option, seed_option
+from localization.boundary_map import BoundaryMap
+
+#: Truth goes out on Zenoh at most this often (wall seconds), however fast robot time runs.
+ZENOH_TRUTH_INTERVAL = 0.05
+
+
+class StartPose(click.ParamType):
+    name = "x,y,theta"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> tuple[float, ...]:
+        if isinstance(value, tuple):
+            return value
+        try:
+            pose = tuple(float(part) for part in str(value).split(","))
+        except ValueError:
+            pose = ()
+        if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
+            self.fail(f"{value!r} is not a pose: give x,y,theta in metres and radians, e.g. 2.0,3.5,1.57", param, ctx)
+        return pose
+
+
+class Faults(click.ParamType):
+    name = "SPEC"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> FaultSpec:
+        if isinstance(value, FaultSpec):
+            return value
+        try:
+            return parse_faults(value)
+        except FaultSpecError as exc:
+            self.fail(str(exc), param, ctx)
+
+
+class TcpAddress(click.ParamType):
+    name = "127.0.0.1:PORT"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> int:
+        if isinstance(value, int):
+            return value
+        host, _, port = str(value).rpartition(":")
+        if host not in ("127.0.0.1", "localhost") or not port.isdigit() or int(port) > 65535:
+            self.fail(f"{value!r} is not 127.0.0.1:PORT (the mock listens on loopback only; PORT 0 = any)", param, ctx)
+        return int(port)
+
+
+class CanSpec(click.ParamType):
+    name = "INTERFACE:CHANNEL"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> CanLineSensorConfig:
+        if isinstance(value, CanLineSensorConfig):
+            return value
+        interface, _, channel = str(value).partition(":")
+        if not interface or not channel:
+            self.fail(f"{value!r} is not INTERFACE:CHANNEL, e.g. virtual:antnav or socketcan:vcan0", param, ctx)
+        return CanLineSensorConfig(interface=interface, channel=channel)
+
+
+def _zenoh_truth_publisher(robot_id: str, zenoh_config: Path | None):
+    """Open a Zenoh bus and a throttled truth listener publishing ``antnav/<robot-id>/truth``."""
+    from hil.state import pose_dict
+    from hil.zenoh_bus import BusError, free_tcp_endpoint, open_bus
+
+    try:
+        # Its own loopback port: the default endpoint belongs to the loop (`antnav run`).
+        bus = open_bus(robot_id, zenoh_config, listen=[free_tcp_endpoint()])
+    except BusError as exc:
+        raise click.ClickException(str(exc)) from None
+    last = [-math.inf]
+
+    def publish(robot_time: float, pose: np.ndarray) -> None:
+        now = time.monotonic()
+        if now - last[0] >= ZENOH_TRUTH_INTERVAL:
+            last[0] = now
+            bus.publish("truth", {"robot_time": robot_time, "pose": pose_dict(pose)})
+
+    return bus, publish
+
+
+def _serve_until_signalled(mock: MockHandle) -> None:
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        while not stop.is_set() and mock.running:
+            stop.wait(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 @click.command("mock")
-def command() -> None:
-    """Not implemented yet."""
-    raise click.ClickException("'antnav mock' is not implemented yet")
+@map_option
+@click.option("--pty", "use_pty", is_flag=True, help="Serve on a new pseudo-terminal (the default).")
+@click.option("--tcp", "tcp_port", type=TcpAddress(), default=None, help="Serve on a loopback TCP port instead.")
+@click.option(
+    "--speed",
+    type=click.FloatRange(min=0, min_open=True),
+    default=1.0,
+    show_default=True,
+    help="Robot time runs N times faster than real time (a stream frame every 15/N ms).",
+)
+@click.option(
+    "--noise",
+    type=click.FloatRange(0.0, 1.0),
+    default=0.1,
+    show_default=True,
+    help="Fraction of floor readings replaced by a coin flip (the paper's noise factor).",
+)
+@seed_option
+@click.option("--start", type=StartPose(), default=None, help="Start pose x,y,theta (default: random from --seed).")
+@click.option("--faults", type=Faults(), default=None, help="Faults, e.g. drop=0.01,flip=0.001,stall=2s@60s.")
+@click.option(
+    "--truth-file",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write the true pose as JSON lines every 50 ms of robot time.",
+)
+@click.option(
+    "--can", "can_config", type=CanSpec(), default=None, help="Also send a CAN line sensor, e.g. virtual:antnav."
+)
+@click.option("--zenoh", "use_zenoh", is_flag=True, help="Publish the truth on Zenoh (antnav/<robot-id>/truth).")
+@click.option("--robot-id", default="mock", show_default=True, help="Zenoh keys live under antnav/<robot-id>/.")
+@click.option(
+    "--zenoh-config",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="A standard Zenoh config file instead of the loopback peer default.",
+)
+def command(
+    boundary: BoundaryMap,
+    use_pty: bool,
+    tcp_port: int | None,
+    speed: float,
+    noise: float,
+    seed: int,
+    start: tuple[float, float, float] | None,
+    faults: FaultSpec | None,
+    truth_file: Path | None,
+    can_config: CanLineSensorConfig | None,
+    use_zenoh: bool,
+    robot_id: str,
+    zenoh_config: Path | None,
+) -> int:
+    """Serve a simulated Create 2 (Open Interface over a pty or TCP) until Ctrl-C; prints the port first."""
+    if use_pty and tcp_port is not None:
+        raise click.UsageError("choose one of --pty and --tcp")
+    with ExitStack() as stack:
+        truth_listener = None
+        if use_zenoh:
+            bus, truth_listener = _zenoh_truth_publisher(robot_id, zenoh_config)
+            stack.enter_context(bus)
+        try:
+            mock = stack.enter_context(
+                serve_mock(
+                    boundary,
+                    transport="tcp" if tcp_port is not None else "pty",
+                    port=tcp_port or 0,
+                    speed=speed,
+                    noise=noise,
+                    seed=seed,
+                    start=start,
+                    faults=faults,
+                    truth_file=truth_file,
+                    can=can_config,
+                )
+            )
+        except ValueError as exc:
+            raise click.UsageError(str(exc)) from None
+        except OSError as exc:
+            raise click.ClickException(f"cannot start the mock: {exc}") from None
+        click.echo(f"port: {mock.port}")
+        if truth_listener is not None:
+            mock.add_truth_listener(truth_listener)
+            click.echo(f"zenoh: {', '.join(bus.listen_endpoints)} (antnav/{robot_id}/truth)")
+        click.get_text_stream("stdout").flush()
+        click.echo(f"antnav mock: {boundary.name} at speed {speed:g}, seed {seed}; Ctrl-C to stop", err=True)
+        _serve_until_signalled(mock)
+    return 0

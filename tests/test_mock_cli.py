@@ -1,0 +1,97 @@
+"""`antnav mock` as a process: the port on the first line, serving raw OI bytes, clean exit on SIGTERM."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+import serial
+
+from hil.cli.main import main
+from hil.zenoh_bus import Bus, make_config
+
+START, SENSORS = 128, 142
+
+
+def start_mock(*args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "hil.cli.main", "mock", "--map", "paper-map-1", "--speed", "10", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def stop_mock(proc: subprocess.Popen) -> tuple[int, str]:
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=20)
+    return proc.returncode, err
+
+
+@pytest.mark.parametrize(
+    ("args", "pattern"),
+    [(("--pty",), r"port: (/dev/pts/\d+)"), (("--tcp", "127.0.0.1:0"), r"port: (socket://127\.0\.0\.1:\d+)")],
+)
+def test_first_line_is_the_port_and_sigterm_exits_cleanly(args, pattern, tmp_path):
+    truth_file = tmp_path / "truth.jsonl"
+    proc = start_mock(*args, "--seed", "2", "--start", "3,3,0", "--truth-file", str(truth_file))
+    try:
+        first = proc.stdout.readline().strip()
+        match = re.fullmatch(pattern, first)
+        assert match, first
+        with serial.serial_for_url(match.group(1), baudrate=115200, timeout=2.0) as port:
+            port.write(bytes([START, SENSORS, 35]))
+            assert port.read(1) == bytes([1])  # Passive after Start
+        time.sleep(0.2)  # 2 s of robot time
+    finally:
+        code, err = stop_mock(proc)
+    assert code == 0, err
+    lines = [json.loads(line) for line in truth_file.read_text().splitlines()]
+    assert lines[0] == {"robot_time": 0.0, "x": 3.0, "y": 3.0, "theta": 0.0}
+    assert len(lines) > 10
+
+
+@pytest.mark.parametrize(
+    ("args", "word"),
+    [
+        (["--faults", "jitter=0.1"], "known keys"),
+        (["--faults", "stall@3s"], "stall"),
+        (["--start", "1,2"], "x,y,theta"),
+        (["--start", "a,b,c"], "x,y,theta"),
+        (["--tcp", "10.0.0.1:5000"], "127.0.0.1"),
+        (["--pty", "--tcp", "127.0.0.1:0"], "one of"),
+        (["--speed", "0"], "speed"),
+    ],
+)
+def test_bad_options_are_one_line_errors_with_status_2(args, word, capsys):
+    assert main(["mock", *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and word in err[0]
+
+
+def test_zenoh_publishes_the_truth():
+    proc = start_mock("--pty", "--zenoh", "--robot-id", "cli-test", "--start", "3,3,0")
+    try:
+        assert proc.stdout.readline().startswith("port: /dev/pts/")
+        zenoh_line = proc.stdout.readline()
+        endpoint = re.match(r"zenoh: (tcp/127\.0\.0\.1:\d+)", zenoh_line).group(1)
+        got = threading.Event()
+        messages = []
+
+        def on_truth(message):
+            messages.append(message)
+            got.set()
+
+        with Bus("cli-test", make_config(connect=[endpoint])) as bus:
+            bus.declare_subscriber("truth", on_truth)
+            assert got.wait(10.0)
+    finally:
+        code, err = stop_mock(proc)
+    assert code == 0, err
+    assert set(messages[0]) == {"robot_time", "pose"} and set(messages[0]["pose"]) == {"x", "y", "theta"}
