@@ -1,0 +1,172 @@
+"""The wall follower of the paper (Algorithm 1): steer along the boundary with one binary sensor.
+
+The sensor mean mu_d is smoothed exponentially; the controller drives it towards 0.5, i.e. the sensor
+wiggles across the boundary line. Sensor inside the field (d < 0) turns the robot right, outside turns it
+left, so the boundary stays on the robot's *right* and the robot travels counter-clockwise around the
+(counter-clockwise) field: the vertex order of :class:`~localization.boundary_map.BoundaryMap`.
+
+Besides the paper's algorithm this module fixes the reference code's weak spots (each switchable, so the
+``paper`` method keeps the original behaviour):
+
+* the mean is updated once on the step that switches from searching to following (the reference code
+  updates it twice, so one reading counts double);
+* the relative velocity starts at 1 when following starts, continuing the search speed v0 (starting at 0
+  makes the robot brake hard at the first contact, a jolt that shows up as odometry error);
+* when the boundary is lost (for ``lost_timeout`` seconds a slow average of the readings says "mostly
+  inside" or "mostly outside": the robot turns on the spot deep inside or outside the field, typically
+  after a few sensor flips in a row faked a contact) it searches again: inside it drives straight like
+  at the start, outside it drives a slowly widening counter-clockwise spiral (the field is on its left)
+  until the sensor is back inside.
+  Every new contact starts a new *episode*, so the path recorded since a fake contact can be discarded.
+
+Pure code on plain floats (it runs every 50 ms next to the particle filter, numpy scalars would be slow).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+
+
+@dataclass(frozen=True)
+class Command:
+    """A velocity command for a differential drive: v forward (m/s), omega counter-clockwise (rad/s)."""
+
+    v: float
+    omega: float
+
+
+STOP = Command(0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class WallFollowerConfig:
+    """Parameters of Algorithm 1 (paper values as defaults) and of antnav's fixes."""
+
+    #: Smoothing factor of the sensor mean mu_d (paper: 0.7); small values react fast but jerk.
+    a_mu: float = 0.7
+    #: Smoothing factor of the relative forward velocity (paper: 0.7).
+    a_v: float = 0.7
+    #: Wiggle period in steps (paper: 100 steps = 5 s at 20 Hz); widens the scanned strip.
+    K: int = 100
+    #: Maximum forward velocity, m/s (paper: 0.3).
+    v0: float = 0.3
+    #: Maximum angular velocity, rad/s (paper: 0.6).
+    omega0: float = 0.6
+    #: Searching stops when mu_d drops to this value. The paper's text says 0.5, but with a_mu = 0.7 two
+    #: flipped readings in a row (1.0 -> 0.7 -> 0.49) then fake a contact deep inside the field, about once
+    #: per 20 s at 10 % noise; the reference code that produced the paper's numbers used 0.3.
+    contact_threshold: float = 0.3
+    #: Update mu_d once on the switch step (True) or twice like the reference code (False).
+    single_mean_update: bool = True
+    #: Relative velocity when following starts: 1 continues at v0, 0 is the reference code's hard brake.
+    initial_relative_velocity: float = 1.0
+    #: Seconds the slow reading average must stay beyond ``lost_level`` (or below 1 - lost_level) before
+    #: the boundary counts as lost (inf: never, like the paper).
+    lost_timeout: float = 10.0
+    #: Time constant (s) of the slow reading average; while following it hovers around 0.5.
+    lost_window: float = 2.0
+    #: Fraction of "inside" readings above which the robot is deep inside (1 - it: deep outside). Must stay
+    #: below the inside rate 1 - noise/2 of the noisiest sensor to be handled (0.8 at 40 % noise).
+    lost_level: float = 0.7
+    #: Forward velocity of the recovery spiral (outside the field) as a fraction of v0.
+    spiral_speed: float = 0.5
+    #: Initial radius (m) and radial growth (m per second) of the recovery spiral.
+    spiral_radius: float = 0.4
+    spiral_growth: float = 0.05
+
+
+class Mode(IntEnum):
+    SEARCH = 0  # drive straight until the sensor leaves the field
+    FOLLOW = 1  # Algorithm 1, mode 1
+    RECOVER = 2  # boundary lost outside the field: widening spiral until the sensor is inside again
+
+
+class WallFollower:
+    """Algorithm 1 as a small state machine; call :meth:`step` once per sensor reading."""
+
+    def __init__(self, config: WallFollowerConfig, period: float) -> None:
+        self.config = config
+        self.period = float(period)
+        self.mode = Mode.SEARCH
+        self.mean = 1.0  # the paper assumes the robot starts inside the field
+        self.relative_velocity = 0.0
+        self.k = 0
+        #: Incremented at every new boundary contact (after searching or recovering); 0 before the first.
+        self.episode = 0
+        #: How often the boundary was lost while following.
+        self.losses = 0
+        self._lost_steps = math.inf if math.isinf(config.lost_timeout) else round(config.lost_timeout / self.period)
+        self.slow_mean = 1.0
+        self._slow_gain = self.period / config.lost_window
+        self._steps_off_boundary = 0
+        self._recover_time = 0.0
+
+    @property
+    def following(self) -> bool:
+        """True while the robot follows the boundary (not searching for it)."""
+        return self.mode == Mode.FOLLOW
+
+    def search(self) -> None:
+        """Start over: drive straight until the next boundary contact (used after leaving the boundary)."""
+        self.mode = Mode.SEARCH
+        self.mean = 1.0
+
+    def step(self, inside: bool) -> Command:
+        """One control step with the latest binary reading (True: sensor over the field)."""
+        cfg = self.config
+        s = 1.0 if inside else 0.0
+        self.mean = cfg.a_mu * self.mean + (1.0 - cfg.a_mu) * s
+        self.slow_mean += self._slow_gain * (s - self.slow_mean)
+        if self.mode == Mode.SEARCH and self.mean <= cfg.contact_threshold:
+            self._start_following()
+            if not cfg.single_mean_update:  # the reference code falls through into mode 1
+                self.mean = cfg.a_mu * self.mean + (1.0 - cfg.a_mu) * s
+        elif self.mode == Mode.RECOVER and self.mean > 0.5:
+            self._start_following()
+        if self.mode == Mode.FOLLOW and self._boundary_lost():
+            self.losses += 1
+            if self.mean > 0.5:
+                self.mode = Mode.SEARCH
+            else:
+                self.mode = Mode.RECOVER
+                self._recover_time = 0.0
+        if self.mode == Mode.SEARCH:
+            command = Command(cfg.v0, 0.0)
+        elif self.mode == Mode.FOLLOW:
+            command = self._follow()
+        else:
+            command = self._spiral()
+        self.k += 1
+        return command
+
+    def _start_following(self) -> None:
+        self.mode = Mode.FOLLOW
+        self.episode += 1
+        self.relative_velocity = self.config.initial_relative_velocity
+        self.slow_mean = 0.5
+        self._steps_off_boundary = 0
+
+    def _boundary_lost(self) -> bool:
+        """True once the slow average has said "deep inside" or "deep outside" for lost_timeout."""
+        level = self.config.lost_level
+        if 1.0 - level <= self.slow_mean <= level:
+            self._steps_off_boundary = 0
+            return False
+        self._steps_off_boundary += 1
+        return self._steps_off_boundary > self._lost_steps
+
+    def _follow(self) -> Command:
+        cfg = self.config
+        d = 2.0 * (0.5 - self.mean)
+        self.relative_velocity = cfg.a_v * self.relative_velocity + (1.0 - cfg.a_v) * (1.0 - abs(d))
+        omega = 0.5 * (d + math.cos(2.0 * math.pi * self.k / cfg.K)) * cfg.omega0
+        return Command(self.relative_velocity * cfg.v0, omega)
+
+    def _spiral(self) -> Command:
+        cfg = self.config
+        v = cfg.spiral_speed * cfg.v0
+        radius = cfg.spiral_radius + cfg.spiral_growth * self._recover_time
+        self._recover_time += self.period
+        return Command(v, min(v / radius, cfg.omega0))

@@ -1,0 +1,127 @@
+"""Wall follower (Algorithm 1): hand-computed steps, the sign convention, loss recovery, a full lap."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+
+from firmware_mock.sim_robot import SimulatedRobot
+from firmware_mock.world import SimulatedWorld, WorldConfig
+from localization.boundary_map import map_from_geojson
+from localization.wall_follower import Command, Mode, WallFollower, WallFollowerConfig
+
+PERIOD = 0.05
+
+
+def square(side: float = 6.0):
+    ring = [[0, 0], [side, 0], [side, side], [0, side], [0, 0]]
+    return map_from_geojson({"type": "Polygon", "coordinates": [ring]}, name="square")
+
+
+def test_search_drives_straight_until_contact_then_follows_hand_computed():
+    cfg = WallFollowerConfig()
+    wf = WallFollower(cfg, PERIOD)
+    assert wf.step(True) == Command(0.3, 0.0)
+    # 1.0 -> 0.7 -> 0.49 -> 0.343 -> 0.2401: the fourth outside reading crosses the 0.3 threshold.
+    means = []
+    for _ in range(3):
+        wf.step(False)
+        means.append(wf.mean)
+        assert wf.mode == Mode.SEARCH
+    np.testing.assert_allclose(means, [0.7, 0.49, 0.343])
+    k = wf.k
+    command = wf.step(False)
+    assert wf.mode == Mode.FOLLOW and wf.episode == 1
+    mean = 0.2401
+    d = 2 * (0.5 - mean)
+    v_rel = 0.7 * 1.0 + 0.3 * (1 - abs(d))  # starts at 1: no hard brake at the first contact
+    omega = 0.5 * (d + math.cos(2 * math.pi * k / 100)) * 0.6
+    assert command.v == pytest.approx(v_rel * 0.3)
+    assert command.omega == pytest.approx(omega)
+
+
+def test_paper_mode_updates_the_mean_twice_and_brakes_at_contact():
+    cfg = WallFollowerConfig(single_mean_update=False, initial_relative_velocity=0.0)
+    wf = WallFollower(cfg, PERIOD)
+    for _ in range(4):
+        command = wf.step(False)
+    assert wf.mean == pytest.approx(0.7 * 0.2401)
+    d = 2 * (0.5 - 0.7 * 0.2401)
+    assert command.v == pytest.approx(0.3 * 0.3 * (1 - d))
+
+
+def _following(cfg: WallFollowerConfig | None = None) -> WallFollower:
+    wf = WallFollower(cfg or WallFollowerConfig(), PERIOD)
+    while wf.mode != Mode.FOLLOW:
+        wf.step(False)
+    return wf
+
+
+def test_inside_turns_right_outside_turns_left():
+    """Boundary on the right: a sensor over the field steers right (towards the boundary)."""
+    wf = _following()
+    omegas_in = [wf.step(True).omega for _ in range(200)]
+    assert max(omegas_in[10:]) <= 1e-6 and min(omegas_in) < -0.3
+    wf = _following()
+    omegas_out = [wf.step(False).omega for _ in range(150)]
+    assert min(omegas_out[5:]) >= -1e-6 and max(omegas_out) > 0.3
+
+
+def test_lost_inside_searches_again_lost_outside_spirals_left():
+    cfg = WallFollowerConfig(lost_timeout=3.0)
+    wf = _following(cfg)
+    for _ in range(round(3.0 / PERIOD) + 40):
+        wf.step(True)
+    assert wf.mode == Mode.SEARCH and wf.losses == 1
+    assert wf.step(True) == Command(0.3, 0.0)
+    wf = _following(cfg)
+    for _ in range(round(3.0 / PERIOD) + 40):
+        command = wf.step(False)
+    assert wf.mode == Mode.RECOVER
+    assert command.v == pytest.approx(0.15) and command.omega > 0
+    episode = wf.episode
+    for _ in range(5):
+        wf.step(True)
+    assert wf.mode == Mode.FOLLOW and wf.episode == episode + 1
+
+
+def test_paper_never_gives_up():
+    wf = WallFollower(WallFollowerConfig(lost_timeout=math.inf), PERIOD)
+    while wf.mode != Mode.FOLLOW:
+        wf.step(False)
+    for _ in range(5000):
+        wf.step(True)
+    assert wf.mode == Mode.FOLLOW and wf.losses == 0
+
+
+def test_one_counter_clockwise_lap_with_the_boundary_on_the_right():
+    """Noise-free square: from the centre the robot finds the boundary and laps it in vertex (CCW) order."""
+    field = square()
+    world = SimulatedWorld(
+        field, [3.0, 3.0, 0.0], np.random.default_rng(1), WorldConfig(velocity_alphas=(0.0,) * 6, noise_factor=0.0)
+    )
+    robot = SimulatedRobot(world)
+    wf = WallFollower(WallFollowerConfig(), PERIOD)
+    ring = field.polygon.exterior
+    progress, last, sensor_dist = 0.0, None, []
+    for _ in range(int(600 / PERIOD)):
+        sample = robot.next_sample()
+        command = wf.step(sample.floor)
+        robot.drive(command.v, command.omega)
+        if wf.mode != Mode.FOLLOW:
+            continue
+        sensor = world.sensor_position(robot.sensor_offset)
+        position = ring.project(shapely.Point(sensor))
+        if last is not None:
+            progress += (position - last + 12.0) % 24.0 - 12.0  # signed progress along the ring
+        last = position
+        sensor_dist.append(float(field.distance_to_boundary(sensor)))
+        if progress >= field.circumference:
+            break
+    # Positive progress along the counter-clockwise ring = the field on the left, the boundary on the right.
+    assert progress >= field.circumference, "the robot must lap the field counter-clockwise"
+    assert max(sensor_dist) < 0.5 and np.mean(np.square(sensor_dist)) < 0.01
+    assert wf.losses == 0
