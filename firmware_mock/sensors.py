@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from driver.robot_model import CLIFF_SENSOR_POSITIONS
 from firmware_mock.world import SimulatedWorld
+from localization.geometry import rotation
 
 if TYPE_CHECKING:
     import can
@@ -81,7 +82,9 @@ class CliffSensors:
 
     def read(self, world: SimulatedWorld) -> CliffReading:
         cfg = self.config
-        points = np.array([world.sensor_position(offset) for offset in self.offsets])
+        pose = world.pose
+        # x_s = x_r + R(theta) offset for the four sensors at once (world.sensor_position, vectorised)
+        points = pose[:2] + self.offsets @ rotation(pose[2]).T
         inside = np.asarray(world.boundary.contains(points), dtype=bool)
         # Draw all random numbers every time, whatever the outcome, so the stream never depends on the pose.
         flip = self.rng.random(len(inside)) < cfg.noise_factor

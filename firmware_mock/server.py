@@ -8,8 +8,9 @@ Transport details a client may meet:
 
 - pty: the slave is raw and set to 115200 baud; the mock keeps a slave fd open, so a client can close
   and reopen the port. The kernel buffers about 17 KB towards a client that does not read; beyond that
-  the mock holds at most :data:`OUTBOX_LIMIT` bytes more and drops the newest (a UART nobody listens to
-  loses bytes too); the sim thread never blocks on a write.
+  the mock holds at most :data:`OUTBOX_LIMIT` (1 KB) more and drops the newest (a UART nobody listens
+  to loses bytes too; a small limit keeps a slow client from reading stale frames for long); the sim
+  thread never blocks on a write. :attr:`MockHandle.dropped_bytes` counts the loss.
 - Baud (129) on a pty: the robot changes its rate at once. The mock compares it with the rate the
   client set on its side of the pty (termios); while they differ, bytes the robot sends arrive as
   random garbage and bytes the client sends are dropped (framing errors). Rates Linux has no constant
@@ -47,8 +48,8 @@ from firmware_mock.session import MockSession
 from firmware_mock.world import SimulatedWorld, WorldConfig, random_start_pose
 from localization.boundary_map import BoundaryMap
 
-#: Bytes the mock holds for a slow client beyond what the kernel buffers.
-OUTBOX_LIMIT = 16384
+#: Bytes the mock holds for a slow client beyond what the kernel (pty) or socket buffers.
+OUTBOX_LIMIT = 1024
 TRUTH_PERIOD = 0.05
 TRUTH_FLUSH_EVERY = 20  # lines (1 s of robot time)
 #: Seed-sequence spawn keys of the mock's own random streams (the world spawns 0 and 1 from the seed).
@@ -263,6 +264,11 @@ class MockHandle:
     def baud(self) -> int:
         """The robot's current serial rate (changed by Baud, 129)."""
         return self.oi.baud
+
+    @property
+    def dropped_bytes(self) -> int:
+        """Bytes lost because the client did not read them fast enough (see the module text)."""
+        return self._transport.outbox.dropped if self._transport is not None else 0
 
     def truth(self) -> tuple[float, NDArray[np.float64]]:
         """(robot_time, true pose (x, y, theta)) at the last 50 ms grid point."""

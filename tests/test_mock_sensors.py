@@ -115,7 +115,9 @@ def test_can_line_sensor_sends_the_inside_bit_at_its_rate(field):
 
 def test_can_line_sensor_reads_outside_as_zero(field):
     config = CanLineSensorConfig(channel="antnav-test-line-out", rate_hz=100.0)
-    with can.Bus(interface="virtual", channel=config.channel) as listener:
-        with serve_mock(field, speed=10.0, noise=0.0, seed=2, start=(8.0, 8.0, 0.0), can=config):
-            message = listener.recv(timeout=2.0)
+    with (
+        can.Bus(interface="virtual", channel=config.channel) as listener,
+        serve_mock(field, speed=10.0, noise=0.0, seed=2, start=(8.0, 8.0, 0.0), can=config),
+    ):
+        message = listener.recv(timeout=2.0)
     assert message is not None and message.data == bytes(8)

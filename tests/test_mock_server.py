@@ -54,7 +54,7 @@ def test_stream_and_drive_direct_over_the_port(field, transport, tmp_path):
             # right wheel 100 mm/s, left wheel 100 mm/s; stream mode (35) and requested right/left (41, 42)
             port.write(bytes([START, FULL, DRIVE_DIRECT, 0, 100, 0, 100, STREAM, 3, 35, 41, 42]))
             frames = split_frames(read_frames(port, 0.5), 8)
-        t_end, pose = mock.truth()
+    t_end, pose = mock.truth()  # after stop: the last truth the file got too
     assert len(frames) > 10
     # [19][8][35][3][41][0 100][42][0 100][checksum]
     assert frames[-1][:-1] == bytes([19, 8, 35, 3, 41, 0, 100, 42, 0, 100])
@@ -65,9 +65,44 @@ def test_stream_and_drive_direct_over_the_port(field, transport, tmp_path):
     assert pose.shape == (3,)
 
 
-def test_stop_closes_port_and_joins_thread(field):
-    with serve_mock(field, seed=1) as mock:
-        path = mock.port
-        fds_before = len(os.listdir("/proc/self/fd"))
+def open_fds() -> set[str]:
+    return set(os.listdir("/proc/self/fd"))
+
+
+def test_stop_closes_port_and_joins_thread(field, tmp_path):
+    before = open_fds()
+    with serve_mock(field, seed=1, truth_file=tmp_path / "t.jsonl") as mock:
+        assert mock.running and len(open_fds() - before) >= 3  # master, slave, truth file
     assert not mock.running
-    assert not os.path.exists(path) or len(os.listdir("/proc/self/fd")) < fds_before
+    assert open_fds() <= before
+    with serve_mock(field, transport="tcp", seed=1) as mock:
+        pass
+    assert not mock.running and open_fds() <= before
+
+
+def test_client_can_close_and_reopen_the_pty(field):
+    with serve_mock(field, speed=5.0, seed=1) as mock:
+        with serial.serial_for_url(mock.port, baudrate=115200, timeout=1.0) as port:
+            port.write(bytes([START, SENSORS, 35]))
+            assert port.read(1) == bytes([1])
+        with serial.serial_for_url(mock.port, baudrate=115200, timeout=1.0) as port:
+            port.write(bytes([FULL, SENSORS, 35]))  # the robot kept its state: Start is not needed again
+            assert port.read(1) == bytes([3])
+
+
+def test_a_client_that_stops_reading_never_blocks_the_robot(field):
+    with (
+        serve_mock(field, speed=20.0, seed=1) as mock,
+        serial.serial_for_url(mock.port, baudrate=115200, timeout=1.0) as port,
+    ):
+        port.write(bytes([START, STREAM, 2, 100, 6]))  # 137-byte frames, never read
+        t0, wall0 = mock.robot_time, time.monotonic()
+        while mock.dropped_bytes == 0 and time.monotonic() - wall0 < 10.0:
+            time.sleep(0.05)
+        assert mock.dropped_bytes > 0
+        time.sleep(0.2)
+        assert mock.robot_time - t0 > 2.0  # robot time went on (speed 20)
+        port.write(bytes([PAUSE_RESUME, 0]))
+        read_frames(port, 0.2)  # what was still buffered
+        port.write(bytes([SENSORS, 35]))
+        assert port.read(1) == bytes([1])  # still answering
