@@ -11,9 +11,9 @@ down here so a client author can rely on it:
 - Off listens only for Start (128) and Reset (7); every other byte is dropped.
 - Unknown opcodes are dropped byte by byte. A known command waits for all its data bytes, so an
   unfinished command swallows whatever follows as data (spec p.8), including opcodes.
-- Packet ids the spec does not define (1-6 and 7-58 and 0, 100, 101, 106, 107 are defined; 102-105 and
-  everything else are not): Sensors (142) with such an id sends nothing; Query List (149) and Stream
-  (148) skip such ids and serve the rest. A stream whose list ends up empty is stopped.
+- Packet ids the spec does not define (it defines 0-6, 7-58, 100, 101, 106 and 107; not 102-105 nor
+  anything else): Sensors (142) with such an id sends nothing; Query List (149) and Stream (148) skip
+  such ids and serve the rest. A stream whose list ends up empty (also [148][0]) is stopped.
 - Entering Passive (Start, the cleaning and dock commands, Power, a Safe-mode safety stop) or Off (Stop,
   Reset) stops the wheels and zeroes the requested velocities (39-42). Cleaning commands do not clean.
 - Safe mode's cliff rule applies while moving forward (v > 0), or backward (v < 0) on a radius shorter
@@ -23,8 +23,10 @@ down here so a client author can rely on it:
 - Wheel speeds are not quantised to the real controller's 28.5 mm/s steps.
 - Distance (19) and angle (20) are computed from the encoders, reset when sent, and correct (the banner
   reports firmware 3.4.1, after both fixes listed in appendix B).
-- Baud (129) sets :attr:`OIRobot.baud`; the transport decides what a mismatch looks like. Reset goes
-  back to 115200.
+- Baud (129) sets :attr:`OIRobot.baud` at once (the spec's 100 ms settling time is not modelled); the
+  transport decides what a mismatch looks like. Reset goes back to 115200.
+- Not modelled: Passive's sleep after 5 minutes (a pty has no BRC pin to wake it), charging text,
+  the boot delay after Reset, LEDs, the clock and schedule (their commands are consumed and ignored).
 """
 
 from __future__ import annotations
@@ -124,6 +126,7 @@ class OIRobot:
         #: Set by tests: packet 34 bits (1 internal charger, 2 home base), powered chargers.
         self.charging_sources = 0
         self._substeps = 0
+        self._command_time = 0.0
         self._observers: list[tuple[int, Callable[[float], None]]] = []
         self._reset_state()
         self.cliff: CliffReading = cliff_sensors.read(world)
@@ -159,8 +162,7 @@ class OIRobot:
         left, right = self._wheels
         left_current = self._wheel_current(left)
         right_current = self._wheel_current(right)
-        main_current = b.main_brush_current_ma if self._motor_bits & 0b100 else 0.0
-        side_current = b.side_brush_current_ma if self._motor_bits & 0b001 else 0.0
+        main_current, side_current = self._brush_currents()
         soc = self.charge_mah / b.capacity_mah
         current = self._battery_current()
         voltage = b.empty_voltage_mv + (b.full_voltage_mv - b.empty_voltage_mv) * soc + 0.1 * current
@@ -210,8 +212,12 @@ class OIRobot:
 
     # -- bytes in ----------------------------------------------------------------------------------
     def feed(self, data: bytes, robot_time: float | None = None) -> bytes:
-        """Consume command bytes received at ``robot_time``; return the robot's immediate answer."""
-        del robot_time  # commands act at the robot's current time (the last tick)
+        """Consume command bytes received at ``robot_time``; return the robot's immediate answer.
+
+        The world is only moved by :meth:`tick`; ``robot_time`` (default: the last tick) starts the
+        timers a command sets (a song's end, a pushed button's release), so they are exact within a slot.
+        """
+        self._command_time = self.robot_time if robot_time is None else max(robot_time, self.robot_time)
         out = bytearray()
         for byte in data:
             if not self._pending:
@@ -296,9 +302,15 @@ class OIRobot:
         b = self.battery
         if self._charging:
             return b.charge_current_ma
+        wheels = sum(self._wheel_current(w) for w in self._wheels)
+        return -(b.idle_current_ma + wheels + sum(self._brush_currents()))
+
+    def _brush_currents(self) -> tuple[float, float]:
+        """(main, side) brush motor currents in mA, from the Motors (138) / PWM Motors (144) bits."""
+        b = self.battery
         main = b.main_brush_current_ma if self._motor_bits & 0b100 else 0.0
         side = b.side_brush_current_ma if self._motor_bits & 0b001 else 0.0
-        return -(b.idle_current_ma + sum(self._wheel_current(w) for w in self._wheels) + main + side)
+        return main, side
 
     def _wheel_current(self, speed: float) -> float:
         if speed == 0.0:
@@ -421,12 +433,12 @@ class OIRobot:
         song = self.songs.get(data[0])
         if song is not None:
             self.song_number = data[0]
-            self._song_end = self.robot_time + song.duration
+            self._song_end = self._command_time + song.duration
         return b""
 
     def _buttons_cmd(self, data: bytes) -> bytes:
         self._buttons = data[0]
-        self._buttons_until = self.robot_time + BUTTON_HOLD
+        self._buttons_until = self._command_time + BUTTON_HOLD
         return b""
 
     def _sensors(self, data: bytes) -> bytes:

@@ -276,3 +276,16 @@ def test_speed_scales_wall_time_and_keeps_the_trajectory(field):
             assert np.array_equal(truth[t], reference[t]), t
         # 6 s of robot time at speed 20 is about 0.3 s of wall time; generous bounds against a busy machine
         assert robot_seconds / speed * 0.5 < wall < robot_seconds / speed * 5 + 0.5
+
+
+def test_brush_motors_draw_current_in_safe_and_full_only(field):
+    s = session(field)
+    s.receive(bytes([START, 138, 0b101]))  # Passive: Motors is an actuator command, ignored
+    assert query(s, 107)[56] == 0
+    s.receive(bytes([FULL, 138, 0b101]))  # main brush (bit 2) and side brush (bit 0)
+    run(s, 0.015)
+    values = query(s, 107)
+    assert values[56] == 300 and values[57] == 120
+    assert query(s, 23)[23] == -(180 + 300 + 120)
+    s.receive(bytes([144, 0, 64, 0]))  # PWM Motors: side brush only
+    assert query(s, 107)[56] == 0 and query(s, 107)[57] == 120
