@@ -82,8 +82,33 @@ class SpecClient:
     def mode(self) -> int:
         return self.query(35, 1)[0]
 
-    def frames(self, seconds: float) -> list[bytes]:
-        return find_frames(self.read_for(seconds))
+    def read_until(self, done, timeout: float = 10.0) -> bytes:
+        """Read until ``done(data)`` holds (robot time is not wall time: never assume how fast it runs)."""
+        deadline = time.monotonic() + timeout
+        data = bytearray()
+        self.port.timeout = 0.01
+        while not done(bytes(data)) and time.monotonic() < deadline:
+            data += self.port.read(max(1, self.port.in_waiting))
+        self.port.timeout = 1.0
+        return bytes(data)
+
+    def drain(self, quiet: float = 0.05, timeout: float = 5.0) -> None:
+        """Read until the robot has been silent for ``quiet`` seconds."""
+        deadline = time.monotonic() + timeout
+        while self.read_for(quiet) and time.monotonic() < deadline:
+            pass
+
+    def frames_with(self, n: int, count: int) -> list[bytes]:
+        """Read until ``count`` frames whose n-bytes is ``n`` arrived; those frames."""
+        data = self.read_until(lambda d: len([f for f in find_frames(d) if f[1] == n]) >= count)
+        return [f for f in find_frames(data) if f[1] == n]
+
+
+def wait_robot_time(mock, seconds: float, timeout: float = 20.0) -> None:
+    """Wait until ``seconds`` more of robot time have passed."""
+    target, deadline = mock.robot_time + seconds, time.monotonic() + timeout
+    while mock.robot_time < target and time.monotonic() < deadline:
+        time.sleep(0.005)
 
 
 def find_frames(data: bytes) -> list[bytes]:
@@ -167,9 +192,10 @@ def test_mode_commands_and_packet_35(client):
     assert client.mode() == PASSIVE
 
 
-def drive_until(client, seconds, ids=(35, 9, 10, 11, 12, 39)):
+def drive_for(client, mock, robot_seconds, ids=(35, 9, 10, 11, 12, 39)):
     client.send(STREAM, len(ids), *ids)
-    frames = client.frames(seconds)
+    target = mock.robot_time + robot_seconds
+    frames = find_frames(client.read_until(lambda _: mock.robot_time >= target, timeout=30.0))
     sizes = {i: PACKET_SIZES[i] for i in ids}
     return [parse_frame(f, sizes) for f in frames if f[1] == sum(1 + sizes[i] for i in ids)]
 
@@ -183,9 +209,9 @@ def test_safe_reverts_to_passive_on_cliff_while_moving_forward(field):
     with serve_mock(field, speed=5.0, noise=0.0, seed=1, start=(2.0, 0.5, -math.pi / 2)) as mock:
         client = SpecClient(mock.port)
         client.send(START, SAFE, DRIVE, 0, 200, 0x80, 0x00)
-        frames = drive_until(client, 0.8)
+        frames = drive_for(client, mock, 4.0)
         _, pose = mock.truth()
-        time.sleep(0.1)
+        wait_robot_time(mock, 0.5)
         _, later = mock.truth()
         client.close()
     modes = [f[35][0] for f in frames]
@@ -202,7 +228,7 @@ def test_safe_ignores_cliff_while_reversing_straight(field):
     with serve_mock(field, speed=5.0, noise=0.0, seed=1, start=(2.0, 0.5, math.pi / 2)) as mock:
         client = SpecClient(mock.port)
         client.send(START, SAFE, DRIVE, 0xFF, 0x38, 0x80, 0x00)  # -200 mm/s straight
-        frames = drive_until(client, 1.0)
+        frames = drive_for(client, mock, 5.0)
         client.close()
     assert any(cliff_bits(f) == 4 for f in frames)  # every cliff sensor is off the field
     assert all(f[35][0] == SAFE_MODE for f in frames)
@@ -212,7 +238,7 @@ def test_full_ignores_cliffs(field):
     with serve_mock(field, speed=5.0, noise=0.0, seed=1, start=(2.0, 0.5, -math.pi / 2)) as mock:
         client = SpecClient(mock.port)
         client.send(START, FULL, DRIVE, 0, 200, 0x80, 0x00)
-        frames = drive_until(client, 0.8)
+        frames = drive_for(client, mock, 4.0)
         _, pose = mock.truth()
         client.close()
     assert any(cliff_bits(f) == 4 for f in frames)
@@ -226,7 +252,8 @@ def test_safe_reverts_to_passive_on_wheel_drop(field):
         client = SpecClient(mock.port)
         client.send(START, SAFE, DRIVE_DIRECT, 0, 100, 0, 100)
         client.send(STREAM, 2, 35, 7)
-        frames = [parse_frame(f, PACKET_SIZES) for f in client.frames(0.6) if f[1] == 4]
+        data = client.read_until(lambda _: mock.robot_time >= 1.2, timeout=30.0)
+        frames = [parse_frame(f, PACKET_SIZES) for f in find_frames(data) if f[1] == 4]
         client.close()
     assert frames[0][35][0] == SAFE_MODE and frames[0][7][0] == 0
     assert frames[-1][35][0] == PASSIVE and frames[-1][7][0] & 0b1100 == 0b1100
@@ -238,7 +265,7 @@ def test_full_keeps_driving_on_wheel_drop(field):
     with serve_mock(field, speed=5.0, noise=0.0, seed=1, start=(3.0, 3.0, 0.0), faults="wheel_drop@0.1s") as mock:
         client = SpecClient(mock.port)
         client.send(START, FULL, DRIVE_DIRECT, 0, 100, 0, 100)
-        time.sleep(0.2)
+        wait_robot_time(mock, 0.3)
         assert client.query(7, 1)[0] & 0b1100 == 0b1100
         assert client.mode() == FULL_MODE
         assert s16(client.query(41, 2)) == 100
@@ -247,9 +274,9 @@ def test_full_keeps_driving_on_wheel_drop(field):
 
 def test_stop_ends_streams_and_goes_off(client):
     client.send(START, STREAM, 1, 35)
-    assert len(client.frames(0.1)) > 2
+    assert len(client.frames_with(2, 3)) == 3
     client.send(STOP)
-    client.read_for(0.02)
+    client.drain()
     assert client.read_for(0.1) == b""  # no stream
     client.send(SENSORS, 35)
     assert client.read_for(0.05) == b""  # Off: deaf to everything but Start
@@ -300,11 +327,11 @@ def test_requested_velocities_are_signed_and_echo_the_last_command(client):
     assert s16(client.query(39, 2)) == -500
 
 
-def test_encoders_count_the_commanded_direction(client):
+def test_encoders_count_the_commanded_direction(mock, client):
     client.send(START, FULL)
     left0, right0 = s16(client.query(43, 2)), s16(client.query(44, 2))
     client.send(DRIVE, 0, 200, 0, 1)  # turn in place counter-clockwise: left back, right forward
-    time.sleep(0.2)
+    wait_robot_time(mock, 1.0)
     client.send(DRIVE, 0, 0, 0, 0)
     left1, right1 = s16(client.query(43, 2)), s16(client.query(44, 2))
     d_left, d_right = (left1 - left0 + 32768) % 65536 - 32768, (right1 - right0 + 32768) % 65536 - 32768
@@ -343,7 +370,7 @@ def test_stream_frames_of_every_packet_and_group(client):
         n = sum(1 + ALL_SIZES[i] for i in ids)
         assert n + 3 <= 172
         client.send(STREAM, len(ids), *ids)
-        frames = [f for f in client.frames(0.08) if f[1] == n]
+        frames = client.frames_with(n, 2)
         assert len(frames) >= 2, ids
         for frame in frames:
             assert sum(frame) & 0xFF == 0  # checksum: all bytes sum to 0 mod 256
@@ -352,19 +379,19 @@ def test_stream_frames_of_every_packet_and_group(client):
 
 def test_stream_value_follows_the_spec_example_layout(client):
     client.send(START, STREAM, 2, 29, 13)  # spec p.22 example request
-    frame = client.frames(0.05)[-1]
+    frame = client.frames_with(5, 1)[-1]
     assert frame[:3] == bytes([19, 5, 29]) and frame[5] == 13 and frame[6] == 0
     assert 0 <= int.from_bytes(frame[3:5], "big") <= 4095  # cliff front left signal
 
 
 def test_pause_and_resume_keep_the_list(client):
     client.send(START, STREAM, 1, 35)
-    assert len(client.frames(0.05)) > 0
+    assert client.frames_with(2, 1)
     client.send(PAUSE_RESUME, 0)
-    client.read_for(0.02)
+    client.drain()
     assert client.read_for(0.1) == b""
     client.send(PAUSE_RESUME, 1)
-    frames = client.frames(0.1)
+    frames = client.frames_with(2, 3)
     assert frames and all(f == bytes([19, 2, 35, PASSIVE, (-(19 + 2 + 35 + PASSIVE)) & 0xFF]) for f in frames)
 
 
@@ -396,7 +423,8 @@ def test_baud_change_takes_effect(mock, client):
     client.port.baudrate = 19200
     assert client.mode() == PASSIVE
     client.send(STREAM, 1, 35)
-    assert find_frames(client.read_for(0.05))
+    assert client.frames_with(2, 1)
     client.port.baudrate = 115200  # now the robot's frames arrive as garbage
-    garbled = client.read_for(0.1)
+    client.port.reset_input_buffer()
+    garbled = client.read_until(lambda d: len(d) > 100)
     assert garbled and bytes([19, 2, 35, PASSIVE]) not in garbled
