@@ -1,0 +1,461 @@
+"""The iRobot Create 2 over its serial Open Interface, as a :class:`driver.interface.Robot`.
+
+Connect: Start, then **Full** mode (Safe mode would stop the motors and drop to Passive at every cliff
+crossing, and a cliff sensor is our boundary sensor), verified from packet 35, then a stream of the
+packets below every 15 ms. Full mode has no built-in safety, so the driver does it in software, on the
+reader thread, for every frame (see :class:`SafetyConfig`):
+
+- wheel drop (packet 7 bits 2-3), bumper (bits 0-1, configurable), an unrequested mode change (a button,
+  the dock, a low battery; packet 35), a low battery (25/26): the wheels are stopped at once and a
+  :class:`SafetyStop` is latched: ``next_sample`` raises it once, ``drive`` raises it until
+  :meth:`Create2.rearm`. After a mode change the robot is left stopped in Passive.
+- no valid frame for ``stream_timeout`` (100 ms wall time): the wheels are stopped, ``next_sample``
+  raises :class:`RobotTimeout` once, ``drive`` refuses to move, and if the silence lasts, the driver tries
+  to recover every ``recovery_interval``: Start, Full and Stream again (the port is reopened by the
+  session if it failed). Once frames come back, driving works again.
+- no ``drive`` call for ``command_timeout`` while moving (the loop hung): the wheels are stopped.
+
+Exit of the context manager, :meth:`close`, any exception through ``with``, Ctrl-C, SIGTERM (turned into
+``SystemExit`` while a Create2 is open in the main thread) and interpreter exit all stop the wheels,
+pause the stream and leave the robot in Passive (Start, 128) so it charges.
+
+Robot time: stream slots of 15 ms counted since the stream started, from the frames themselves (each
+good frame is one slot; slots lost to damaged frames are estimated from the garbage bytes between good
+frames, see :mod:`driver.oi.stream`). It is a function of the received bytes only, so a mock running N
+times faster clocks the loop N times faster and a replayed log gives the same times. A stall (the robot
+sends nothing at all) does not advance it.
+"""
+
+from __future__ import annotations
+
+import atexit
+import collections
+import contextlib
+import math
+import signal
+import threading
+import time
+import weakref
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import FrameType, TracebackType
+
+from driver.errors import RobotModeError, RobotNotAnswering, StreamTooLarge, WrongBaud
+from driver.floor_signal import FloorSignal, parse_floor_spec
+from driver.interface import RobotError, RobotSample, RobotTimeout, SafetyStop
+from driver.oi import codec
+from driver.oi.spec import STREAM_PERIOD, OIMode
+from driver.oi.stream import StreamParser
+from driver.robot_model import CREATE2, RobotModel
+from driver.serial_session import RESYNC, SerialSession
+
+#: What the loop and the safety checks need, in this order: bumps and wheel drops, cliff bits,
+#: charging state, voltage, charge, capacity, cliff signals, charger sources, mode, requested wheel
+#: velocities, encoders. n = 49, a 52-byte frame: well inside the 172 bytes of a slot at 115200 baud.
+LOOP_PACKETS: tuple[int, ...] = (7, 9, 10, 11, 12, 21, 22, 25, 26, 28, 29, 30, 31, 34, 35, 41, 42, 43, 44)
+
+#: 15 ms: robot time = slot * SLOT_MS / 1000 is exact to the millisecond (no accumulated 0.015s).
+SLOT_MS = round(STREAM_PERIOD * 1000)
+WHEEL_DROPS = 0x0C
+BUMPS = 0x03
+#: Samples kept for a consumer that falls behind (about 4 s of frames at real time); the oldest go first.
+QUEUE_LENGTH = 256
+#: Connect: attempts of Start/Full/Stream, and how long each waits for a frame in Full mode.
+CONNECT_ATTEMPTS = 3
+CONNECT_WAIT = 1.0
+#: Pause after a mode command before the next command (the older SCI spec asks for >= 20 ms).
+MODE_SETTLE = 0.05
+#: close(): how long to wait for a frame that confirms the wheels stopped.
+STOP_CONFIRM_WAIT = 0.2
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """The safety the robot does not do in Full mode; times are wall seconds."""
+
+    stop_on_bump: bool = True
+    #: No valid frame for this long: stop, report, recover.
+    stream_timeout: float = 0.1
+    #: No drive() for this long while the wheels turn: stop (None: never).
+    command_timeout: float | None = 0.5
+    #: Stop when charge / capacity (packets 25/26) falls below this.
+    low_battery_fraction: float = 0.1
+    #: After a mode command, packet 35 may show the old mode this long.
+    mode_grace: float = 0.3
+    recovery_interval: float = 0.5
+
+
+_OPEN_ROBOTS: weakref.WeakSet[Create2] = weakref.WeakSet()
+
+
+@atexit.register
+def _close_open_robots() -> None:
+    for robot in list(_OPEN_ROBOTS):
+        robot.close()
+
+
+class Create2:
+    """An iRobot Create 2 on a serial port; see the module docstring for connection, safety and time."""
+
+    def __init__(
+        self,
+        port: str,
+        floor: FloorSignal | str = "cliff:right",
+        *,
+        baud: int = 115200,
+        safety: SafetyConfig | None = None,
+        model: RobotModel = CREATE2,
+    ) -> None:
+        self.port = port
+        self.baud = baud
+        self.safety = safety or SafetyConfig()
+        self.model = model
+        self.floor = parse_floor_spec(floor) if isinstance(floor, str) else floor
+        self.sensor_offset = self.floor.offset
+        self.packet_ids = tuple(dict.fromkeys((*LOOP_PACKETS, *self.floor.packet_ids)))
+        length = codec.stream_frame_length(self.packet_ids)
+        capacity = codec.slot_capacity(baud)
+        if length > capacity:
+            raise StreamTooLarge(
+                f"the stream needs {length} bytes per 15 ms frame but only {capacity} fit at {baud} baud "
+                "(the robot would corrupt it): request fewer packets or a higher baud rate"
+            )
+        self.parser = StreamParser(self.packet_ids)
+        self._cond = threading.Condition()
+        self._queue: collections.deque[RobotSample | RobotError] = collections.deque(maxlen=QUEUE_LENGTH)
+        self.latest: RobotSample | None = None
+        self.samples_dropped = 0
+        self.recoveries = 0
+        self.command_timeouts = 0
+        self._armed = False  # safety checks on (after connect)
+        self._latched: SafetyStop | None = None
+        self._lost = False
+        self._floor_error: RobotError | None = None
+        self._last_frame_wall = time.monotonic()
+        self._last_recovery = -math.inf
+        self._expected_mode = OIMode.FULL
+        self._mode_grace_until = math.inf
+        self._moving = False
+        self._last_drive_wall = time.monotonic()
+        self._closed = False
+        self._previous_sigterm: Callable[[int, FrameType | None], object] | int | None = None
+        try:
+            self.session = SerialSession(port, baud, self, reopen_interval=self.safety.recovery_interval)
+        except BaseException:
+            self.floor.close()
+            raise
+        try:
+            self.session.start()
+            self._connect()
+        except BaseException:
+            self._release()
+            raise
+        _OPEN_ROBOTS.add(self)
+        self._install_sigterm()
+
+    # -- connecting ----------------------------------------------------------------------------------------
+    def _send_mode_and_stream(self) -> None:
+        """Resync, Start, Full, Stream: the sequence for connect and for every recovery."""
+        self._mode_grace_until = time.monotonic() + self.safety.mode_grace + 2 * MODE_SETTLE
+        self._expected_mode = OIMode.FULL
+        self.session.write(RESYNC + codec.start())
+        time.sleep(MODE_SETTLE)
+        self.session.write(codec.full())
+        time.sleep(MODE_SETTLE)
+        self.session.write(codec.stream(self.packet_ids))
+
+    def _connect(self) -> None:
+        seen_mode: int | None = None
+        for _ in range(CONNECT_ATTEMPTS):
+            self._send_mode_and_stream()
+            sent = time.monotonic()
+            deadline = sent + CONNECT_WAIT
+            with self._cond:
+                while True:
+                    latest = self.latest
+                    if latest is not None and latest.wall_time > sent:
+                        seen_mode = latest.packets[35]
+                        if seen_mode == OIMode.FULL:
+                            break
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        break
+                    self._cond.wait(remaining)
+                if seen_mode == OIMode.FULL:
+                    self._queue.clear()  # frames from before Full are not the loop's business
+                    self._last_frame_wall = time.monotonic()
+                    self._armed = True
+                    return
+        if seen_mode is not None:
+            raise RobotModeError(
+                f"the robot on {self.port} stays in {_mode_name(seen_mode)} mode after Full (132): take it off the "
+                "dock or charger (a long-docked robot refuses Full), release its buttons, or charge the battery"
+            )
+        raise self._silence_error(f"no stream from the robot on {self.port} after {CONNECT_ATTEMPTS} tries")
+
+    def _silence_error(self, what: str) -> RobotError:
+        """Why no frame arrives, from what the port delivered: nothing, text only, or garbage."""
+        received = self.session.bytes_received
+        garbage = self.parser.bytes_discarded - self.parser.text_bytes
+        if received == 0:
+            return RobotNotAnswering(
+                f"{what}: nothing received at {self.baud} baud; is it switched on (press Clean once), the cable "
+                "seated, and the baud right (115200; 19200 after holding Clean 10 s at power-off)?"
+            )
+        if garbage > 0.5 * received:
+            return WrongBaud(
+                f"{what}: {received} bytes received but no valid frame, only garbage: the robot runs at another "
+                f"baud rate than {self.baud} (try --baud 19200) or this is not a Create 2"
+            )
+        return RobotNotAnswering(
+            f"{what}: the robot sends text but no stream ({received} bytes); power-cycle it or check the cable"
+        )
+
+    # -- the reader thread (LinkHandler) -------------------------------------------------------------------
+    def on_bytes(self, data: bytes, wall_time: float) -> None:
+        for frame in self.parser.feed(data):
+            self._on_frame(frame.values, frame.raw, frame.slot * SLOT_MS / 1000.0, wall_time)
+
+    def _on_frame(self, values: dict[int, int], raw: bytes, robot_time: float, wall_time: float) -> None:
+        self._last_frame_wall = wall_time
+        if self._lost:
+            self._lost = False
+        if self._armed:
+            self._check_safety(values, wall_time)
+        try:
+            floor = self.floor.update(values, robot_time)
+        except RobotError as exc:
+            self._floor_failed(exc)
+            return
+        self._floor_error = None
+        sample = RobotSample(
+            robot_time=robot_time,
+            wall_time=wall_time,
+            left_counts=values[43] & 0xFFFF,
+            right_counts=values[44] & 0xFFFF,
+            floor=floor,
+            packets=values,
+            frames_good=self.parser.frames_good,
+            frames_bad=self.parser.frames_bad,
+            raw=raw,
+        )
+        with self._cond:
+            if len(self._queue) == self._queue.maxlen:
+                self.samples_dropped += 1
+            self._queue.append(sample)
+            self.latest = sample
+            self._cond.notify_all()
+
+    def _check_safety(self, values: dict[int, int], wall_time: float) -> None:
+        if self._latched is not None:
+            return
+        bits = values[7]
+        if bits & WHEEL_DROPS:
+            sides = " and ".join(s for s, m in (("right", 0x04), ("left", 0x08)) if bits & m)
+            self._trip(f"wheel drop ({sides}): the robot was lifted or a wheel went over an edge; put it down")
+        elif bits & BUMPS and self.safety.stop_on_bump:
+            sides = " and ".join(s for s, m in (("right", 0x01), ("left", 0x02)) if bits & m)
+            self._trip(f"bumper pressed ({sides}): the robot ran into an obstacle")
+        elif values[35] != self._expected_mode and wall_time > self._mode_grace_until:
+            self._trip(
+                f"the robot left {_mode_name(self._expected_mode)} mode on its own (now {_mode_name(values[35])}): "
+                "a button "
+                "press, the dock, or a low battery",
+                leave_passive=True,
+            )
+        elif values[26] > 0 and values[25] < self.safety.low_battery_fraction * values[26]:
+            percent = 100.0 * values[25] / values[26]
+            self._trip(f"battery low ({percent:.0f} % of {values[26]} mAh): charge it before driving on")
+
+    def _trip(self, reason: str, leave_passive: bool = False) -> None:
+        error = SafetyStop(f"safety stop: {reason}; wheels stopped")
+        with self.session.lock, contextlib.suppress(RobotError):  # a dead link: the stream watchdog reports it
+            self._latched = error
+            self._moving = False
+            if leave_passive:  # take control back from a cleaning/docking behaviour, stop, hand back
+                self._expected_mode = OIMode.PASSIVE
+                self.session.write(codec.full() + codec.drive_direct(left=0, right=0) + codec.start())
+            else:
+                self.session.write(codec.drive_direct(left=0, right=0))
+        self._push(error)
+
+    def _floor_failed(self, error: RobotError) -> None:
+        self._stop_quietly()  # blind to the boundary: do not drive on
+        if self._floor_error is None:
+            self._push(error)
+        self._floor_error = error
+
+    def _push(self, error: RobotError) -> None:
+        with self._cond:
+            self._queue.append(error)
+            self._cond.notify_all()
+
+    def on_idle(self, wall_time: float) -> None:
+        if not self._armed:
+            return
+        silent = wall_time - self._last_frame_wall
+        if silent > self.safety.stream_timeout:
+            if not self._lost:
+                with self.session.lock:
+                    self._lost = True
+                    self._stop_quietly()
+                self._last_recovery = wall_time  # a hiccup of the laptop is not worth a mode change yet
+                self._push(RobotTimeout(f"no valid frame from the robot for {silent * 1000:.0f} ms: wheels stopped"))
+            if wall_time - self._last_recovery >= self.safety.recovery_interval and self.session.is_open:
+                self._last_recovery = wall_time
+                self.recoveries += 1
+                with contextlib.suppress(RobotError):  # the port failed: the session reopens it
+                    self._send_mode_and_stream()
+        timeout = self.safety.command_timeout
+        if self._moving and timeout is not None and wall_time - self._last_drive_wall > timeout:
+            self.command_timeouts += 1
+            self._stop_quietly()
+
+    def on_disconnect(self, error: Exception) -> None:
+        self._last_recovery = -math.inf  # recover as soon as the port is back
+
+    def on_reconnect(self) -> None:
+        self.parser.flush()  # bytes of the old connection are not the start of new frames
+        with contextlib.suppress(RobotError):
+            self._send_mode_and_stream()
+
+    # -- the Robot protocol -------------------------------------------------------------------------------
+    def next_sample(self, timeout: float) -> RobotSample:
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while not self._queue:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise self._timeout_error(timeout)
+                self._cond.wait(remaining)
+            item = self._queue.popleft()
+        if isinstance(item, RobotError):
+            raise item
+        return item
+
+    def _timeout_error(self, timeout: float) -> RobotError:
+        if self.session.last_handler_error is not None:
+            error, self.session.last_handler_error = self.session.last_handler_error, None
+            return RobotError(f"driver bug on the reader thread: {type(error).__name__}: {error}")
+        if not self.session.is_open:
+            return RobotTimeout(f"no sensor frame for {timeout:.2f} s: the port {self.port} is closed; reconnecting")
+        return RobotTimeout(f"no sensor frame for {timeout:.2f} s from {self.port}; recovering (power? cable?)")
+
+    def drive(self, v: float, omega: float) -> None:
+        if not (math.isfinite(v) and math.isfinite(omega)):
+            self.stop()
+            raise ValueError(f"drive(v, omega) needs finite numbers, got ({v}, {omega}); wheels stopped")
+        left, right = self._wheel_speeds_mm(v, omega)
+        with self.session.lock:  # a watchdog stop cannot fall between this check and this command
+            if self._latched is not None:
+                self._stop_quietly()
+                raise SafetyStop(str(self._latched))
+            if self._lost:
+                self._stop_quietly()
+                raise RobotTimeout("no valid frame from the robot: wheels stopped while the driver recovers the stream")
+            self.session.write(codec.drive_direct(left=left, right=right))
+            self._last_drive_wall = time.monotonic()
+            self._moving = left != 0 or right != 0
+
+    def _wheel_speeds_mm(self, v: float, omega: float) -> tuple[int, int]:
+        """(left, right) in mm/s, both scaled down together beyond the limit, so the curvature stays."""
+        left, right = self.model.wheel_speeds(v, omega)
+        peak = max(abs(left), abs(right))
+        if peak > self.model.max_wheel_speed:
+            scale = self.model.max_wheel_speed / peak
+            left, right = left * scale, right * scale
+        limit = codec.MAX_WHEEL_SPEED_MM_S
+        return (
+            max(-limit, min(limit, round(left * 1000.0))),
+            max(-limit, min(limit, round(right * 1000.0))),
+        )
+
+    def stop(self) -> None:
+        """Stop the wheels now (best effort: a dead link cannot be stopped and must not mask an error)."""
+        self._stop_quietly()
+
+    def _stop_quietly(self) -> None:
+        self._moving = False
+        with contextlib.suppress(RobotError):
+            self.session.write(codec.drive_direct(left=0, right=0))
+
+    def rearm(self) -> None:
+        """Clear a latched safety stop once its cause is gone: Full mode again, driving allowed."""
+        if self._latched is None:
+            return
+        self._send_mode_and_stream()
+        self._latched = None
+
+    @property
+    def frames_good(self) -> int:
+        return self.parser.frames_good
+
+    @property
+    def frames_bad(self) -> int:
+        return self.parser.frames_bad
+
+    # -- shutdown ------------------------------------------------------------------------------------------
+    def close(self) -> None:
+        """Stop the wheels, pause the stream, leave the robot in Passive, release the port (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._armed = False
+        _OPEN_ROBOTS.discard(self)
+        self._restore_sigterm()
+        try:
+            self._stop_and_confirm()
+            self.session.write(codec.pause_resume_stream(False) + codec.start())
+        except RobotError:
+            pass
+        self._release()
+
+    def _stop_and_confirm(self) -> None:
+        """Send the stop and wait briefly for a frame that shows requested velocities 0; resend once if not."""
+        for _ in range(2):
+            sent = time.monotonic()
+            self.session.write(codec.drive_direct(left=0, right=0))
+            deadline = sent + STOP_CONFIRM_WAIT
+            with self._cond:
+                while time.monotonic() < deadline:
+                    latest = self.latest
+                    fresh = latest is not None and latest.wall_time > sent + 0.02
+                    if fresh and latest.packets[41] == 0 and latest.packets[42] == 0:
+                        return
+                    self._cond.wait(deadline - time.monotonic())
+
+    def _release(self) -> None:
+        self.session.close()
+        self.floor.close()
+
+    def __enter__(self) -> Create2:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    def _install_sigterm(self) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            return
+        self._previous_sigterm = signal.signal(signal.SIGTERM, _sigterm_to_exit)
+
+    def _restore_sigterm(self) -> None:
+        if self._previous_sigterm is None or threading.current_thread() is not threading.main_thread():
+            return
+        if signal.getsignal(signal.SIGTERM) is _sigterm_to_exit:
+            signal.signal(signal.SIGTERM, self._previous_sigterm)
+        self._previous_sigterm = None
+
+
+def _mode_name(value: int) -> str:
+    try:
+        return OIMode(value).name.capitalize()
+    except ValueError:
+        return f"unknown ({value})"
+
+
+def _sigterm_to_exit(signum: int, frame: FrameType | None) -> None:
+    """SIGTERM while a Create2 is open: unwind like Ctrl-C, so ``with`` and ``finally`` stop the wheels."""
+    raise SystemExit(128 + signum)
