@@ -155,6 +155,70 @@ class ThresholdLearner:
         return q50, max((q75 - q25) / 1.349, BIN_WIDTH / np.sqrt(12.0))
 
 
+#: Calibration: the first readings tell which cluster is the field (the robot starts over it).
+START_READINGS = 20
+#: Calibration: a threshold closer than this (in the nearer cluster's standard deviations) is reported as weak.
+WEAK_MARGIN_SIGMAS = 3.0
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A threshold proposed from a recording of one cliff sensor's signal over field and outside."""
+
+    sensor: str
+    field: str  # bright or dark
+    threshold: int
+    field_level: float
+    field_sigma: float
+    outside_level: float
+    outside_sigma: float
+    frames: int
+
+    @property
+    def margin(self) -> float:
+        """Counts between the threshold and the nearer cluster's level."""
+        return min(abs(self.field_level - self.threshold), abs(self.outside_level - self.threshold))
+
+    @property
+    def margin_sigmas(self) -> float:
+        """The margin in standard deviations of the cluster on that side."""
+        return min(
+            abs(self.field_level - self.threshold) / self.field_sigma,
+            abs(self.outside_level - self.threshold) / self.outside_sigma,
+        )
+
+    @property
+    def spec(self) -> str:
+        return f"cliff:{self.sensor}:threshold={self.threshold}:field={self.field}"
+
+
+def calibrate_threshold(values: ArrayLike, sensor: str, field: str | None = None) -> Calibration:
+    """Propose a threshold from a recording; ``field`` None: the side the recording starts on is the field.
+
+    ValueError (one line, with what was seen and what to do) when the recording shows one cluster only.
+    """
+    readings = np.asarray(values, dtype=int)
+    if readings.size < 2 * START_READINGS:
+        raise ValueError(f"only {readings.size} readings recorded: record for longer (--seconds)")
+    split = two_level_split(histogram(readings))
+    if split is None:
+        mean, sigma = float(readings.mean()), float(readings.std())
+        raise ValueError(
+            f"only one level of signal seen ({mean:.0f} +- {sigma:.0f} over {readings.size} frames): move the "
+            "sensor across the boundary, over field and outside, during the recording (or use --creep)"
+        )
+    if field is None:
+        start = float(np.median(readings[:START_READINGS]))
+        field = "bright" if start > split.threshold else "dark"
+    bright = field == "bright"
+    high = (split.high_level, split.high_sigma)
+    low = (split.low_level, split.low_sigma)
+    (field_level, field_sigma), (outside_level, outside_sigma) = (high, low) if bright else (low, high)
+    return Calibration(
+        sensor, field, round(split.threshold), field_level, field_sigma, outside_level, outside_sigma, readings.size
+    )
+
+
 # -- the cliff source ------------------------------------------------------------------------------------
 
 #: Readings before the prior trusts its estimate of the field's level (the robot starts on the field).

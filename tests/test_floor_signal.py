@@ -13,6 +13,7 @@ from driver.floor_signal import (
     CanFloorSignal,
     CliffFloorSignal,
     FloorSignal,
+    calibrate_threshold,
     histogram,
     parse_floor_spec,
     two_level_split,
@@ -298,3 +299,35 @@ def test_bus_errors_reach_the_driver_instead_of_killing_the_notifier(channel):
 def test_unknown_can_interface_is_a_clear_error(channel):
     with pytest.raises(RobotError, match=r"cannot open the CAN floor sensor \(interface nosuchbus"):
         CanFloorSignal(channel, interface="nosuchbus")
+
+
+# -- calibration ------------------------------------------------------------------------------------------------
+
+
+def test_calibration_takes_the_starting_side_as_the_field():
+    rng = np.random.default_rng(6)
+    truth = [True] * 300 + [False] * 300
+    bright = calibrate_threshold(_readings(truth, 2600, 700, rng, noise_factor=0.0), "right")
+    assert (bright.field, bright.sensor, bright.frames) == ("bright", "right", 600)
+    assert bright.field_level == pytest.approx(2600, abs=10) and bright.outside_level == pytest.approx(700, abs=10)
+    assert bright.threshold == pytest.approx(1650, abs=30)
+    assert bright.spec == f"cliff:right:threshold={bright.threshold}:field=bright"
+    assert bright.margin == pytest.approx(950, abs=30) and bright.margin_sigmas > 10
+    dark = calibrate_threshold(_readings(truth, 700, 2600, rng, noise_factor=0.0), "left")
+    assert dark.field == "dark" and dark.field_level == pytest.approx(700, abs=10)
+    assert dark.spec.startswith("cliff:left:threshold=") and dark.spec.endswith(":field=dark")
+
+
+def test_calibration_honours_a_given_field_side():
+    rng = np.random.default_rng(7)
+    values = _readings([False] * 300 + [True] * 300, 2600, 700, rng, noise_factor=0.0)
+    calibration = calibrate_threshold(values, "front-right", field="bright")  # started outside
+    assert calibration.field == "bright" and calibration.field_level == pytest.approx(2600, abs=10)
+
+
+def test_calibration_refuses_one_cluster():
+    rng = np.random.default_rng(8)
+    with pytest.raises(ValueError, match=r"only one level of signal seen \(2\d{3} \+- [56]\d over 500 frames\): move"):
+        calibrate_threshold(_readings([True] * 500, 2600, 700, rng, noise_factor=0.0), "right")
+    with pytest.raises(ValueError, match="only 10 readings recorded"):
+        calibrate_threshold([2600] * 10, "right")

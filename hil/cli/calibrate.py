@@ -1,9 +1,143 @@
-"""`antnav calibrate` (work in progress: see the issue tracker)."""
+"""`antnav calibrate`: measure a cliff sensor over field and outside, propose a threshold, save it.
+
+The robot starts over the field; during the recording the user pushes it across the boundary and back
+(or ``--creep`` drives it slowly straight ahead, towards the boundary). The two clusters of signal
+strength give the threshold between them and its margin; with one cluster only it refuses. The result
+goes into the ``[floor]`` table of a TOML file that ``antnav run --config FILE`` reads (other tables
+of an existing file are kept).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from datetime import datetime
+from pathlib import Path
+from typing import Any
 
 import click
+import tomli_w
+
+from driver.create2 import Create2
+from driver.floor_signal import WEAK_MARGIN_SIGMAS, Calibration, CliffFloorSignal, calibrate_threshold, parse_floor_spec
+from driver.interface import RobotTimeout
+
+#: --creep: slow enough to read many frames on each side of the boundary line (0.75 mm per frame).
+CREEP_SPEED = 0.05
+#: Wall seconds without a sample after which the recording gives up.
+SAMPLE_WAIT = 1.0
+
+
+def _cliff_sensor(spec: str) -> CliffFloorSignal:
+    if spec.strip().partition(":")[0] != "cliff":  # checked first: parsing a can: spec opens the bus
+        raise click.BadParameter(
+            "only cliff sensors are calibrated (a CAN sensor sends its bit)", param_hint="--sensor"
+        )
+    try:
+        floor = parse_floor_spec(spec)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--sensor") from None
+    assert isinstance(floor, CliffFloorSignal)
+    return floor
+
+
+def _record(robot: Create2, packet_id: int, seconds: float, creep: bool) -> list[int]:
+    """The sensor's signal over ``seconds`` of robot time, with a progress line on stderr every second."""
+    values: list[int] = []
+    start: float | None = None
+    next_report = 1.0
+    retried = False
+    while True:
+        try:
+            sample = robot.next_sample(SAMPLE_WAIT)
+        except RobotTimeout:
+            if retried:
+                raise
+            retried = True  # one hiccup of the stream is survivable; two in a row are not
+            continue
+        retried = False
+        if creep:
+            robot.drive(CREEP_SPEED, 0.0)
+        start = sample.robot_time if start is None else start
+        elapsed = sample.robot_time - start
+        if elapsed >= seconds:
+            robot.stop()
+            return values
+        values.append(sample.packets[packet_id])
+        if elapsed >= next_report:
+            click.echo(f"recording {elapsed:4.0f}/{seconds:.0f} s   signal {values[-1]:4d}", err=True)
+            next_report += 1.0
+
+
+def _write_config(path: Path, calibration: Calibration, seconds: float) -> None:
+    doc: dict[str, Any] = {}
+    if path.exists():
+        try:
+            doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise click.ClickException(f"cannot update {path}: {exc}; choose another --output") from None
+    doc["floor"] = {
+        "spec": calibration.spec,
+        "field_level": round(calibration.field_level, 1),
+        "field_sigma": round(calibration.field_sigma, 1),
+        "outside_level": round(calibration.outside_level, 1),
+        "outside_sigma": round(calibration.outside_sigma, 1),
+        "margin": round(calibration.margin, 1),
+        "margin_sigmas": round(calibration.margin_sigmas, 1),
+        "frames": calibration.frames,
+    }
+    header = (
+        f"# [floor] written by `antnav calibrate` on {datetime.now().isoformat(timespec='seconds')}: "
+        f"{calibration.frames} frames over {seconds:g} s.\n# Use it with: antnav run --config {path}\n"
+    )
+    try:
+        path.write_text(header + tomli_w.dumps(doc), encoding="utf-8")
+    except OSError as exc:
+        raise click.ClickException(f"cannot write {path}: {exc.strerror}") from None
 
 
 @click.command("calibrate")
-def command() -> None:
-    """Not implemented yet."""
-    raise click.ClickException("'antnav calibrate' is not implemented yet")
+@click.option("--port", required=True, help="Serial port of the robot (/dev/ttyUSB0, a pty, socket://host:port).")
+@click.option(
+    "--sensor",
+    default="cliff:right",
+    show_default=True,
+    help="Cliff sensor to calibrate: cliff:<left|front-left|front-right|right>[:field=bright|dark].",
+)
+@click.option(
+    "--seconds", type=click.FloatRange(min=1.0), default=20.0, show_default=True, help="Recording time (robot s)."
+)
+@click.option(
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("antnav.toml"),
+    show_default=True,
+    help="TOML file to write the [floor] spec to (other tables of an existing file are kept).",
+)
+@click.option("--creep", is_flag=True, help=f"Drive straight ahead at {CREEP_SPEED} m/s instead of being pushed.")
+@click.option("--baud", type=int, default=115200, show_default=True, help="Serial rate of the robot.")
+def command(port: str, sensor: str, seconds: float, output: Path, creep: bool, baud: int) -> None:
+    """Propose a cliff-sensor threshold from a recording over field and outside, and save it.
+
+    Start with the robot over the field. During the recording push it across the boundary and back a
+    few times (do not lift it), or pass --creep with the robot facing the boundary.
+    """
+    floor = _cliff_sensor(sensor)
+    field = floor.field if "field=" in sensor else None  # otherwise: the side the robot starts on
+    packet_id = floor.packet_ids[0]
+    how = f"creeping ahead at {CREEP_SPEED} m/s" if creep else "push the robot across the boundary and back"
+    click.echo(f"recording cliff {floor.sensor} for {seconds:g} s: {how}", err=True)
+    with Create2(port, floor=floor, baud=baud) as robot:
+        values = _record(robot, packet_id, seconds, creep)
+    try:
+        calibration = calibrate_threshold(values, floor.sensor, field)
+    except ValueError as exc:
+        raise click.ClickException(str(exc)) from None
+    _write_config(output, calibration, seconds)
+    click.echo(
+        f"threshold {calibration.threshold}: field ({calibration.field}) {calibration.field_level:.0f} +- "
+        f"{calibration.field_sigma:.0f}, outside {calibration.outside_level:.0f} +- {calibration.outside_sigma:.0f}, "
+        f"margin {calibration.margin:.0f} counts ({calibration.margin_sigmas:.1f} sigma)"
+    )
+    if calibration.margin_sigmas < WEAK_MARGIN_SIGMAS:
+        click.echo("warning: the two levels are close; expect a noisy floor signal", err=True)
+    click.echo(f"wrote [floor] spec = {calibration.spec!r} to {output}; run: antnav run --config {output}")
