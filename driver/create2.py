@@ -315,7 +315,9 @@ class Create2:
         self._last_recovery = -math.inf  # recover as soon as the port is back
 
     def on_reconnect(self) -> None:
-        self.parser.flush()  # bytes of the old connection are not the start of new frames
+        now = time.monotonic()
+        for frame in self.parser.flush():  # bytes of the old connection are not the start of new frames
+            self._on_frame(frame.values, frame.raw, frame.slot * SLOT_MS / 1000.0, now)
         with contextlib.suppress(RobotError):
             self._send_mode_and_stream()
 

@@ -7,7 +7,9 @@ Every scenario ends with the wheels stopped as the mock itself reports them: req
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -25,14 +27,16 @@ from driver.errors import (
     PortBusy,
     PortClosed,
     PortNotFound,
+    PortPermissionDenied,
     RobotModeError,
     RobotNotAnswering,
     StreamTooLarge,
     WrongBaud,
 )
 from driver.interface import Robot, RobotError, RobotTimeout, SafetyStop
-from driver.oi.codec import encode_stream_frame, start, stream
+from driver.oi.codec import drive_direct, encode_stream_frame, start, stream
 from driver.oi.spec import PACKETS, OIMode
+from driver.serial_session import RESYNC, SerialSession, _open_error
 from firmware_mock.oi_robot import BatteryConfig
 from firmware_mock.server import serve_mock
 from localization.boundary_map import load_map
@@ -360,3 +364,70 @@ def test_robot_stuck_in_passive(monkeypatch):
             Create2(fake.port)
     finally:
         fake.close()
+
+
+@pytest.mark.parametrize(
+    ("code", "kind", "message"),
+    [
+        (errno.EACCES, PortPermissionDenied, r"permission denied on /dev/ttyUSB0: add yourself to the dialout group"),
+        (errno.EBUSY, PortBusy, r"serial port /dev/ttyUSB0 is busy"),
+        (errno.ENOENT, PortNotFound, r"serial port /dev/ttyUSB0 does not exist"),
+    ],
+)
+def test_open_errors_name_the_fix(code, kind, message):
+    error = _open_error("/dev/ttyUSB0", serial.SerialException(code, "could not open port"))
+    assert isinstance(error, kind) and isinstance(error, RobotError)
+    assert re.match(message, str(error)) and "\n" not in str(error)
+
+
+# -- the serial session alone (pyserial's loop:// echoes what is written) ---------------------------------------
+
+
+class _Collect:
+    def __init__(self) -> None:
+        self.data = bytearray()
+        self.times: list[float] = []
+        self.idle = 0
+        self.got = threading.Event()
+
+    def on_bytes(self, data: bytes, wall_time: float) -> None:
+        self.data += data
+        self.times.append(wall_time)
+        self.got.set()
+
+    def on_idle(self, wall_time: float) -> None:
+        self.idle += 1
+
+    def on_disconnect(self, error: Exception) -> None: ...
+
+    def on_reconnect(self) -> None: ...
+
+
+def test_session_reads_in_a_thread_with_monotonic_times():
+    handler = _Collect()
+    session = SerialSession("loop://", 115200, handler)
+    session.start()
+    try:
+        before = time.monotonic()
+        session.write(drive_direct(left=100, right=-100))
+        assert _eventually(lambda: len(handler.data) == 5)
+        assert bytes(handler.data) == bytes([145, 0xFF, 0x9C, 0x00, 0x64])
+        assert all(before <= t <= time.monotonic() for t in handler.times)
+        assert _eventually(lambda: handler.idle > 3)  # the reader wakes up even when nothing arrives
+        assert session.bytes_sent == 5 and session.bytes_received == 5
+    finally:
+        session.close()
+
+
+def test_after_an_interrupted_write_the_next_command_completes_any_pending_one_first():
+    handler = _Collect()
+    session = SerialSession("loop://", 115200, handler)
+    session.start()
+    try:
+        session.desynchronised = True  # as after Ctrl-C in the middle of a write
+        session.write(start())
+        assert _eventually(lambda: len(handler.data) == 36)
+        assert bytes(handler.data) == RESYNC + bytes([128]) and bytes(35) == RESYNC
+        assert not session.desynchronised
+    finally:
+        session.close()
