@@ -27,6 +27,9 @@ class DominantPointConfig:
     l_min: float = 0.5
     #: Largest mean squared distance (m^2) of the points to their chord that still counts as a line.
     e_max: float = 0.01
+    #: Seconds after a boundary contact before the first DP (the localizer applies it; paper: 0). Right
+    #: after the contact the robot is still turning onto the boundary, and that curve makes fake corners.
+    start_delay: float = 0.0
 
 
 class DominantPoints:

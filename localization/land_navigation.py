@@ -69,6 +69,9 @@ class LandNavigationConfig:
     margin: float = 0.1
     #: Derive the gates from the map's self-similarity instead (see :meth:`LandNavigator.match`).
     auto: bool = False
+    #: With ``auto``: compare only paths longer than this fraction of the circumference (a few metres
+    #: always fit somewhere by chance).
+    min_length_fraction: float = 0.15
     #: With ``auto``: the best vertex's function must differ from every other vertex's function (over the
     #: path's length) by this many times the measured error, so the measurement is clearly closer to it.
     separation: float = 3.0
@@ -382,7 +385,8 @@ class LandNavigator:
         def result(status: MatchStatus, candidates: tuple[int, ...] = ()) -> Match:
             return Match(status, errors, best, second, path.length, candidates)
 
-        if not cfg.auto and path.length < cfg.u_min * self.shape.circumference:
+        gate = cfg.min_length_fraction if cfg.auto else cfg.u_min
+        if path.length < gate * self.shape.circumference:
             return result(MatchStatus.TOO_SHORT)
         if errors[best] >= self.c_min:
             return result(MatchStatus.NO_MATCH)

@@ -5,8 +5,8 @@ wiggles across the boundary line. Sensor inside the field (d < 0) turns the robo
 left, so the boundary stays on the robot's *right* and the robot travels counter-clockwise around the
 (counter-clockwise) field: the vertex order of :class:`~localization.boundary_map.BoundaryMap`.
 
-Besides the paper's algorithm this module fixes the reference code's weak spots (each switchable, so the
-``paper`` method keeps the original behaviour):
+Besides the paper's algorithm this module fixes the reference code's weak spots. Each fix is a switch
+whose default is the paper's behaviour; the ``antnav`` method turns them on (see localization.config):
 
 * the mean is updated once on the step that switches from searching to following (the reference code
   updates it twice, so one reading counts double);
@@ -42,7 +42,7 @@ STOP = Command(0.0, 0.0)
 
 @dataclass(frozen=True)
 class WallFollowerConfig:
-    """Parameters of Algorithm 1 (paper values as defaults) and of antnav's fixes."""
+    """Parameters of Algorithm 1 and of antnav's fixes; defaults are the paper's (fixes off)."""
 
     #: Smoothing factor of the sensor mean mu_d (paper: 0.7); small values react fast but jerk.
     a_mu: float = 0.7
@@ -59,12 +59,12 @@ class WallFollowerConfig:
     #: per 20 s at 10 % noise; the reference code that produced the paper's numbers used 0.3.
     contact_threshold: float = 0.3
     #: Update mu_d once on the switch step (True) or twice like the reference code (False).
-    single_mean_update: bool = True
+    single_mean_update: bool = False
     #: Relative velocity when following starts: 1 continues at v0, 0 is the reference code's hard brake.
-    initial_relative_velocity: float = 1.0
+    initial_relative_velocity: float = 0.0
     #: Seconds the slow reading average must stay beyond ``lost_level`` (or below 1 - lost_level) before
     #: the boundary counts as lost (inf: never, like the paper).
-    lost_timeout: float = 10.0
+    lost_timeout: float = math.inf
     #: Time constant (s) of the slow reading average; while following it hovers around 0.5.
     lost_window: float = 2.0
     #: Fraction of "inside" readings above which the robot is deep inside (1 - it: deep outside). Must stay

@@ -80,11 +80,12 @@ def test_paper_gate_waits_for_u_min_of_the_circumference():
 
 
 def test_auto_gate_accepts_once_the_path_tells_the_vertex_from_its_look_alikes():
-    """One convex corner looks like any other convex corner: not yet. Passing the concave one settles it."""
+    """4 m of path: too short to compare. One convex corner looks like any other: not yet. Passing the
+    concave one settles it."""
     field = load_map("paper-map-1")
     v = field.vertices
     navigator = LandNavigator(field, ANTNAV, OFFSET)
-    assert navigator.match(to_odom([[8.0, 0.0], v[1], [10.0, 2.0]])).status == MatchStatus.NO_MATCH
+    assert navigator.match(to_odom([[8.0, 0.0], v[1], [10.0, 2.0]])).status == MatchStatus.TOO_SHORT
     assert navigator.match(to_odom([[10.0, 2.0], v[2], v[3], [6.0, 6.0]])).status == MatchStatus.NO_MATCH
     settled = navigator.match(to_odom([v[1], v[2], v[3], v[4]]))
     assert settled.status == MatchStatus.MATCHED and settled.best == 4

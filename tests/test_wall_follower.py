@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -14,6 +15,8 @@ from localization.boundary_map import map_from_geojson
 from localization.wall_follower import Command, Mode, WallFollower, WallFollowerConfig
 
 PERIOD = 0.05
+#: antnav's fixes on (the defaults are the paper's behaviour).
+FIXED = WallFollowerConfig(single_mean_update=True, initial_relative_velocity=1.0, lost_timeout=10.0)
 
 
 def square(side: float = 6.0):
@@ -22,7 +25,7 @@ def square(side: float = 6.0):
 
 
 def test_search_drives_straight_until_contact_then_follows_hand_computed():
-    cfg = WallFollowerConfig()
+    cfg = FIXED
     wf = WallFollower(cfg, PERIOD)
     assert wf.step(True) == Command(0.3, 0.0)
     # 1.0 -> 0.7 -> 0.49 -> 0.343 -> 0.2401: the fourth outside reading crosses the 0.3 threshold.
@@ -44,8 +47,7 @@ def test_search_drives_straight_until_contact_then_follows_hand_computed():
 
 
 def test_paper_mode_updates_the_mean_twice_and_brakes_at_contact():
-    cfg = WallFollowerConfig(single_mean_update=False, initial_relative_velocity=0.0)
-    wf = WallFollower(cfg, PERIOD)
+    wf = WallFollower(WallFollowerConfig(), PERIOD)
     for _ in range(4):
         command = wf.step(False)
     assert wf.mean == pytest.approx(0.7 * 0.2401)
@@ -54,7 +56,7 @@ def test_paper_mode_updates_the_mean_twice_and_brakes_at_contact():
 
 
 def _following(cfg: WallFollowerConfig | None = None) -> WallFollower:
-    wf = WallFollower(cfg or WallFollowerConfig(), PERIOD)
+    wf = WallFollower(cfg or FIXED, PERIOD)
     while wf.mode != Mode.FOLLOW:
         wf.step(False)
     return wf
@@ -71,7 +73,7 @@ def test_inside_turns_right_outside_turns_left():
 
 
 def test_lost_inside_searches_again_lost_outside_spirals_left():
-    cfg = WallFollowerConfig(lost_timeout=3.0)
+    cfg = dataclasses.replace(FIXED, lost_timeout=3.0)
     wf = _following(cfg)
     for _ in range(round(3.0 / PERIOD) + 40):
         wf.step(True)
@@ -88,8 +90,8 @@ def test_lost_inside_searches_again_lost_outside_spirals_left():
     assert wf.mode == Mode.FOLLOW and wf.episode == episode + 1
 
 
-def test_paper_never_gives_up():
-    wf = WallFollower(WallFollowerConfig(lost_timeout=math.inf), PERIOD)
+def test_paper_never_gives_up_on_the_boundary():
+    wf = WallFollower(WallFollowerConfig(), PERIOD)
     while wf.mode != Mode.FOLLOW:
         wf.step(False)
     for _ in range(5000):
@@ -104,7 +106,7 @@ def test_one_counter_clockwise_lap_with_the_boundary_on_the_right():
         field, [3.0, 3.0, 0.0], np.random.default_rng(1), WorldConfig(velocity_alphas=(0.0,) * 6, noise_factor=0.0)
     )
     robot = SimulatedRobot(world)
-    wf = WallFollower(WallFollowerConfig(), PERIOD)
+    wf = WallFollower(FIXED, PERIOD)
     ring = field.polygon.exterior
     progress, last, sensor_dist = 0.0, None, []
     for _ in range(int(600 / PERIOD)):

@@ -1,0 +1,345 @@
+"""All parameters of the localizer in one typed, documented object.
+
+Field defaults are the paper's values (or, where the paper is silent, those of the authors' paper-era
+code). A *method* is a set of dotted overrides on top of them:
+
+* ``paper``: faithful to the paper, with its table of trained parameters per map;
+* ``antnav`` (the default): the fixes and improvements (see :data:`METHOD_PRESETS`), and gates derived
+  from the map itself so that a map nobody tuned works too;
+* ``global-mcl``: the baseline a user would otherwise pick, particles spread over the whole map.
+
+Overrides are ``"section.field=value"`` strings (``antnav replay --set``) or nested/dotted mappings
+(config files); unknown keys and bad values raise :class:`ConfigError` with a one-line explanation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import typing
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from enum import Enum, StrEnum
+from typing import Any
+
+from localization.dominant_points import DominantPointConfig
+from localization.land_navigation import LandNavigationConfig
+from localization.particle_filter import ParticleFilterConfig
+from localization.wall_follower import WallFollowerConfig
+
+
+class ConfigError(ValueError):
+    """A parameter that does not exist or has an unusable value; the message says which and why."""
+
+
+class Method(StrEnum):
+    PAPER = "paper"
+    ANTNAV = "antnav"
+    GLOBAL_MCL = "global-mcl"
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """Systematic search and tracking with the particle filter: seeding, convergence, divergence."""
+
+    #: Seeding spread (x, y, theta std in m, m, rad) around a land-navigation estimate. The paper uses
+    #: mu + 3 sigma of its measured first-estimate errors (map 1: 0.13 + 3*0.06 m, 0.55 + 3*0.09 rad).
+    seed_sigma: tuple[float, float, float] = (0.31, 0.31, 0.82)
+    #: Converged when the heading std is below this (paper: 0.2 rad) ...
+    converge_heading_std: float = 0.2
+    #: ... and the position std (RMS distance of the particles from their mean, m) below this ...
+    converge_position_std: float = math.inf
+    #: ... and the filter predicts the readings at least this well (see ParticleFilter.agreement) ...
+    converge_agreement: float = 0.0
+    #: ... all of it for this long (s), and at least this long (s) after seeding.
+    converge_hold: float = 0.0
+    min_search_time: float = 0.0
+    #: Declare convergence only within this many seconds after passing a corner (a new DP) since seeding
+    #: (inf: anywhere). Along a straight edge a binary sensor says nothing about the position along it,
+    #: yet the cloud keeps shrinking by resampling (sample impoverishment), so a tight cloud far from the
+    #: last corner is not evidence; right after a corner it is.
+    converge_window: float = math.inf
+    #: Divergence detection: send the localizer back to land navigation instead of staying confidently
+    #: wrong (the paper has none: its 3 % failures stay wrong).
+    detect_divergence: bool = False
+    #: Diverged when the smoothed agreement drops below this ...
+    divergence_agreement: float = 0.6
+    #: ... (checked only after this many seconds since seeding, when it means something) ...
+    divergence_grace: float = 10.0
+    #: ... or the estimated robot position lies farther than this outside the field (m) ...
+    divergence_outside: float = 0.5
+    #: ... or, while still searching, the cloud spreads wider than this (m) ...
+    divergence_position_std: float = 2.0
+    #: ... or the search takes longer than this (s).
+    search_timeout: float = math.inf
+    #: Keep comparing shapes at every new DP while the filter runs: a unique land-navigation match farther
+    #: than this from the filter's estimate (m, or rad in heading) means the filter is wrong; it is seeded
+    #: there again. A filter seeded from several hypotheses declares convergence only after such a match
+    #: confirmed it (resampling can let the true hypothesis die out before the evidence arrives).
+    cross_check: bool = False
+    cross_check_distance: float = 1.0
+    cross_check_heading: float = 0.5
+    #: A filter seeded wide (global localization, several land-navigation hypotheses) gives its first
+    #: estimate once its cloud is narrower than this (m).
+    first_estimate_position_std: float = 1.0
+
+
+@dataclass(frozen=True)
+class WorkConfig:
+    """Working away from the boundary once localized (random waypoints inside the field)."""
+
+    #: Leave the boundary to work once localized (the bench's ``--work``).
+    enabled: bool = False
+    #: Forward speed (m/s) and turn rate limit (rad/s) while working.
+    speed: float = 0.25
+    max_turn_rate: float = 0.6
+    #: Waypoints and the straight lines to them keep at least this far from the boundary (m).
+    margin: float = 0.6
+    #: A waypoint is reached within this distance (m).
+    waypoint_tolerance: float = 0.3
+    #: Return to the boundary when the position std (m) or heading std (rad) passes these bounds ...
+    return_position_std: float = 0.4
+    return_heading_std: float = 0.15
+    #: ... and work again once the boundary has shrunk them below the convergence thresholds and the robot
+    #: has followed the boundary for at least this long (s).
+    min_boundary_time: float = 20.0
+
+
+@dataclass(frozen=True)
+class LocalizerConfig:
+    """Everything the :class:`~localization.localizer.Localizer` needs besides the map and the rng."""
+
+    method: Method = Method.PAPER
+    #: Control period (s): the paper's 20 Hz.
+    period: float = 0.05
+    wall_follower: WallFollowerConfig = field(default_factory=WallFollowerConfig)
+    dominant_points: DominantPointConfig = field(default_factory=DominantPointConfig)
+    land_navigation: LandNavigationConfig = field(default_factory=LandNavigationConfig)
+    particle_filter: ParticleFilterConfig = field(default_factory=ParticleFilterConfig)
+    search: SearchConfig = field(default_factory=SearchConfig)
+    work: WorkConfig = field(default_factory=WorkConfig)
+
+
+#: What each method changes relative to the defaults (the paper's values), and why.
+METHOD_PRESETS: dict[Method, dict[str, Any]] = {
+    Method.PAPER: {
+        "method": "paper",
+        # The authors' paper-era code: 500 particles, weights overwritten each step, resampling below 0.9 N.
+        "particle_filter.n_particles": 500,
+        "particle_filter.accumulate_weights": False,
+        "particle_filter.resample_ess_fraction": 0.9,
+    },
+    Method.ANTNAV: {
+        "method": "antnav",
+        # Wall follower: one mean update per reading, no brake at the first contact, recover a lost boundary.
+        "wall_follower.single_mean_update": True,
+        "wall_follower.initial_relative_velocity": 1.0,
+        "wall_follower.lost_timeout": 10.0,
+        "dominant_points.start_delay": 5.0,
+        # Land navigation: the paper's metric (mean |dtheta|), gates from the map's self-similarity, and a
+        # rigid fit of the path to the map instead of the lagging vertex estimate.
+        "land_navigation.metric": "absolute",
+        "land_navigation.auto": True,
+        "land_navigation.estimator": "rigid",
+        "land_navigation.hypothesis_ratio": 1.5,
+        # The rigid fit is good to about 0.08 m / 0.03 rad (p90 0.15 m): seed much tighter than the paper;
+        # a wide cloud only gives resampling more room to drift along the straight edges.
+        "search.seed_sigma": (0.15, 0.15, 0.08),
+        # Roughening keeps the cloud from collapsing along straight edges, where the binary sensor says
+        # nothing about the position along the edge but resampling keeps shrinking the cloud.
+        "particle_filter.min_position_sigma": 0.01,
+        "search.converge_heading_std": 0.05,
+        "search.converge_position_std": 0.15,
+        "search.converge_agreement": 0.6,
+        "search.converge_hold": 5.0,
+        "search.min_search_time": 10.0,
+        "search.converge_window": 15.0,
+        "search.detect_divergence": True,
+        "search.search_timeout": 300.0,
+        "search.cross_check": True,
+        "particle_filter.agreement_smoothing": 0.995,
+    },
+    Method.GLOBAL_MCL: {
+        "method": "global-mcl",
+        "wall_follower.single_mean_update": True,
+        "wall_follower.initial_relative_velocity": 1.0,
+        "wall_follower.lost_timeout": 10.0,
+        "particle_filter.n_particles": 2000,
+        "search.converge_heading_std": 0.05,
+        "search.converge_position_std": 0.15,
+        "search.converge_agreement": 0.6,
+        "search.converge_hold": 5.0,
+        "search.converge_window": 15.0,
+        "search.detect_divergence": True,
+        "search.divergence_position_std": math.inf,  # a global cloud starts wide on purpose
+        "search.search_timeout": math.inf,
+    },
+}
+
+#: The paper's table of trained parameters (L_min, e_max, c_min, U_min) and its seeding spread
+#: (mu + 3 sigma of the first-estimate errors it measured on each map). Only the paper method uses them:
+#: antnav derives its gates from the map.
+MAP_PRESETS: dict[tuple[Method, str], dict[str, Any]] = {
+    (Method.PAPER, "paper-map-1"): {
+        "dominant_points.l_min": 0.5,
+        "dominant_points.e_max": 0.01,
+        "land_navigation.c_min": 0.2,
+        "land_navigation.u_min": 0.5,
+        "search.seed_sigma": (0.13 + 3 * 0.06, 0.13 + 3 * 0.06, 0.55 + 3 * 0.09),
+    },
+    (Method.PAPER, "paper-map-2"): {
+        "dominant_points.l_min": 0.5,
+        "dominant_points.e_max": 0.01,
+        "land_navigation.c_min": 0.3,
+        "land_navigation.u_min": 0.4,
+        "search.seed_sigma": (0.23 + 3 * 0.20, 0.23 + 3 * 0.20, 0.25 + 3 * 0.15),
+    },
+}
+
+
+def make_config(
+    method: Method | str = Method.ANTNAV,
+    overrides: Iterable[str] | Mapping[str, Any] = (),
+    map_name: str | None = None,
+) -> LocalizerConfig:
+    """The configuration of ``method`` (with the per-map table of the map called ``map_name``, if it has
+    one), user ``overrides`` applied last."""
+    try:
+        chosen = Method(method)
+    except ValueError:
+        choices = ", ".join(m.value for m in Method)
+        raise ConfigError(f"unknown method {method!r}; choose one of {choices}") from None
+    config = apply_overrides(LocalizerConfig(), METHOD_PRESETS[chosen])
+    if map_name is not None:
+        config = apply_overrides(config, MAP_PRESETS.get((chosen, map_name), {}))
+    return apply_overrides(config, overrides)
+
+
+def apply_overrides(config: Any, overrides: Iterable[str] | Mapping[str, Any]) -> Any:
+    """A copy of the (nested dataclass) ``config`` with overrides applied.
+
+    ``overrides`` is a mapping of dotted keys (``"search.seed_sigma"``) or nested mappings to values, or
+    an iterable of ``"dotted.key=value"`` strings whose values are parsed by the field's type (numbers,
+    ``true``/``false``, enum names, comma-separated or JSON lists for tuples).
+    """
+    for key, value in _flatten(overrides):
+        config = _set(config, key.split("."), value, key)
+    return config
+
+
+def _flatten(overrides: Iterable[str] | Mapping[str, Any]) -> list[tuple[str, Any]]:
+    if isinstance(overrides, Mapping):
+        out: list[tuple[str, Any]] = []
+        for key, value in overrides.items():
+            if isinstance(value, Mapping):
+                out.extend((f"{key}.{sub}", v) for sub, v in _flatten(value))
+            else:
+                out.append((str(key), value))
+        return out
+    pairs = []
+    for item in overrides:
+        key, sep, value = str(item).partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"override {item!r} is not key=value (e.g. land_navigation.c_min=0.25)")
+        pairs.append((key.strip(), value.strip()))
+    return pairs
+
+
+def _set(node: Any, path: list[str], value: Any, full_key: str) -> Any:
+    names = {f.name for f in dataclasses.fields(node)}
+    head = path[0]
+    if head not in names:
+        prefix = full_key[: len(full_key) - len(".".join(path))].rstrip(".")
+        where = f"under {prefix!r}" if prefix else "at the top level"
+        raise ConfigError(f"unknown config key {full_key!r}; valid keys {where}: {', '.join(sorted(names))}")
+    hints = typing.get_type_hints(type(node))
+    current = getattr(node, head)
+    if len(path) > 1:
+        if not dataclasses.is_dataclass(current):
+            raise ConfigError(f"config key {full_key!r}: {head!r} is a value, not a section")
+        new = _set(current, path[1:], value, full_key)
+    elif dataclasses.is_dataclass(current):
+        keys = ", ".join(f.name for f in dataclasses.fields(current))
+        raise ConfigError(f"config key {full_key!r} is a section; set one of its keys: {keys}")
+    else:
+        new = _coerce(value, hints[head], full_key)
+    try:
+        return dataclasses.replace(node, **{head: new})
+    except ValueError as exc:  # a section that validates itself (e.g. the particle filter's)
+        raise ConfigError(f"config key {full_key!r}: {exc}") from None
+
+
+def _coerce(value: Any, kind: Any, key: str) -> Any:
+    """Turn ``value`` (a string from the command line, or a JSON/TOML value) into the field's type."""
+    text = value.strip() if isinstance(value, str) else None
+    try:
+        if kind is bool:
+            if isinstance(value, bool):
+                return value
+            if text is not None and text.lower() in ("true", "yes", "on", "1"):
+                return True
+            if text is not None and text.lower() in ("false", "no", "off", "0"):
+                return False
+            raise ValueError("expected true or false")
+        if kind is int:
+            if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+                raise ValueError("expected an integer")
+            return int(text if text is not None else value)
+        if kind is float:
+            if isinstance(value, bool):
+                raise ValueError("expected a number")
+            number = float(text if text is not None else value)
+            if math.isnan(number):
+                raise ValueError("expected a number, not nan")
+            return number
+        if isinstance(kind, type) and issubclass(kind, Enum):
+            try:
+                return kind(text if text is not None else value)
+            except ValueError:
+                raise ValueError(f"expected one of {', '.join(str(m.value) for m in kind)}") from None
+        if typing.get_origin(kind) is tuple:
+            return _coerce_tuple(value, typing.get_args(kind), key)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"config key {key!r}: {value!r} is not valid ({exc})") from None
+    raise ConfigError(f"config key {key!r} has an unsupported type {kind}")  # pragma: no cover - a code bug
+
+
+def _coerce_tuple(value: Any, args: tuple[Any, ...], key: str) -> tuple[Any, ...]:
+    if isinstance(value, str):
+        text = value.strip()
+        items = json.loads(text) if text.startswith("[") else [v for v in text.split(",") if v.strip()]
+    else:
+        items = list(value)
+    if len(args) == 2 and args[1] is Ellipsis:
+        kinds = [args[0]] * len(items)
+    else:
+        kinds = list(args)
+        if len(items) != len(kinds):
+            raise ValueError(f"expected {len(kinds)} comma-separated values, got {len(items)}")
+    return tuple(_coerce(item, k, key) for item, k in zip(items, kinds, strict=True))
+
+
+def config_to_dict(config: LocalizerConfig) -> dict[str, Any]:
+    """The configuration as nested plain JSON values (for logs, MCAP metadata and config files).
+
+    ``inf`` stays a float; JSON writers that refuse it can use ``allow_nan`` or write the string "inf",
+    which :func:`apply_overrides` reads back.
+    """
+
+    def plain(value: Any) -> Any:
+        if dataclasses.is_dataclass(value):
+            return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        if isinstance(value, Enum):
+            return value.value
+        if isinstance(value, tuple):
+            return [plain(v) for v in value]
+        return value
+
+    return plain(config)
+
+
+def config_from_dict(data: Mapping[str, Any]) -> LocalizerConfig:
+    """Rebuild a configuration written by :func:`config_to_dict` (unknown keys are errors)."""
+    method = data.get("method", Method.ANTNAV)
+    return apply_overrides(make_config(method), data)

@@ -1,0 +1,443 @@
+"""The localizer: one object that turns odometry increments and binary readings into commands and a pose.
+
+Phases (the ant's strategy, paper section 2):
+
+* ``search_boundary``: drive straight until the sensor meets the boundary (wall follower mode 0);
+* ``follow_match``: follow the boundary, build dominant points (DPs) from odometry, compare their shape
+  with the map at each new DP (land navigation);
+* ``systematic_search``: a particle filter seeded around the land-navigation estimate refines it while
+  the robot keeps following the boundary;
+* ``localized``: converged; the filter keeps tracking. With work enabled the robot then leaves the
+  boundary (``work``) and comes back (``return_to_boundary``) when the uncertainty has grown too much;
+  all three count as localized.
+
+A filter that stops predicting the readings (``agreement``), whose estimate leaves the field, or whose
+search spreads or takes too long is *diverged*: the localizer drops it and goes back to land navigation
+instead of staying confidently wrong. The ``global-mcl`` baseline skips land navigation: its filter starts
+uniform over the whole map and runs from the first step.
+
+Pure code: no clocks (time advances one ``config.period`` per step), randomness from the Generator given.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from localization.boundary_map import BoundaryMap
+from localization.config import LocalizerConfig, Method, make_config
+from localization.dominant_points import DominantPoints
+from localization.geometry import wrap_angle
+from localization.land_navigation import Estimator, LandNavigator, Match, MatchStatus
+from localization.particle_filter import ParticleFilter
+from localization.wall_follower import Command, Mode, WallFollower
+from localization.work import RandomWaypoints, boundary_approach
+
+__all__ = ["LOCALIZED_PHASES", "Command", "Estimate", "Event", "Localizer", "Phase"]
+
+#: Spacing (m) of the stored odometry sensor trace used by the rigid fit.
+TRACE_SPACING = 0.05
+#: Check whether the estimate left the field every this many steps (a shapely call; 0.5 s at 20 Hz).
+OUTSIDE_CHECK_STEPS = 10
+
+
+class Phase(StrEnum):
+    SEARCH_BOUNDARY = "search_boundary"
+    FOLLOW_MATCH = "follow_match"
+    SYSTEMATIC_SEARCH = "systematic_search"
+    LOCALIZED = "localized"
+    WORK = "work"
+    RETURN_TO_BOUNDARY = "return_to_boundary"
+
+
+LOCALIZED_PHASES = frozenset({Phase.LOCALIZED, Phase.WORK, Phase.RETURN_TO_BOUNDARY})
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Pose (x, y, theta) in the map frame and its 3x3 covariance (m^2, m rad, rad^2)."""
+
+    pose: NDArray[np.float64]
+    cov: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Event:
+    """A milestone of the run (for benches, logs and the status line)."""
+
+    time: float
+    kind: str  # contact, first_estimate, seeded, localized, diverged, ambiguous, work, return
+    pose: tuple[float, float, float] | None = None
+    detail: str = ""
+
+
+class Localizer:
+    """Call :meth:`step` once per control period with the odometry increment and the binary reading."""
+
+    def __init__(
+        self,
+        boundary: BoundaryMap,
+        config: LocalizerConfig | None,
+        rng: np.random.Generator,
+        sensor_offset: tuple[float, float] = (0.3, 0.0),
+    ) -> None:
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError("Localizer needs a numpy Generator (np.random.default_rng(seed)) for determinism")
+        self.boundary = boundary
+        self.config = config if config is not None else make_config(map_name=boundary.name)
+        self.sensor_offset = (float(sensor_offset[0]), float(sensor_offset[1]))
+        cfg = self.config
+        self.period = cfg.period
+        filter_rng, work_rng = rng.spawn(2)
+        self.wall_follower = WallFollower(cfg.wall_follower, cfg.period)
+        self.dominant_points = DominantPoints(cfg.dominant_points)
+        self.global_mode = cfg.method == Method.GLOBAL_MCL
+        self.navigator = None if self.global_mode else LandNavigator(boundary, cfg.land_navigation, self.sensor_offset)
+        self.filter = ParticleFilter(boundary, self.sensor_offset, cfg.particle_filter, filter_rng)
+        self.work_pattern = RandomWaypoints(boundary, cfg.work, work_rng)
+        self.phase = Phase.SEARCH_BOUNDARY
+        self.time = 0.0
+        self.steps = 0
+        self._odom = [0.0, 0.0, 0.0]
+        self._trace: deque[tuple[float, float, float]] = deque()  # (x, y, cumulative arc) of sensor points
+        self._episode = 0
+        self._contact_time = 0.0
+        #: The latest land-navigation comparison (diagnostics), None before the first.
+        self.match: Match | None = None
+        #: True while the map's symmetry makes the answer ambiguous; ``hypotheses`` holds the candidates.
+        self.ambiguous = False
+        self.hypotheses: list[NDArray[np.float64]] = []
+        self.events: list[Event] = []
+        self.command = Command(0.0, 0.0)
+        self.measurement = True
+        self.filter_active = False
+        self._seeded_at = 0.0
+        self._seed_position_std = 0.0
+        self._converged_for = 0.0
+        self._last_corner = -math.inf  # time of the newest DP (the robot just passed a corner)
+        self._confirmed = True  # the filter's hypothesis was confirmed by a unique land-navigation match
+        self._boundary_since = 0.0
+        self.divergences = 0
+        if self.global_mode:
+            self.filter.seed_uniform()
+            self.filter_active = True
+            self._seed_position_std = self.filter.position_std
+
+    # -- the one entry point --------------------------------------------------------------------------
+    def step(self, odometry_delta: Any, binary_measurement: bool) -> tuple[Command, Estimate | None]:
+        """Advance one period: odometry increment (dx, dy, dtheta) in the previous odometry frame and the
+        binary reading (True: sensor over the field). Returns the velocity command and the estimate."""
+        dx, dy, dtheta = (float(v) for v in odometry_delta)
+        x, y, th = self._odom
+        c, s = math.cos(th), math.sin(th)
+        self._odom = [x + c * dx - s * dy, y + s * dx + c * dy, float(wrap_angle(th + dtheta))]
+        self.time += self.period
+        self.steps += 1
+        inside = bool(binary_measurement)
+        self.measurement = inside
+        if self.filter_active:
+            self.filter.predict((dx, dy, dtheta))
+            self.filter.update(inside)
+        self.command = self._control(inside)
+        if self.phase not in (Phase.WORK, Phase.RETURN_TO_BOUNDARY):
+            self._observe_boundary()
+        if self.filter_active:
+            self._supervise_filter()
+        return self.command, self.estimate
+
+    # -- public state ---------------------------------------------------------------------------------
+    @property
+    def localized(self) -> bool:
+        return self.phase in LOCALIZED_PHASES
+
+    @property
+    def estimate(self) -> Estimate | None:
+        """The filter's pose and covariance while it runs, else None."""
+        if not self.filter_active:
+            return None
+        pose, cov = self.filter.estimate()
+        return Estimate(pose, cov)
+
+    @property
+    def covariance(self) -> NDArray[np.float64] | None:
+        return None if not self.filter_active else self.filter.estimate()[1]
+
+    @property
+    def particles(self) -> NDArray[np.float64] | None:
+        return self.filter.particles if self.filter_active else None
+
+    @property
+    def weights(self) -> NDArray[np.float64] | None:
+        return self.filter.weights if self.filter_active else None
+
+    @property
+    def odometry_pose(self) -> NDArray[np.float64]:
+        """Pose integrated from the odometry increments (odom frame, starts at the origin)."""
+        return np.array(self._odom)
+
+    @property
+    def trace(self) -> NDArray[np.float64]:
+        """Odometry sensor points since the current boundary contact (odom frame), oldest first, (M, 2)."""
+        return np.array([(p[0], p[1]) for p in self._trace]).reshape(-1, 2)
+
+    def first_event(self, kind: str) -> Event | None:
+        return next((e for e in self.events if e.kind == kind), None)
+
+    def state_dict(self) -> dict[str, Any]:
+        """A JSON-able summary for streaming and logs (one per step is cheap enough)."""
+        estimate = self.estimate
+        odom = self._odom
+        state: dict[str, Any] = {
+            "time": self.time,
+            "phase": self.phase.value,
+            "localized": self.localized,
+            "ambiguous": self.ambiguous,
+            "method": self.config.method.value,
+            "pose": None,
+            "cov": None,
+            "odom": {"x": odom[0], "y": odom[1], "theta": odom[2]},
+            "command": {"v": self.command.v, "omega": self.command.omega},
+            "measurement": self.measurement,
+            "wall_follower": {"mode": self.wall_follower.mode.name.lower(), "mean": self.wall_follower.mean},
+            "dominant_points": len(self.dominant_points),
+            "path_length": self.dominant_points.length if len(self.dominant_points) > 1 else 0.0,
+            "divergences": self.divergences,
+            "match": None,
+            "filter": None,
+        }
+        if estimate is not None:
+            state["pose"] = {
+                "x": float(estimate.pose[0]),
+                "y": float(estimate.pose[1]),
+                "theta": float(estimate.pose[2]),
+            }
+            state["cov"] = estimate.cov.tolist()
+            state["filter"] = {
+                "particles": self.filter.n_particles,
+                "position_std": self.filter.position_std,
+                "heading_std": self.filter.heading_std,
+                "agreement": self.filter.agreement,
+                "ess": self.filter.ess,
+            }
+        if self.match is not None:
+            state["match"] = {
+                "status": self.match.status.value,
+                "best": self.match.best,
+                "second": self.match.second,
+                "errors": self.match.errors.tolist(),
+                "path_length": self.match.path_length,
+                "candidates": list(self.match.candidates),
+            }
+        return state
+
+    # -- control --------------------------------------------------------------------------------------
+    def _control(self, inside: bool) -> Command:
+        """The wall follower on the boundary, the work pattern or the way back away from it."""
+        wf = self.wall_follower
+        if self.phase in (Phase.WORK, Phase.RETURN_TO_BOUNDARY):
+            command = wf.step(inside)  # in search mode: notices the boundary, whatever the estimate believes
+            if wf.mode == Mode.FOLLOW:
+                self._set_phase(Phase.LOCALIZED, "boundary")
+                self._boundary_since = self.time
+                return command
+            pose = self.filter.estimate()[0]
+            if self.phase == Phase.WORK:
+                return self.work_pattern.command(pose)
+            return boundary_approach(self.boundary, pose, self.config.work)
+        command = wf.step(inside)
+        if self.phase in (Phase.SEARCH_BOUNDARY, Phase.FOLLOW_MATCH):
+            self.phase = Phase.FOLLOW_MATCH if wf.mode == Mode.FOLLOW else Phase.SEARCH_BOUNDARY
+            if self.global_mode and wf.mode == Mode.FOLLOW:
+                self.phase = Phase.SYSTEMATIC_SEARCH
+        return command
+
+    # -- land navigation ------------------------------------------------------------------------------
+    def _observe_boundary(self) -> None:
+        """While following: DPs and the sensor trace from odometry, and a comparison at each new DP."""
+        wf = self.wall_follower
+        if wf.episode != self._episode:  # a new contact: the path since a lost boundary is worthless
+            self._episode = wf.episode
+            self._contact_time = self.time
+            self.dominant_points.reset()
+            self._trace.clear()
+            self._event("contact")
+        if wf.mode != Mode.FOLLOW or self.time - self._contact_time < self.config.dominant_points.start_delay:
+            return
+        x, y, th = self._odom
+        ox, oy = self.sensor_offset
+        c, s = math.cos(th), math.sin(th)
+        sx, sy = x + c * ox - s * oy, y + s * ox + c * oy
+        self._record_trace(sx, sy)
+        if not self.dominant_points.add((sx, sy)):
+            return
+        self._last_corner = self.time
+        circumference = self.boundary.circumference
+        self.dominant_points.drop_oldest(circumference, all_excess=self.config.method != Method.PAPER)
+        if self.navigator is None:
+            return
+        if self.phase == Phase.FOLLOW_MATCH:
+            self._land_navigation()
+        elif self.filter_active and self.config.search.cross_check:
+            self._cross_check()
+
+    def _record_trace(self, sx: float, sy: float) -> None:
+        if self._trace:
+            px, py, arc = self._trace[-1]
+            step = math.hypot(sx - px, sy - py)
+            if step < TRACE_SPACING:
+                return
+            self._trace.append((sx, sy, arc + step))
+            limit = self.boundary.circumference
+            while self._trace[-1][2] - self._trace[0][2] > limit:
+                self._trace.popleft()
+        else:
+            self._trace.append((sx, sy, 0.0))
+
+    def _land_navigation(self) -> None:
+        assert self.navigator is not None
+        dps = self.dominant_points.points
+        match = self.navigator.match(dps)
+        self.match = match
+        if match.status not in (MatchStatus.MATCHED, MatchStatus.MULTIPLE, MatchStatus.AMBIGUOUS):
+            return
+        trace = self.trace if self.config.land_navigation.estimator == Estimator.RIGID else None
+        odom = np.array(self._odom)
+        poses = [self.navigator.estimate(dps, j, odom, trace)[0] for j in match.candidates]
+        if match.status == MatchStatus.AMBIGUOUS:
+            if not self.ambiguous:
+                self._event("ambiguous", detail=f"vertices {list(match.candidates)} look the same")
+            self.ambiguous = True
+            self.hypotheses = poses
+            return
+        self.ambiguous = False
+        self.hypotheses = poses
+        if self._first_estimate_pending() and match.status == MatchStatus.MATCHED:
+            self._event("first_estimate", pose=poses[0], detail=f"vertex {match.best}")
+        self._seed(poses, confirmed=match.status == MatchStatus.MATCHED, detail=f"vertices {list(match.candidates)}")
+
+    def _seed(self, poses: list[NDArray[np.float64]], confirmed: bool, detail: str) -> None:
+        sigma = np.asarray(self.config.search.seed_sigma, dtype=float)
+        self.filter.seed_gaussian(np.array(poses), sigma)
+        self._confirmed = confirmed
+        self.filter_active = True
+        self._seeded_at = self.time
+        self._seed_position_std = self.filter.position_std  # a mixture of hypotheses starts wide
+        self._converged_for = 0.0
+        self._set_phase(Phase.SYSTEMATIC_SEARCH, "seeded", detail=detail)
+
+    def _cross_check(self) -> None:
+        """Land navigation keeps watching the filter: a unique match elsewhere overrules it."""
+        assert self.navigator is not None
+        dps = self.dominant_points.points
+        match = self.navigator.match(dps)
+        self.match = match
+        if match.status != MatchStatus.MATCHED:
+            return
+        trace = self.trace if self.config.land_navigation.estimator == Estimator.RIGID else None
+        pose = self.navigator.estimate(dps, match.best, np.array(self._odom), trace)[0]
+        if self._first_estimate_pending():
+            self._event("first_estimate", pose=pose, detail=f"vertex {match.best}")
+        mean = self.filter.estimate()[0]
+        cfg = self.config.search
+        far = math.dist(pose[:2], mean[:2]) > cfg.cross_check_distance
+        if far or abs(float(wrap_angle(pose[2] - mean[2]))) > cfg.cross_check_heading:
+            self.divergences += 1
+            self._event("diverged", pose=mean, detail=f"land navigation says vertex {match.best}")
+            self._seed([pose], confirmed=True, detail=f"vertices [{match.best}] (cross-check)")
+        else:
+            self._confirmed = True
+
+    # -- the filter's supervision ---------------------------------------------------------------------
+    def _supervise_filter(self) -> None:
+        """Convergence, divergence and the work cycle, from the filter's statistics."""
+        cfg = self.config.search
+        pf = self.filter
+        position_std, heading_std = pf.position_std, pf.heading_std
+        searching = self.phase in (Phase.SEARCH_BOUNDARY, Phase.SYSTEMATIC_SEARCH)
+        if self.global_mode and self._first_estimate_pending() and position_std < cfg.first_estimate_position_std:
+            self._event("first_estimate", pose=pf.estimate()[0], detail="filter")
+        if cfg.detect_divergence and self._diverged(searching, position_std):
+            return
+        converged = (
+            heading_std < cfg.converge_heading_std
+            and position_std < cfg.converge_position_std
+            and pf.agreement >= cfg.converge_agreement
+        )
+        self._converged_for = self._converged_for + self.period if converged else 0.0
+        settled = self._converged_for >= cfg.converge_hold - 1e-9
+        if searching:
+            after_corner = self._last_corner > self._seeded_at and self.time - self._last_corner <= cfg.converge_window
+            if not math.isfinite(cfg.converge_window):
+                after_corner = True
+            confirmed = self._confirmed or not cfg.cross_check
+            if settled and after_corner and confirmed and self.time - self._seeded_at >= cfg.min_search_time - 1e-9:
+                self._set_phase(Phase.LOCALIZED, "localized")
+                self._boundary_since = self.time
+            return
+        work = self.config.work
+        if not work.enabled:
+            return
+        if self.phase == Phase.LOCALIZED and settled and self.time - self._boundary_since >= work.min_boundary_time:
+            self.wall_follower.search()
+            self.work_pattern.target = None
+            self._set_phase(Phase.WORK, "work")
+        elif self.phase == Phase.WORK and (
+            position_std > work.return_position_std or heading_std > work.return_heading_std
+        ):
+            self._set_phase(Phase.RETURN_TO_BOUNDARY, "return")
+
+    def _diverged(self, searching: bool, position_std: float) -> bool:
+        cfg = self.config.search
+        pf = self.filter
+        since = self.time - self._seeded_at
+        reason = ""
+        if since >= cfg.divergence_grace and pf.agreement < cfg.divergence_agreement:
+            reason = f"agreement {pf.agreement:.2f}"
+        elif searching and position_std > max(cfg.divergence_position_std, 1.5 * self._seed_position_std):
+            reason = f"position std {position_std:.2f} m"
+        elif searching and since > cfg.search_timeout:
+            reason = f"no convergence in {since:.0f} s"
+        elif self.steps % OUTSIDE_CHECK_STEPS == 0:
+            xy = pf.estimate()[0][:2]
+            if (
+                not self.boundary.contains(xy)
+                and float(self.boundary.distance_to_boundary(xy)) > cfg.divergence_outside
+            ):
+                reason = "estimate outside the field"
+        if not reason:
+            return False
+        self.divergences += 1
+        self._event("diverged", pose=pf.estimate()[0], detail=reason)
+        if self.global_mode:
+            self.filter.seed_uniform()
+            self._seeded_at = self.time
+            self._seed_position_std = self.filter.position_std
+            self.phase = Phase.SYSTEMATIC_SEARCH if self.wall_follower.mode == Mode.FOLLOW else Phase.SEARCH_BOUNDARY
+        else:
+            self.filter_active = False
+            if self.phase in (Phase.WORK, Phase.RETURN_TO_BOUNDARY):
+                self.wall_follower.search()
+            self.phase = Phase.FOLLOW_MATCH if self.wall_follower.mode == Mode.FOLLOW else Phase.SEARCH_BOUNDARY
+        self._converged_for = 0.0
+        return True
+
+    # -- bookkeeping ----------------------------------------------------------------------------------
+    def _first_estimate_pending(self) -> bool:
+        """The first estimate is the first unique land-navigation match (several hypotheses are not an
+        estimate yet); for global localization, the first time the cloud has narrowed down."""
+        return self.first_event("first_estimate") is None
+
+    def _set_phase(self, phase: Phase, kind: str, detail: str = "") -> None:
+        self.phase = phase
+        pose = self.filter.estimate()[0] if self.filter_active else None
+        self._event(kind, pose=pose, detail=detail)
+
+    def _event(self, kind: str, pose: NDArray[np.float64] | None = None, detail: str = "") -> None:
+        as_tuple = None if pose is None else (float(pose[0]), float(pose[1]), float(pose[2]))
+        self.events.append(Event(self.time, kind, as_tuple, detail))

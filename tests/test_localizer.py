@@ -1,0 +1,157 @@
+"""The localizer end to end in simulation: both paper maps, determinism, ambiguity, divergence, work."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from driver.odometry import encoder_delta, wheel_increment
+from firmware_mock.sim_robot import SimulatedRobot
+from firmware_mock.world import SimulatedWorld, WorldConfig, random_start_pose
+from hil.bench import LocalizationRun, localization_run, pose_errors
+from localization.boundary_map import load_map, map_from_geojson
+from localization.config import make_config
+from localization.localizer import LOCALIZED_PHASES, Command, Localizer, Phase
+
+
+class Simulation:
+    """World, robot and localizer wired like the bench (odometry from the encoder counts)."""
+
+    def __init__(self, boundary, method="antnav", seed=0, overrides=(), noise=0.1):
+        rng = np.random.default_rng(seed)
+        world_rng, localizer_rng = rng.spawn(2)
+        start = random_start_pose(boundary, world_rng)
+        self.world = SimulatedWorld(boundary, start, world_rng, WorldConfig(noise_factor=noise))
+        self.robot = SimulatedRobot(self.world)
+        config = make_config(method, list(overrides), map_name=boundary.name)
+        self.localizer = Localizer(boundary, config, localizer_rng, sensor_offset=self.robot.sensor_offset)
+        self._counts = self.world.encoder_counts
+
+    def step(self):
+        sample = self.robot.next_sample()
+        delta = wheel_increment(
+            encoder_delta(self._counts[0], sample.left_counts), encoder_delta(self._counts[1], sample.right_counts)
+        )
+        self._counts = (sample.left_counts, sample.right_counts)
+        command, estimate = self.localizer.step(delta, sample.floor)
+        self.robot.drive(command.v, command.omega)
+        return command, estimate
+
+    def run_until(self, condition, seconds):
+        while self.world.time < seconds:
+            self.step()
+            if condition(self.localizer):
+                return True
+        return False
+
+
+@pytest.mark.parametrize(("map_name", "index"), [(m, i) for m in ("paper-map-1", "paper-map-2") for i in range(3)])
+def test_localizes_on_both_paper_maps(map_name, index):
+    result = localization_run(LocalizationRun(map_name, "antnav", 0.1, seed=7, index=index))
+    assert result.localized and result.localized_time < 1200.0
+    assert result.pos_err < 0.3 and result.heading_err < 0.3
+    assert result.first_pos_err < 0.3 and result.first_heading_err < 0.3
+
+
+def test_same_seed_same_result_bit_for_bit():
+    runs = [localization_run(LocalizationRun("paper-map-2", "antnav", 0.1, seed=3, index=1)) for _ in range(2)]
+    a, b = runs
+    assert (a.localized_time, a.pos_err, a.heading_err, a.first_time) == (
+        b.localized_time,
+        b.pos_err,
+        b.heading_err,
+        b.first_time,
+    )
+    other = localization_run(LocalizationRun("paper-map-2", "antnav", 0.1, seed=3, index=2))
+    assert other.localized_time != a.localized_time
+
+
+def test_same_inputs_same_state():
+    boundary = load_map("paper-map-1")
+    sims = [Simulation(boundary, seed=11) for _ in range(2)]
+    for sim in sims:
+        sim.run_until(lambda loc: loc.phase == Phase.SYSTEMATIC_SEARCH, 400.0)
+        for _ in range(100):
+            sim.step()
+    first, second = (sim.localizer for sim in sims)
+    assert json.dumps(first.state_dict()) == json.dumps(second.state_dict())
+    np.testing.assert_array_equal(first.particles, second.particles)
+
+
+def test_phases_and_state_for_streaming():
+    boundary = load_map("paper-map-1")
+    sim = Simulation(boundary, seed=5)
+    loc = sim.localizer
+    assert loc.phase == Phase.SEARCH_BOUNDARY and loc.estimate is None and loc.particles is None
+    seen = set()
+    while not loc.localized and sim.world.time < 1200:
+        command, estimate = sim.step()
+        assert isinstance(command, Command)
+        seen.add(loc.phase)
+        assert (estimate is None) == (loc.phase in (Phase.SEARCH_BOUNDARY, Phase.FOLLOW_MATCH))
+    assert {Phase.SEARCH_BOUNDARY, Phase.FOLLOW_MATCH, Phase.SYSTEMATIC_SEARCH} <= seen
+    state = json.loads(json.dumps(loc.state_dict()))
+    assert state["phase"] == "localized" and state["localized"] is True and state["ambiguous"] is False
+    assert set(state["pose"]) == {"x", "y", "theta"} and np.array(state["cov"]).shape == (3, 3)
+    assert state["match"]["status"] == "matched" and len(state["match"]["errors"]) == 6
+    assert loc.particles.shape == (1000, 3) and loc.weights.sum() == pytest.approx(1.0)
+    kinds = [e.kind for e in loc.events]
+    assert kinds.index("contact") < kinds.index("first_estimate") < kinds.index("localized")
+
+
+def test_a_rectangle_is_reported_ambiguous_and_never_localized():
+    ring = [[0, 0], [8, 0], [8, 4], [0, 4], [0, 0]]
+    rectangle = map_from_geojson({"type": "Polygon", "coordinates": [ring]}, name="rectangle")
+    sim = Simulation(rectangle, seed=2)
+    assert sim.run_until(lambda loc: loc.ambiguous, 600.0)
+    loc = sim.localizer
+    assert len(loc.hypotheses) == 2 and not loc.localized and loc.estimate is None
+    truth = sim.world.pose
+    errors = sorted(pose_errors(h, truth)[0] for h in loc.hypotheses)
+    assert errors[0] < 0.5  # one of the two symmetric answers is the truth
+    assert not sim.run_until(lambda loc: loc.localized, sim.world.time + 120.0)
+
+
+def test_a_kidnapped_robot_is_noticed_instead_of_staying_confidently_wrong():
+    boundary = load_map("paper-map-1")
+    sim = Simulation(boundary, seed=4)
+    assert sim.run_until(lambda loc: loc.localized, 1200.0)
+    kidnapped_at, before = sim.world.time, sim.localizer.divergences
+    sim.world.pose = np.array([3.0, 7.0, 0.0])  # carried into the other arm of the L
+    assert sim.run_until(lambda loc: loc.divergences > before, kidnapped_at + 300.0)
+    assert not sim.localizer.localized
+    assert sim.run_until(lambda loc: loc.localized, kidnapped_at + 1200.0)
+    pos_err, heading_err = pose_errors(sim.localizer.estimate.pose, sim.world.pose)
+    assert pos_err < 0.3 and heading_err < 0.3
+
+
+def test_global_mcl_starts_with_particles_all_over_the_map():
+    boundary = load_map("paper-map-2")
+    sim = Simulation(boundary, method="global-mcl", seed=1)
+    loc = sim.localizer
+    particles = loc.particles
+    assert particles.shape == (2000, 3) and loc.estimate is not None
+    assert boundary.contains(particles[:, :2]).all()
+    assert np.ptp(particles[:, 0]) > 10.0 and np.ptp(particles[:, 1]) > 8.0
+    sim.step()
+    assert loc.phase == Phase.SEARCH_BOUNDARY and loc.navigator is None
+
+
+def test_work_away_from_the_boundary_and_come_back():
+    boundary = load_map("paper-map-1")
+    sim = Simulation(boundary, seed=6, overrides=["work.enabled=true", "work.return_position_std=0.3"])
+    assert sim.run_until(lambda loc: loc.localized, 1200.0)
+    assert sim.run_until(lambda loc: loc.phase == Phase.WORK, sim.world.time + 120.0)
+    inside = []
+    assert sim.run_until(
+        lambda loc: inside.append(bool(boundary.contains(sim.world.pose[:2]))) or loc.phase == Phase.RETURN_TO_BOUNDARY,
+        sim.world.time + 900.0,
+    )
+    assert all(inside)  # the work pattern stays inside the field
+    assert sim.run_until(lambda loc: loc.phase == Phase.LOCALIZED, sim.world.time + 300.0)
+    assert sim.localizer.phase in LOCALIZED_PHASES
+    pos_err, _ = pose_errors(sim.localizer.estimate.pose, sim.world.pose)
+    assert pos_err < 0.5 and math.isfinite(pos_err)
