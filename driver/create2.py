@@ -10,9 +10,11 @@ reader thread, for every frame (see :class:`SafetyConfig`):
   :class:`SafetyStop` is latched: ``next_sample`` raises it once, ``drive`` raises it until
   :meth:`Create2.rearm`. After a mode change the robot is left stopped in Passive.
 - no valid frame for ``stream_timeout`` (100 ms wall time): the wheels are stopped, ``next_sample``
-  raises :class:`RobotTimeout` once, ``drive`` refuses to move, and if the silence lasts, the driver tries
-  to recover every ``recovery_interval``: Start, Full and Stream again (the port is reopened by the
-  session if it failed). Once frames come back, driving works again.
+  raises :class:`RobotTimeout` once, ``drive`` keeps the wheels stopped (without raising: ``next_sample``
+  reports the loss, and a command racing with the report must not end a run; the same for a write to a
+  port that just failed), and if the silence lasts, the driver tries to recover every
+  ``recovery_interval``: Start, Full and Stream again (the session reopens a failed port). Once frames
+  come back, driving works again.
 - no ``drive`` call for ``command_timeout`` while moving (the loop hung): the wheels are stopped.
 
 Exit of the context manager, :meth:`close`, any exception through ``with``, Ctrl-C, SIGTERM (turned into
@@ -40,7 +42,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from types import FrameType, TracebackType
 
-from driver.errors import RobotModeError, RobotNotAnswering, StreamTooLarge, WrongBaud
+from driver.errors import PortClosed, RobotModeError, RobotNotAnswering, StreamTooLarge, WrongBaud
 from driver.floor_signal import FloorSignal, parse_floor_spec
 from driver.interface import RobotError, RobotSample, RobotTimeout, SafetyStop
 from driver.oi import codec
@@ -352,10 +354,13 @@ class Create2:
             if self._latched is not None:
                 self._stop_quietly()
                 raise SafetyStop(str(self._latched))
-            if self._lost:
+            if self._lost:  # next_sample reports the loss; a command racing with it must not end a run
                 self._stop_quietly()
-                raise RobotTimeout("no valid frame from the robot: wheels stopped while the driver recovers the stream")
-            self.session.write(codec.drive_direct(left=left, right=right))
+                return
+            try:
+                self.session.write(codec.drive_direct(left=left, right=right))
+            except PortClosed:
+                return  # the reader saw the port fail too: next_sample reports it
             self._last_drive_wall = time.monotonic()
             self._moving = left != 0 or right != 0
 

@@ -56,7 +56,7 @@ def _record(robot: Create2, packet_id: int, seconds: float, creep: bool) -> list
             continue
         retried = False
         if creep:
-            robot.drive(CREEP_SPEED, 0.0)
+            robot.drive(CREEP_SPEED, 0.0)  # every frame: the driver's command watchdog wants fresh commands
         start = sample.robot_time if start is None else start
         elapsed = sample.robot_time - start
         if elapsed >= seconds:
