@@ -220,6 +220,10 @@ def test_bump_stops_only_when_configured(boundary):
         with pytest.raises(SafetyStop, match=r"bumper pressed \(right and left\)"):
             _drive_until(robot, 0.1, 0.0, lambda s: False)
         assert _stopped(mock)
+        while _next(robot).packets[7]:  # the obstacle is gone after 0.5 s
+            pass
+        robot.rearm()
+        _drive_until(robot, 0.1, 0.0, lambda s: s.packets[41] == 100)  # driving again after rearm
 
 
 def test_low_battery_is_a_safety_stop(boundary):
