@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from driver.odometry import encoder_delta, wheel_increment
 from firmware_mock.sim_robot import PAPER_SENSOR_OFFSET, SimulatedRobot
 from firmware_mock.world import SimulatedWorld, WorldConfig, random_start_pose
-from localization.boundary_map import load_map
+from localization.boundary_map import BoundaryMap, load_map, map_from_text
 from localization.config import make_config
 from localization.geometry import wrap_angle
 from localization.localizer import Event, Localizer
@@ -49,7 +49,8 @@ WORK_SAMPLE_PERIOD = 1.0
 class LocalizationRun:
     """Everything one simulated localization run needs (picklable, for the worker processes)."""
 
-    map_spec: str
+    #: A shipped map name, a GeoJSON path, or the GeoJSON text itself (what the CLI passes).
+    map_source: str
     method: str
     noise: float
     seed: int
@@ -84,6 +85,11 @@ class LocalizationResult:
     trajectory: dict[str, Any] | None = None
 
 
+def load_boundary(source: str) -> BoundaryMap:
+    """A map from a shipped name, a path, or GeoJSON text (workers rebuild the map the CLI validated)."""
+    return map_from_text(source) if source.lstrip().startswith("{") else load_map(source)
+
+
 def run_seeds(seed: int, index: int) -> tuple[np.random.Generator, np.random.Generator]:
     """(world rng, localizer rng) of run ``index``: a pure function of the bench seed and the index."""
     world_seq, localizer_seq = np.random.SeedSequence([int(seed), int(index)]).spawn(2)
@@ -106,7 +112,7 @@ def run_overrides(run: LocalizationRun) -> list[str]:
 
 def localization_run(run: LocalizationRun) -> LocalizationResult:
     """One simulated run from a random start pose until localized (plus ``work`` seconds) or timeout."""
-    boundary = load_map(run.map_spec)
+    boundary = load_boundary(run.map_source)
     config = make_config(run.method, run_overrides(run), map_name=boundary.name)
     world_rng, localizer_rng = run_seeds(run.seed, run.index)
     start = random_start_pose(boundary, world_rng)
@@ -308,7 +314,7 @@ def summarize_work(results: Sequence[LocalizationResult]) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class WallFollowerRun:
-    map_spec: str
+    map_source: str
     a_mu: float
     a_v: float
     noise: float
@@ -324,7 +330,7 @@ def wall_follower_run(run: WallFollowerRun) -> dict[str, Any]:
     The lap is measured on the true sensor position projected onto the boundary ring, so the round is
     complete when the projection has advanced one circumference (counter-clockwise).
     """
-    boundary = load_map(run.map_spec)
+    boundary = load_boundary(run.map_source)
     base = make_config(run.method, map_name=boundary.name).wall_follower
     world_rng, _ = run_seeds(run.seed, run.index)
     start = random_start_pose(boundary, world_rng)

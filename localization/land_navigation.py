@@ -163,6 +163,10 @@ class MapShape:
         self._vertex_pos = self._starts[n : 2 * n]  # vertex j = end of extended edge n + j - 1
         self._incoming = phi[n - 1 : 2 * n - 1]
         self.circumference = boundary.circumference
+        self._edge_start = v
+        self._edge = edges
+        self._inv_len2 = 1.0 / lengths**2
+        self._unit_edges = edges / lengths[:, None]
 
     def _edges_back(self, q: NDArray[np.float64], incoming: NDArray[np.intp]) -> NDArray[np.intp]:
         """Extended edge under forward positions q; a corner belongs to the newer edge (as in
@@ -182,9 +186,23 @@ class MapShape:
         q = self._vertex_pos[j] - np.asarray(s, dtype=float)
         edge = self._edges_back(q, np.intp(n + j - 1))
         t = q - self._starts[edge]
-        start = v[edge % n]
-        direction = self.boundary.edges[edge % n] / self.boundary.edge_lengths[edge % n, None]
-        return start + t[:, None] * direction
+        return v[edge % n] + t[:, None] * self._unit_edges[edge % n]
+
+    def closest_points(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """For each point (M, 2) the closest point on the outer ring, vectorised over points and edges.
+
+        Works on (M, n) arrays of x and y separately: a few microseconds per operation instead of the
+        (M, n, 2) temporaries of the obvious formulation (this runs in every closest-point iteration).
+        """
+        start, edge = self._edge_start, self._edge
+        dx = points[:, 0, None] - start[None, :, 0]
+        dy = points[:, 1, None] - start[None, :, 1]
+        t = np.clip((dx * edge[:, 0] + dy * edge[:, 1]) * self._inv_len2, 0.0, 1.0)
+        rx = dx - t * edge[:, 0]
+        ry = dy - t * edge[:, 1]
+        k = np.argmin(rx * rx + ry * ry, axis=1)
+        tk = t[np.arange(len(points)), k]
+        return start[k] + tk[:, None] * edge[k]
 
     def self_distances(self, metric: Metric, length: float, n_samples: int) -> NDArray[np.float64]:
         """Pairwise correlation error between the vertices' functions over ``length`` of boundary, (n, n)."""
@@ -216,15 +234,8 @@ def vertex_pose(boundary: BoundaryMap, j: int, sensor_offset: tuple[float, float
     return np.array([xy[0], xy[1], heading])
 
 
-def closest_boundary_points(boundary: BoundaryMap, points: NDArray[np.float64]) -> NDArray[np.float64]:
-    """For each point (M, 2) the closest point on the outer ring, vectorised over points and edges."""
-    start = boundary.vertices[None, :, :]
-    edge = boundary.edges[None, :, :]
-    rel = points[:, None, :] - start
-    t = np.clip((rel * edge).sum(-1) / (boundary.edge_lengths**2)[None, :], 0.0, 1.0)
-    foot = start + t[..., None] * edge
-    d2 = ((points[:, None, :] - foot) ** 2).sum(-1)
-    return foot[np.arange(len(points)), np.argmin(d2, axis=1)]
+#: A closest-point iteration that moves the fit by less than this (rad or m) ends the refinement.
+FIT_TOLERANCE = 1e-4
 
 
 def weighted_rigid_transform(
@@ -261,7 +272,7 @@ def _arc_back(points: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def _closest_point_fit(
-    boundary: BoundaryMap,
+    shape: MapShape,
     source: NDArray[np.float64],
     weights: NDArray[np.float64],
     angle: float,
@@ -269,16 +280,23 @@ def _closest_point_fit(
     iterations: int,
     outlier: float = np.inf,
 ) -> tuple[float, NDArray[np.float64], float]:
-    """Iterate rigid fits of ``source`` to its closest boundary points; returns the weighted RMS residual."""
+    """Iterate rigid fits of ``source`` to its closest boundary points; returns the weighted RMS residual.
+
+    Stops early once an iteration moves the fit by less than FIT_TOLERANCE (radians or metres).
+    """
     for _ in range(iterations):
         moved = source @ rotation(angle).T + translation
-        target = closest_boundary_points(boundary, moved)
+        target = shape.closest_points(moved)
         w = weights * (np.hypot(*(moved - target).T) < outlier)
         if w.sum() <= 0.0:
             break
-        angle, translation = weighted_rigid_transform(source, target, w)
+        new_angle, new_translation = weighted_rigid_transform(source, target, w)
+        step = max(abs(new_angle - angle), float(np.abs(new_translation - translation).max()))
+        angle, translation = new_angle, new_translation
+        if step < FIT_TOLERANCE:
+            break
     moved = source @ rotation(angle).T + translation
-    d2 = ((moved - closest_boundary_points(boundary, moved)) ** 2).sum(axis=1)
+    d2 = ((moved - shape.closest_points(moved)) ** 2).sum(axis=1)
     return angle, translation, float(np.sqrt(weights @ d2 / weights.sum()))
 
 
@@ -302,15 +320,15 @@ def rigid_fit(
     source = points_back_along(dp_points, s)
     weights = np.exp(-s / config.dp_decay)
     angle, translation = weighted_rigid_transform(source, shape.points_back(j, s), weights)
-    angle, translation, residual = _closest_point_fit(
-        shape.boundary, source, weights, angle, translation, config.fit_iterations
-    )
+    angle, translation, residual = _closest_point_fit(shape, source, weights, angle, translation, config.fit_iterations)
     if trace is not None and len(trace) >= 3:
         arc = _arc_back(trace)
-        keep = arc <= length
-        points, arc = trace[keep], arc[keep]
+        # Thin the trace to one point per fit_spacing of arc (newest first), within the DP path's length.
+        wanted = np.arange(0.0, min(length, float(arc[0])), config.fit_spacing)
+        pick = np.unique(len(arc) - 1 - np.searchsorted(arc[::-1], wanted, side="left"))
+        points, arc = trace[pick], arc[pick]
         angle, translation, residual = _closest_point_fit(
-            shape.boundary,
+            shape,
             points,
             np.exp(-arc / config.trace_decay),
             angle,

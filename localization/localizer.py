@@ -92,6 +92,7 @@ class Localizer:
         self.boundary = boundary
         self.config = config if config is not None else make_config(map_name=boundary.name)
         self.sensor_offset = (float(sensor_offset[0]), float(sensor_offset[1]))
+        self._circumference = boundary.circumference
         cfg = self.config
         self.period = cfg.period
         filter_rng, work_rng = rng.spawn(2)
@@ -136,7 +137,10 @@ class Localizer:
         dx, dy, dtheta = (float(v) for v in odometry_delta)
         x, y, th = self._odom
         c, s = math.cos(th), math.sin(th)
-        self._odom = [x + c * dx - s * dy, y + s * dx + c * dy, float(wrap_angle(th + dtheta))]
+        heading = th + dtheta
+        if not -math.pi < heading <= math.pi:  # plain floats: a numpy call per step costs microseconds
+            heading = float(wrap_angle(heading))
+        self._odom = [x + c * dx - s * dy, y + s * dx + c * dy, heading]
         self.time += self.period
         self.steps += 1
         inside = bool(binary_measurement)
@@ -277,8 +281,7 @@ class Localizer:
         if not self.dominant_points.add((sx, sy)):
             return
         self._last_corner = self.time
-        circumference = self.boundary.circumference
-        self.dominant_points.drop_oldest(circumference, all_excess=self.config.method != Method.PAPER)
+        self.dominant_points.drop_oldest(self._circumference, all_excess=self.config.method != Method.PAPER)
         if self.navigator is None:
             return
         if self.phase == Phase.FOLLOW_MATCH:
@@ -293,7 +296,7 @@ class Localizer:
             if step < TRACE_SPACING:
                 return
             self._trace.append((sx, sy, arc + step))
-            limit = self.boundary.circumference
+            limit = self._circumference
             while self._trace[-1][2] - self._trace[0][2] > limit:
                 self._trace.popleft()
         else:
@@ -370,7 +373,7 @@ class Localizer:
             and pf.agreement >= cfg.converge_agreement
         )
         self._converged_for = self._converged_for + self.period if converged else 0.0
-        settled = self._converged_for >= cfg.converge_hold - 1e-9
+        settled = converged and self._converged_for >= cfg.converge_hold - 1e-9
         if searching:
             after_corner = self._last_corner > self._seeded_at and self.time - self._last_corner <= cfg.converge_window
             if not math.isfinite(cfg.converge_window):

@@ -1,9 +1,273 @@
-"""`antnav bench` (work in progress: see the issue tracker)."""
+"""`antnav bench`: simulated benchmarks of the localizer and of the wall follower (all cores)."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
 
 import click
 
+from hil.cli.common import json_option, map_option, seed_option
+from localization.boundary_map import BoundaryMap
+from localization.config import ConfigError, Method, make_config
 
-@click.command("bench")
+
+class FloatList(click.ParamType):
+    """A comma-separated list of numbers within [low, high]."""
+
+    name = "LIST"
+
+    def __init__(self, low: float, high: float) -> None:
+        self.low, self.high = low, high
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> tuple[float, ...]:
+        if isinstance(value, tuple):
+            return value
+        try:
+            numbers = tuple(float(v) for v in str(value).split(",") if v.strip())
+        except ValueError:
+            self.fail(f"{value!r} is not a comma-separated list of numbers (e.g. 0.1,0.5,0.9)", param, ctx)
+        if not numbers or not all(self.low <= v <= self.high for v in numbers):
+            self.fail(f"{value!r}: give numbers between {self.low:g} and {self.high:g}, comma-separated", param, ctx)
+        return numbers
+
+
+def _methods(value: str) -> list[str]:
+    names = [m.strip() for m in value.split(",") if m.strip()]
+    valid = [m.value for m in Method]
+    bad = [m for m in names if m not in valid]
+    if not names or bad:
+        raise click.BadParameter(f"{','.join(bad) or value!r}: choose from {', '.join(valid)} (comma list allowed)")
+    return names
+
+
+def _progress(total: int, what: str) -> Any:
+    from tqdm import tqdm
+
+    # On stderr, so that --json output on stdout stays clean; off when stderr is not a terminal.
+    return tqdm(total=total, desc=what, unit="run", file=sys.stderr, disable=None, dynamic_ncols=True)
+
+
+def _json_default(value: Any) -> Any:
+    return None if isinstance(value, float) and not math.isfinite(value) else value
+
+
+def _clean(obj: Any) -> Any:
+    """NaN and inf are not JSON: they become null."""
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_clean(v) for v in obj]
+    return _json_default(obj)
+
+
+@click.group("bench")
 def command() -> None:
-    """Not implemented yet."""
-    raise click.ClickException("'antnav bench' is not implemented yet")
+    """Simulated benchmarks: localization success, accuracy, time and compute; the wall follower."""
+
+
+@command.command("localization")
+@map_option
+@click.option("--runs", type=click.IntRange(min=1), default=100, show_default=True, help="Independent runs.")
+@click.option("--noise", type=click.FloatRange(0.0, 1.0), default=0.1, show_default=True, help="Sensor noise factor.")
+@seed_option
+@click.option(
+    "--method",
+    "method_list",
+    default="antnav",
+    show_default=True,
+    help="paper, antnav or global-mcl; a comma list runs them side by side (with --json: a JSON list "
+    "holding one object per method, in the order given; a single method prints one object).",
+)
+@click.option("--particles", type=click.IntRange(min=1), default=None, help="Particle count (e.g. for global-mcl).")
+@click.option(
+    "--work",
+    type=click.FloatRange(min=0.0),
+    default=0.0,
+    show_default=True,
+    help="After localization, work away from the boundary for this many robot seconds and report how the "
+    'error grows and recovers (a "work" object in the JSON).',
+)
+@click.option(
+    "--timeout", type=click.FloatRange(min=1.0), default=1200.0, show_default=True, help="Robot seconds per run."
+)
+@click.option(
+    "--plot",
+    "plot_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Write PNGs there: error histograms and an example run per method (and the work errors).",
+)
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Localizer parameter override.")
+@click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
+@json_option
+def localization_command(
+    boundary: BoundaryMap,
+    runs: int,
+    noise: float,
+    seed: int,
+    method_list: str,
+    particles: int | None,
+    work: float,
+    timeout: float,
+    plot_dir: Path | None,
+    overrides: tuple[str, ...],
+    processes: int | None,
+    as_json: bool,
+) -> None:
+    """Independent simulated localizations from random start poses.
+
+    Success: localized within --timeout with position error < 0.3 m and heading error < 0.3 rad;
+    false-confident: localized outside those bounds. Run i's seeds derive from (--seed, i) alone.
+    """
+    from hil.bench import LocalizationRun, localization_run, parallel_map, summarize_localization, summarize_work
+
+    methods = _methods(method_list)
+    for method in methods:
+        try:
+            make_config(method, list(overrides), map_name=boundary.name)
+        except ConfigError as exc:
+            raise click.BadParameter(str(exc), param_hint="--set") from None
+    geojson = json.dumps(boundary.to_geojson())
+    specs = [
+        LocalizationRun(geojson, method, noise, seed, i, timeout, particles, work, tuple(overrides))
+        for method in methods
+        for i in range(runs)
+    ]
+    with _progress(len(specs), f"bench {boundary.name}") as bar:
+        results = parallel_map(localization_run, specs, processes, bar.update)
+    summaries = []
+    for k, method in enumerate(methods):
+        mine = results[k * runs : (k + 1) * runs]
+        summary = summarize_localization(mine, map_name=boundary.name, method=method, noise=noise, seed=seed)
+        if work > 0.0:
+            summary["work"] = summarize_work(mine)
+        summaries.append(summary)
+        if plot_dir is not None:
+            _plot_localization(boundary, specs[k * runs], mine, plot_dir, work > 0.0)
+    if as_json:
+        out = summaries[0] if len(summaries) == 1 else summaries
+        click.echo(json.dumps(_clean(out)))
+    else:
+        click.echo(_localization_table(summaries))
+
+
+def _plot_localization(boundary: BoundaryMap, first_spec: Any, results: list[Any], directory: Path, work: bool) -> None:
+    from dataclasses import replace
+
+    from hil import bench_plots
+    from hil.bench import localization_run
+
+    stem = f"{boundary.name}-{first_spec.method}"
+    label = f"{boundary.name}, {first_spec.method}, {len(results)} runs, noise {first_spec.noise:g}"
+    written = [bench_plots.error_histograms(results, label, directory / f"{stem}-errors.png")]
+    example = localization_run(replace(first_spec, keep_trajectory=True))  # run 0 again: same seeds, same run
+    title = f"{stem} run 0: " + (
+        f"localized at {example.localized_time:.0f} s, error {example.pos_err:.2f} m / {example.heading_err:.3f} rad"
+        if example.localized
+        else "not localized"
+    )
+    written.append(bench_plots.example_run(boundary, example, title, directory / f"{stem}-example.png"))
+    if work:
+        written.append(
+            bench_plots.work_errors(results, f"{label}: working away from the boundary", directory / f"{stem}-work.png")
+        )
+    for path in written:
+        click.echo(f"wrote {path}", err=True)
+
+
+def _localization_table(summaries: list[dict[str, Any]]) -> str:
+    header = (
+        f"{'method':<11} {'success':>7} {'false':>6} {'timeout':>7} | {'first pos':>9} {'head':>6} {'t':>5} |"
+        f" {'loc pos':>7} {'head':>6} {'t med':>6} | {'step med':>8} {'p99':>7} {'x real':>7}"
+    )
+    lines = [
+        f"map {summaries[0]['map']}, {summaries[0]['runs']} runs, noise {summaries[0]['noise']:g}, "
+        f"seed {summaries[0]['seed']}",
+        header,
+        "-" * len(header),
+    ]
+    for s in summaries:
+        f, loc, c = s["first_estimate"], s["localized"], s["compute"]
+        lines.append(
+            f"{s['method']:<11} {s['success_rate']:>7.2f} {s['false_confident_rate']:>6.2f} {s['timeout_rate']:>7.2f} |"
+            f" {f['pos_err_mean']:>8.3f}m {f['heading_err_mean']:>6.3f} {f['time_mean']:>5.0f} |"
+            f" {loc['pos_err_mean']:>6.3f}m {loc['heading_err_mean']:>6.3f} {loc['time_median']:>5.0f}s |"
+            f" {c['step_us_median']:>6.0f}us {c['step_us_p99']:>5.0f}us {c['realtime_factor']:>6.0f}x"
+        )
+        if "work" in s and s["work"].get("runs"):
+            w = s["work"]
+            lines.append(
+                f"{'':<11} work: error mean {w['pos_err_mean']:.3f} m (working {w['pos_err_mean_working']:.3f},"
+                f" on boundary {w['pos_err_mean_on_boundary']:.3f}), p95 {w['pos_err_p95']:.3f}, max"
+                f" {w['pos_err_max']:.3f}; {w['returns_per_run']:.1f} returns/run; lost {w['lost_rate']:.2f}"
+            )
+    return "\n".join(lines)
+
+
+@command.command("wall-follower")
+@map_option
+@click.option("--a-mu", "a_mu", type=FloatList(0.0, 0.99), default="0.1,0.3,0.5,0.7,0.9", show_default=True)
+@click.option("--a-v", "a_v", type=FloatList(0.0, 0.99), default="0.1,0.3,0.5,0.7,0.9", show_default=True)
+@click.option("--noise", type=FloatList(0.0, 1.0), default="0,0.2,0.4", show_default=True)
+@click.option("--runs", type=click.IntRange(min=1), default=10, show_default=True, help="Laps per cell (paper: 10).")
+@seed_option
+@click.option(
+    "--method",
+    type=click.Choice([m.value for m in Method]),
+    default="paper",
+    show_default=True,
+    help="Which wall follower: the paper's, or with antnav's fixes (global-mcl uses antnav's).",
+)
+@click.option(
+    "--timeout", type=click.FloatRange(min=1.0), default=2400.0, show_default=True, help="Robot seconds per lap."
+)
+@click.option("--plot", "plot_dir", type=click.Path(file_okay=False, path_type=Path), default=None)
+@click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
+@json_option
+def wall_follower_command(
+    boundary: BoundaryMap,
+    a_mu: tuple[float, ...],
+    a_v: tuple[float, ...],
+    noise: tuple[float, ...],
+    runs: int,
+    seed: int,
+    method: str,
+    timeout: float,
+    plot_dir: Path | None,
+    processes: int | None,
+    as_json: bool,
+) -> None:
+    """MSE of the sensor's distance to the boundary and mean velocity U/T over one lap (paper, Fig. 5-7)."""
+    from hil.bench import WallFollowerRun, parallel_map, summarize_wall_follower, wall_follower_run
+
+    geojson = json.dumps(boundary.to_geojson())
+    specs = [
+        WallFollowerRun(geojson, m, v, n, seed, i, method, timeout)
+        for n in noise
+        for m in a_mu
+        for v in a_v
+        for i in range(runs)
+    ]
+    with _progress(len(specs), f"wall follower {boundary.name}") as bar:
+        laps = parallel_map(wall_follower_run, specs, processes, bar.update)
+    rows = summarize_wall_follower(specs, laps)
+    if plot_dir is not None:
+        from hil import bench_plots
+
+        for path in bench_plots.wall_follower_figures(rows, f"{boundary.name}, {method} wall follower", plot_dir):
+            click.echo(f"wrote {path}", err=True)
+    if as_json:
+        doc = {"map": boundary.name, "method": method, "runs": runs, "seed": seed, "rows": rows}
+        click.echo(json.dumps(_clean(doc)))
+        return
+    click.echo(f"map {boundary.name}, {method} wall follower, {runs} laps per cell, seed {seed}")
+    click.echo(f"{'noise':>5} {'a_mu':>5} {'a_v':>5} {'laps':>5} {'MSE m^2':>9} {'v m/s':>7} {'lap s':>7}")
+    for r in rows:
+        click.echo(
+            f"{r['noise']:>5.2f} {r['a_mu']:>5.2f} {r['a_v']:>5.2f} {r['laps_completed']:>2}/{r['runs']:<2}"
+            f" {r['mse']:>9.4f} {r['v_mean']:>7.3f} {r['lap_time']:>7.0f}"
+        )

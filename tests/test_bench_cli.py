@@ -1,0 +1,96 @@
+"""`antnav bench`: the JSON contract, side-by-side methods, seeds independent of processes, errors, plots."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hil.cli.main import main
+
+FIELDS = {
+    "map",
+    "method",
+    "runs",
+    "noise",
+    "seed",
+    "success_rate",
+    "false_confident_rate",
+    "timeout_rate",
+    "first_estimate",
+    "localized",
+    "compute",
+}
+FIRST = {"pos_err_mean", "pos_err_std", "heading_err_mean", "heading_err_std", "time_mean"}
+LOCALIZED = FIRST | {"time_median"}
+COMPUTE = {"step_us_median", "step_us_p99", "realtime_factor"}
+
+
+def bench(capsys, *args):
+    code = main(["bench", "localization", "--map", "paper-map-1", "--runs", "2", "--seed", "5", *args, "--json"])
+    out = capsys.readouterr().out
+    assert code == 0
+    return json.loads(out)
+
+
+def test_json_object_has_exactly_the_issue_fields(capsys):
+    doc = bench(capsys, "--method", "antnav", "--processes", "1")
+    assert set(doc) == FIELDS
+    assert set(doc["first_estimate"]) == FIRST and set(doc["localized"]) == LOCALIZED
+    assert set(doc["compute"]) == COMPUTE
+    assert (doc["map"], doc["method"], doc["runs"], doc["noise"], doc["seed"]) == ("paper-map-1", "antnav", 2, 0.1, 5)
+    assert doc["success_rate"] + doc["false_confident_rate"] + doc["timeout_rate"] == pytest.approx(1.0)
+    assert doc["success_rate"] == 1.0 and doc["localized"]["pos_err_mean"] < 0.3
+    assert doc["compute"]["step_us_median"] > 0 and doc["compute"]["realtime_factor"] > 1
+
+
+def test_results_do_not_depend_on_the_number_of_processes(capsys):
+    one = bench(capsys, "--processes", "1")
+    two = bench(capsys, "--processes", "2")
+    for doc in (one, two):
+        doc.pop("compute")
+    assert one == two
+
+
+def test_a_comma_list_gives_one_object_per_method_in_order(capsys):
+    docs = bench(capsys, "--method", "antnav,paper", "--timeout", "400")
+    assert [d["method"] for d in docs] == ["antnav", "paper"]
+    assert all(set(d) == FIELDS for d in docs)
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--method", "magic"], "choose from paper, antnav, global-mcl"),
+        (["--set", "search.nope=1"], "unknown config key 'search.nope'"),
+        (["--runs", "0"], "--runs"),
+        (["--map", "no-such-map"], "no map named 'no-such-map'"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(capsys, args, needle):
+    assert main(["bench", "localization", *args, "--json"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0]
+
+
+def test_plots_are_written(capsys, tmp_path):
+    code = main(["bench", "localization", "--runs", "1", "--plot", str(tmp_path), "--work", "60", "--processes", "1"])
+    assert code == 0
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["paper-map-1-antnav-errors.png", "paper-map-1-antnav-example.png", "paper-map-1-antnav-work.png"]
+    assert all(p.stat().st_size > 10_000 for p in tmp_path.iterdir())
+    table = capsys.readouterr().out
+    assert "antnav" in table and "work: error mean" in table
+
+
+def test_wall_follower_bench_one_cell(capsys):
+    code = main(["bench", "wall-follower", "--a-mu", "0.7", "--a-v", "0.7", "--noise", "0", "--runs", "1", "--json"])
+    assert code == 0
+    doc = json.loads(capsys.readouterr().out)
+    (row,) = doc["rows"]
+    assert row["laps_completed"] == 1 and 0 < row["mse"] < 0.01 and 0.05 < row["v_mean"] < 0.3
+
+
+def test_wall_follower_bench_rejects_a_bad_list(capsys):
+    assert main(["bench", "wall-follower", "--a-mu", "0.5,fast"]) == 2
+    assert "comma-separated list of numbers" in capsys.readouterr().err
