@@ -129,6 +129,7 @@ class LoopStats:
     tick_robot: list[float] = field(default_factory=list)
     compute: list[float] = field(default_factory=list)  # closing sample -> command sent
     busy: list[float] = field(default_factory=list)  # the whole tick, publishing and recording included
+    latency: list[float] = field(default_factory=list)  # closing sample received -> tick started (lag)
     overruns: int = 0  # ticks whose work took longer than a tick period of the stream
     missed_ticks: int = 0  # grid points skipped because no sample fell into them (stream gaps)
     stalls: int = 0  # times the stream went quiet and the wheels were stopped
@@ -173,6 +174,8 @@ class LoopStats:
             "busy_ms_p50": pct(self.busy, 50),
             "busy_ms_p99": pct(self.busy, 99),
             "busy_ms_max": pct(self.busy, 100),
+            "latency_ms_p50": pct(self.latency, 50),
+            "latency_ms_p99": pct(self.latency, 99),
             "realtime_factor": round(robot_span / wall_span, 3) if wall_span > 0 else None,
         }
 
@@ -217,10 +220,12 @@ class Loop:
         bus: Bus | None = None,
         recorder: Recorder | None = None,
         remote: RemoteControl | None = None,
-        truth: Callable[[], tuple[float, Any]] | None = None,
+        truth: Callable[[float], tuple[float, Any]] | None = None,
         on_tick: Callable[[TickRecord], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
+        """``truth(wall_time)``, from a mock only: its (robot time, true pose) when the tick's sample, received
+        at ``wall_time``, was sent; published and recorded at 5 Hz next to the estimate of that sample."""
         self.robot = robot
         self.localizer = localizer
         self.boundary = boundary
@@ -242,6 +247,7 @@ class Loop:
         self._last: TickRecord | None = None
         self._tick = 0
         self._presence: list[Any] = []  # map queryable, liveliness token, command subscriber
+        self._pending: list[RobotSample] = []  # samples since the last tick, recorded with it
 
     # -- the run ----------------------------------------------------------------------------------
     def run(self) -> LoopResult:
@@ -283,6 +289,7 @@ class Loop:
             return
         robot_time = self._last.robot_time if self._last is not None else 0.0
         with contextlib.suppress(Exception):  # the wheels are already stopped; the log is best effort now
+            self.recorder.samples(self._pending)
             self.recorder.localizer_state(robot_time, phase_name(self.localizer.phase), self.localizer.state_dict())
             level = foxglove.LOG_INFO if reason in ("localized", "timeout", "stopped") else foxglove.LOG_ERROR
             self.recorder.log(robot_time, level, f"loop ended: {reason}; wheels stopped")
@@ -316,8 +323,7 @@ class Loop:
         """Consume samples until one reaches the next 50 ms grid point of robot time."""
         while True:
             sample = self._wait_sample()
-            if self.recorder is not None:
-                self.recorder.sample(sample)
+            self._pending.append(sample)
             if self._first is None:  # the first sample sets the encoder reference and the grid origin
                 self._first = sample
                 self._counts = (sample.left_counts, sample.right_counts)
@@ -361,6 +367,7 @@ class Loop:
         stats.tick_robot.append(sample.robot_time)
         stats.compute.append(compute)
         stats.busy.append(busy)
+        stats.latency.append(started - sample.wall_time)
         stats.overruns += busy > period
         return record
 
@@ -410,8 +417,11 @@ class Loop:
     # -- the outside world ------------------------------------------------------------------------------
     def _publish(self, record: TickRecord, extras_allowed: bool) -> None:
         paused = record.phase == "paused"
-        if self.recorder is not None and not paused:
-            self.recorder.tick(record)
+        if self.recorder is not None:
+            self.recorder.samples(self._pending)
+            if not paused:
+                self.recorder.tick(record)
+        self._pending = []
         if self.bus is not None:
             self.bus.publish("state", record.state_message(self.config.robot_id))
         if record.phase != self._phase:
@@ -436,7 +446,7 @@ class Loop:
             if self.bus is not None and self.bus.has_subscribers("particles"):
                 self.bus.publish("particles", particles_message(record.robot_time, particles, weights))
         if self.truth is not None:
-            truth_time, truth_pose = self.truth()
+            truth_time, truth_pose = self.truth(record.wall_time)
             if self.recorder is not None:
                 self.recorder.truth(record.robot_time, truth_pose)
             if self.bus is not None:

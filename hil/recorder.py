@@ -14,8 +14,8 @@ topic                             schema                     content
 ``/antnav/input``                 antnav.TickInput           per-tick localizer inputs (what replay re-runs)
 ``/antnav/state``                 antnav.State               per-tick state: phase, estimate, covariance...
 ``/antnav/command``               antnav.Command             body velocities sent to the robot
-``/antnav/sensors``               antnav.Sample              every decoded sensor reading
-``/antnav/serial``                antnav.SerialFrame         the raw serial bytes of each reading (base64)
+``/antnav/sensors``               antnav.Samples             the decoded sensor readings of a tick (columns)
+``/antnav/serial``                antnav.SerialFrames        the raw serial bytes of those readings (base64)
 ``/antnav/particles``             antnav.Particles           particle set, at most 5 Hz
 ``/antnav/localizer``             antnav.LocalizerState      the localizer's state_dict on phase changes
 ``/tf``                           foxglove.FrameTransform    map -> base_link from the estimate
@@ -39,7 +39,7 @@ import os
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -67,8 +67,8 @@ TOPICS: dict[str, str] = {
     "/antnav/input": "antnav.TickInput",
     "/antnav/state": "antnav.State",
     "/antnav/command": "antnav.Command",
-    "/antnav/sensors": "antnav.Sample",
-    "/antnav/serial": "antnav.SerialFrame",
+    "/antnav/sensors": "antnav.Samples",
+    "/antnav/serial": "antnav.SerialFrames",
     "/antnav/particles": "antnav.Particles",
     "/antnav/localizer": "antnav.LocalizerState",
     "/tf": "foxglove.FrameTransform",
@@ -138,8 +138,10 @@ class Recorder:
         self._thread.start()
 
     # -- the loop's side: enqueue and return --------------------------------------------------------
-    def sample(self, sample: RobotSample) -> None:
-        self._put(self._write_sample, sample)
+    def samples(self, samples: Sequence[RobotSample]) -> None:
+        """Record sensor readings, batched (a Create 2 streams ~3 per tick; one message each is too slow)."""
+        if samples:
+            self._put(self._write_samples, tuple(samples))
 
     def tick(self, record: TickRecord) -> None:
         self._put(self._write_tick, record)
@@ -232,25 +234,26 @@ class Recorder:
     def _write_message(self, topic: str, robot_time: float, message: dict[str, Any]) -> None:
         self._write_json(topic, self._log_time(robot_time), message)
 
-    def _write_sample(self, sample: RobotSample) -> None:
-        log_time = self._log_time(sample.robot_time)
+    def _write_samples(self, samples: tuple[RobotSample, ...]) -> None:
+        """One columnar message per batch: the sensors of a tick, and their raw bytes when there are some."""
+        log_time = self._log_time(samples[-1].robot_time)
+        robot_times = [s.robot_time for s in samples]
+        wall_times = [s.wall_time for s in samples]
+        packet_ids = sorted({k for s in samples for k in s.packets})
         decoded = {
-            "robot_time": sample.robot_time,
-            "wall_time": sample.wall_time,
-            "left_counts": sample.left_counts,
-            "right_counts": sample.right_counts,
-            "floor": sample.floor,
-            "packets": {str(k): int(v) for k, v in sample.packets.items()},
-            "frames_good": sample.frames_good,
-            "frames_bad": sample.frames_bad,
+            "robot_time": robot_times,
+            "wall_time": wall_times,
+            "left_counts": [s.left_counts for s in samples],
+            "right_counts": [s.right_counts for s in samples],
+            "floor": [s.floor for s in samples],
+            "packets": {str(k): [s.packets.get(k) for s in samples] for k in packet_ids},
+            "frames_good": [s.frames_good for s in samples],
+            "frames_bad": [s.frames_bad for s in samples],
         }
         self._write_json("/antnav/sensors", log_time, decoded)
-        if sample.raw:
-            raw = {
-                "robot_time": sample.robot_time,
-                "wall_time": sample.wall_time,
-                "data": base64.b64encode(sample.raw).decode(),
-            }
+        if any(s.raw for s in samples):
+            data = [base64.b64encode(s.raw).decode() for s in samples]
+            raw = {"robot_time": robot_times, "wall_time": wall_times, "data": data}
             self._write_json("/antnav/serial", log_time, raw)
 
     def _write_tick(self, record: TickRecord) -> None:

@@ -325,12 +325,13 @@ def test_recorded_inputs_are_what_the_localizer_received(boundary, tmp_path):
     robot, _ = sim_robot(boundary)
     localizer = ScriptedLocalizer(localize_after=50)
     with Recorder(tmp_path / "run.mcap", {"seed": 0}, boundary) as rec:
-        Loop(robot, localizer, boundary, recorder=rec, truth=lambda: (0.0, robot.truth)).run()
+        Loop(robot, localizer, boundary, recorder=rec, truth=lambda wall_time: (wall_time, robot.truth)).run()
     log = read_run(tmp_path / "run.mcap")
     inputs = log.topic("/antnav/input")
     assert [(tuple(m["odometry_delta"]), m["floor"]) for m in inputs] == localizer.received
     assert len(log.topic("/antnav/state")) == 50 and len(log.topic("/antnav/particles")) == 13
-    assert len(log.topic("/antnav/truth")) == 13 and len(log.topic("/antnav/sensors")) == 51
+    assert len(log.topic("/antnav/truth")) == 13 and len(log.topic("/antnav/sensors")) == 50
+    assert sum(len(m["robot_time"]) for m in log.topic("/antnav/sensors")) == 51  # every sample, batched per tick
     messages = [m["message"] for m in log.topic("/antnav/log")]
     assert messages[0].startswith("loop started") and messages[-1] == "loop ended: localized; wheels stopped"
     assert [m["phase"] for m in log.topic("/antnav/localizer")] == ["driving", "localized", "localized"]

@@ -64,7 +64,7 @@ def recorded(tmp_path, boundary):
     with Recorder(path, RUN_INFO, boundary, robot_id="r1", time_base_ns=1_700_000_000_000_000_000) as rec:
         rec.log(0.0, foxglove.LOG_INFO, "started")
         for i in range(40):
-            rec.sample(sample(0.015 * i))
+            rec.samples([sample(0.05 * i - 0.03), sample(0.05 * i - 0.015, raw=b"\x13")] if i else [])
             rec.tick(tick_record(i, pose=(1.0 + i, 2.0, math.pi - 0.01 * i) if i >= 10 else None))
         rec.particles(1.0, np.random.default_rng(0).normal(size=(1200, 3)), np.ones(1200))
         rec.truth(1.0, (1.0, 2.0, 3.0))
@@ -84,8 +84,8 @@ def test_every_message_validates_against_its_registered_schema(recorded):
     assert counts == {
         "/antnav/boundary": 1,
         "/antnav/log": 1,
-        "/antnav/sensors": 40,
-        "/antnav/serial": 40,
+        "/antnav/sensors": 39,
+        "/antnav/serial": 39,
         "/antnav/input": 40,
         "/antnav/state": 40,
         "/antnav/command": 40,
@@ -131,7 +131,12 @@ def test_read_back_metadata_and_exact_floats(recorded, boundary):
     assert line["type"] == foxglove.LINE_LOOP and len(line["points"]) == len(boundary.vertices)
     assert len(log.topic("/antnav/particle_poses")[0]["poses"]) == 400  # 1200 subsampled with stride 3
     assert log.topic("/antnav/particles")[0]["count"] == 1200
-    assert base64.b64decode(log.topic("/antnav/serial")[0]["data"]) == sample(0.0).raw
+    serial = log.topic("/antnav/serial")[0]
+    assert [base64.b64decode(d) for d in serial["data"]] == [sample(0.0).raw, b"\x13"]
+    sensors = log.topic("/antnav/sensors")[0]
+    assert sensors["robot_time"] == [0.05 - 0.03, 0.05 - 0.015]
+    assert sensors["packets"] == {"43": [16, 16], "44": [32, 32]}
+    assert sensors["wall_time"] == serial["wall_time"] == [0.05 - 0.03 + 5.0, 0.05 - 0.015 + 5.0]
 
 
 def test_a_log_cut_anywhere_reads_up_to_the_cut(tmp_path, boundary):
