@@ -1,9 +1,179 @@
-"""`antnav demo` (work in progress: see the issue tracker)."""
+"""`antnav demo`: the mock Create 2 on a pseudo-terminal, driven through the real serial path until localized."""
+
+from __future__ import annotations
+
+import bisect
+import contextlib
+import json
+import math
+import threading
+import time
+from collections import deque
+from datetime import datetime
+from pathlib import Path
+from typing import Any
 
 import click
+import numpy as np
+
+from hil.cli.common import json_option, map_option
+from hil.cli.run import RunOptions, execute, result_json, result_text, run_guarded
+from hil.loop import LoopResult
+from localization.boundary_map import BoundaryMap, map_from_geojson
+from localization.geometry import wrap_angle
+
+#: Fast enough that a localization (a few hundred robot seconds) takes well under a minute of wall time,
+#: slow enough that the loop keeps up without overruns on a 2-core laptop.
+DEFAULT_SPEED = 20.0
+#: Robot seconds after which the demo gives up (the localization bench's success limit).
+DEFAULT_TIMEOUT = 1200.0
+#: The mock's cliff sensor model; the demo uses the sensor the wall follower keeps on the boundary.
+DEMO_FLOOR_SPEC = "cliff:right"
+RUNS_DIR = Path("antnav-runs")
+
+
+def default_record_path(map_name: str, now: datetime | None = None) -> Path:
+    stamp = (now or datetime.now()).strftime("%Y%m%d-%H%M%S")
+    return RUNS_DIR / f"demo-{map_name}-{stamp}.mcap"
+
+
+class TruthTrack:
+    """The mock's true poses by the wall time they were produced, to pair an estimate with its own moment.
+
+    The loop may lag the stream by a few milliseconds after an expensive step; at speed 20 that is a good
+    fraction of a robot second, so "the truth now" is not the truth of the sample an estimate came from.
+    The mock's simulation thread sends a frame and reports the truth of the same robot time together, so
+    the truth nearest in wall time to a sample's reception is the truth of that sample (to ~1 ms of wall).
+    """
+
+    def __init__(self, history: int = 8192) -> None:
+        self._walls: deque[float] = deque(maxlen=history)
+        self._truths: deque[tuple[float, np.ndarray]] = deque(maxlen=history)
+        self._lock = threading.Lock()
+
+    def __call__(self, robot_time: float, pose: np.ndarray) -> None:  # the mock's sim thread: be quick
+        with self._lock:
+            self._walls.append(time.monotonic())
+            self._truths.append((robot_time, pose))
+
+    def at(self, wall_time: float) -> tuple[float, np.ndarray]:
+        with self._lock:
+            if not self._walls:
+                raise LookupError("the mock has not reported its pose yet")
+            i = min(bisect.bisect_left(self._walls, wall_time), len(self._walls) - 1)
+            if i > 0 and wall_time - self._walls[i - 1] < self._walls[i] - wall_time:
+                i -= 1
+            return self._truths[i]
+
+
+def private_copy(boundary: BoundaryMap) -> BoundaryMap:
+    """The same map with its own shapely polygon, for the mock's simulation thread.
+
+    GEOS prepared geometries are not thread-safe (libgeos/geos#825): the mock's sensor model and the
+    localizer's particle filter calling ``contains_xy`` on one prepared polygon from two threads (shapely
+    releases the GIL) occasionally got wrong answers, which made a run irreproducible by replay.
+    """
+    return map_from_geojson(boundary.to_geojson(), name=boundary.name)
+
+
+def errors(result: LoopResult, truth_pose: Any) -> dict[str, Any]:
+    """Ground truth (base_link) next to the estimate, and the position and heading errors."""
+    x, y, theta = (float(v) for v in truth_pose)
+    out: dict[str, Any] = {"truth": {"x": x, "y": y, "theta": theta}, "pos_err": None, "heading_err": None}
+    if result.last is not None and result.last.pose is not None:
+        ex, ey, etheta = result.last.pose
+        out["pos_err"] = math.hypot(ex - x, ey - y)
+        out["heading_err"] = abs(float(wrap_angle(etheta - theta)))
+    return out
 
 
 @click.command("demo")
-def command() -> None:
-    """Not implemented yet."""
-    raise click.ClickException("'antnav demo' is not implemented yet")
+@map_option
+@click.option(
+    "--speed",
+    type=click.FloatRange(min=0, min_open=True),
+    default=DEFAULT_SPEED,
+    show_default=True,
+    help="Robot time runs N times faster than real time.",
+)
+@click.option(
+    "--seed", type=int, default=0, show_default=True, help="Seed of the mock (start pose, noise) and localizer."
+)
+@click.option("--faults", default=None, help="Mock faults, e.g. drop=0.001,flip=0.001,stall=1s@60s.")
+@click.option(
+    "--record",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="MCAP log path (default: antnav-runs/demo-<map>-<time>.mcap).",
+)
+@click.option(
+    "--zenoh-config",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="A standard Zenoh config file instead of loopback peer.",
+)
+@click.option("--robot-id", default="demo", show_default=True, help="Zenoh keys live under antnav/<robot-id>/.")
+@click.option(
+    "--timeout",
+    type=click.FloatRange(min=0, min_open=True),
+    default=DEFAULT_TIMEOUT,
+    show_default=True,
+    help="Robot seconds before giving up.",
+)
+@json_option
+def command(
+    boundary: BoundaryMap,
+    speed: float,
+    seed: int,
+    faults: str | None,
+    record: Path | None,
+    zenoh_config: Path | None,
+    robot_id: str,
+    timeout: float,
+    as_json: bool,
+) -> int:
+    """Run the mock robot on a pseudo-terminal and localize it through the serial driver."""
+
+    def body() -> int:
+        from driver.create2 import Create2
+        from firmware_mock.server import serve_mock
+
+        record_path = record or default_record_path(boundary.name)
+        options = RunOptions(
+            boundary=boundary,
+            robot_id=robot_id,
+            seed=seed,
+            record=record_path,
+            zenoh_config=zenoh_config,
+            until="localized",
+            timeout=timeout,
+        )
+        with contextlib.ExitStack() as stack:
+            try:
+                handle = stack.enter_context(
+                    serve_mock(
+                        private_copy(boundary), transport="pty", speed=speed, noise=0.1, seed=seed, faults=faults
+                    )
+                )
+            except ValueError as exc:  # a bad --faults spec: the mock's message lists the known keys
+                raise click.BadParameter(str(exc), param_hint="--faults") from None
+            track = TruthTrack()
+            handle.add_truth_listener(track)
+            robot = stack.enter_context(Create2(handle.port, floor=DEMO_FLOOR_SPEC))
+            info = {"mock": {"speed": speed, "faults": faults, "seed": seed}, "floor": DEMO_FLOOR_SPEC}
+            result = execute(robot, options, backend="mock-pty", truth=track.at, extra_info=info)
+        # The truth when the sample of the final estimate was sent, not after the loop stopped.
+        _, truth_pose = track.at(result.last.wall_time) if result.last is not None else handle.truth()
+        report = {**result_json(result), **errors(result, np.asarray(truth_pose)), "record": str(record_path)}
+        if as_json:
+            click.echo(json.dumps(report))
+        else:
+            click.echo(result_text(result))
+            t = report["truth"]
+            click.echo(f"truth:     x={t['x']:.2f} y={t['y']:.2f} th={t['theta']:+.2f}")
+            if report["pos_err"] is not None:
+                click.echo(f"error:     {report['pos_err']:.3f} m, {report['heading_err']:.3f} rad")
+            click.echo(f"log:       {record_path}  (antnav replay {record_path})")
+        return 0 if result.localized else 1
+
+    return run_guarded(body)

@@ -1,9 +1,244 @@
-"""`antnav run` (work in progress: see the issue tracker)."""
+"""`antnav run`: the onboard loop on a real Create 2 (what a robot owner runs on the laptop)."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
 
 import click
 
+from driver.interface import Robot
+from hil.cli.common import json_option, map_option, seed_option
+from hil.loop import Loop, LoopConfig, LoopResult, RemoteControl, Terminated, raise_on_sigterm
+from hil.recorder import Recorder, RecorderError
+from hil.runtime import DEFAULT_FLOOR_SPEC, DEFAULT_METHOD, SettingsError, build_localizer, load_settings, run_info
+from hil.state import TickRecord
+from hil.zenoh_bus import BusError, open_bus
+from localization.boundary_map import BoundaryMap
+
+#: The live status line is redrawn at most this often (wall seconds).
+STATUS_PERIOD = 0.1
+
+
+class StatusLine:
+    """The live one-line status: redrawn in place on a terminal, a line per phase change otherwise."""
+
+    def __init__(self, stream: TextIO = sys.stderr) -> None:
+        self.stream = stream
+        self.tty = stream.isatty()
+        self._last_draw = 0.0
+        self._phase = ""
+
+    def __call__(self, record: TickRecord) -> None:
+        from hil.cli.view import status_text
+
+        now = time.monotonic()
+        if self.tty and now - self._last_draw >= STATUS_PERIOD:
+            self._last_draw = now
+            self.stream.write("\r\x1b[2K" + status_text(record.state_message("")))
+            self.stream.flush()
+        elif not self.tty and record.phase != self._phase:
+            self.stream.write(status_text(record.state_message("")) + "\n")
+            self.stream.flush()
+        self._phase = record.phase
+
+    def close(self) -> None:
+        if self.tty and self._last_draw:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Everything `run` and `demo` share about one loop session."""
+
+    boundary: BoundaryMap
+    robot_id: str = "robot"
+    method: str = DEFAULT_METHOD
+    overrides: tuple[str, ...] = ()
+    seed: int = 0
+    record: Path | None = None
+    zenoh_config: Path | None = None
+    until: str = "localized"
+    timeout: float | None = None
+    allow_remote_control: bool = False
+    status: bool = True
+
+
+def execute(
+    robot: Robot,
+    options: RunOptions,
+    *,
+    backend: str,
+    truth: Callable[[float], tuple[float, Any]] | None = None,
+    extra_info: dict[str, Any] | None = None,
+) -> LoopResult:
+    """Build the localizer for ``robot``, open Zenoh and the log, run the loop; every exit stops the wheels."""
+    localizer, params = build_localizer(
+        options.boundary, options.method, options.overrides, options.seed, tuple(robot.sensor_offset)
+    )
+    info = run_info(
+        options.boundary,
+        method=options.method,
+        overrides=options.overrides,
+        params=params,
+        seed=options.seed,
+        sensor_offset=tuple(robot.sensor_offset),
+        robot_id=options.robot_id,
+        backend=backend,
+        **(extra_info or {}),
+    )
+    status = StatusLine() if options.status else None
+    recorder = None
+    try:
+        with open_bus(options.robot_id, options.zenoh_config) as bus:
+            if options.record is not None:
+                recorder = Recorder(options.record, info, options.boundary, robot_id=options.robot_id)
+            remote = RemoteControl() if options.allow_remote_control else None
+            config = LoopConfig(robot_id=options.robot_id, until=options.until, timeout=options.timeout)
+            loop = Loop(
+                robot,
+                localizer,
+                options.boundary,
+                config,
+                bus=bus,
+                recorder=recorder,
+                remote=remote,
+                truth=truth,
+                on_tick=status,
+            )
+            with raise_on_sigterm():
+                return loop.run()
+    finally:
+        if status is not None:
+            status.close()
+        if recorder is not None:
+            recorder.close()
+
+
+def result_json(result: LoopResult) -> dict[str, Any]:
+    """The fields of `run --json` (and the first fields of `demo --json`)."""
+    last = result.last
+    state = last.state_message("") if last is not None else {}
+    summary = result.stats.summary()
+    return {
+        "phase": state.get("phase", "not started"),
+        "localized": result.localized,
+        "pose": state.get("pose"),
+        "cov": state.get("cov"),
+        "robot_time": last.robot_time if last is not None else 0.0,
+        "ticks": summary["ticks"],
+        "frames_good": last.frames_good if last is not None else 0,
+        "frames_bad": last.frames_bad if last is not None else 0,
+        "reason": result.reason,
+        "loop": summary,
+    }
+
+
+def result_text(result: LoopResult) -> str:
+    from hil.cli.view import status_text
+
+    if result.last is None:
+        return f"ended ({result.reason}) before the first tick"
+    verdict = "localized" if result.localized else f"NOT localized ({result.reason})"
+    return f"{verdict}: {status_text(result.last.state_message(''))}"
+
+
+def run_guarded(body: Callable[[], int]) -> int:
+    """One-line errors for the failures a run can meet that are not RobotError/MapError."""
+    try:
+        return body()
+    except (SettingsError, BusError, RecorderError) as exc:
+        raise click.ClickException(str(exc)) from None
+    except Terminated:
+        click.echo("antnav: terminated (SIGTERM); wheels stopped", err=True)
+        return 143
+
+
+def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
+    return click.option(
+        "--sensor",
+        default=None,
+        help=f"Binary floor sensor: cliff:<left|front-left|front-right|right>[:threshold=N][:field=bright|dark] "
+        f"or can:... (default: the config file's [floor] spec, else {DEFAULT_FLOOR_SPEC}).",
+    )(fn)
+
 
 @click.command("run")
-def command() -> None:
-    """Not implemented yet."""
-    raise click.ClickException("'antnav run' is not implemented yet")
+@click.option(
+    "--port", required=True, help="Serial port of the Create 2 (/dev/ttyUSB0, a pty path, socket://host:port)."
+)
+@map_option
+@sensor_option
+@click.option(
+    "--config",
+    "config_file",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="TOML settings: [floor] spec = ... (from `antnav calibrate`), [localizer] overrides.",
+)
+@click.option("--record", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write an MCAP log.")
+@click.option("--robot-id", default="robot", show_default=True, help="Zenoh keys live under antnav/<robot-id>/.")
+@click.option(
+    "--zenoh-config",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="A standard Zenoh config file (router/client mode, TLS, access control) instead of loopback peer.",
+)
+@click.option("--until", type=click.Choice(["localized", "forever"]), default="localized", show_default=True)
+@click.option("--timeout", type=click.FloatRange(min=0, min_open=True), default=None, help="Robot seconds.")
+@click.option("--method", default=None, help="Localizer method: antnav, paper or global-mcl (default antnav).")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Localizer parameter override.")
+@seed_option
+@click.option(
+    "--allow-remote-control",
+    is_flag=True,
+    help="Accept pause/resume/stop on antnav/<robot-id>/command (stop is always honoured then).",
+)
+@json_option
+def command(
+    port: str,
+    boundary: BoundaryMap,
+    sensor: str | None,
+    config_file: Path | None,
+    record: Path | None,
+    robot_id: str,
+    zenoh_config: Path | None,
+    until: str,
+    timeout: float | None,
+    method: str | None,
+    overrides: tuple[str, ...],
+    seed: int,
+    allow_remote_control: bool,
+    as_json: bool,
+) -> int:
+    """Localize a Create 2 on MAP; exit 0 once localized (1 on --timeout with localized: false)."""
+
+    def body() -> int:
+        from driver.create2 import Create2
+
+        settings = load_settings(config_file)
+        floor_spec = sensor or settings.floor_spec or DEFAULT_FLOOR_SPEC
+        options = RunOptions(
+            boundary=boundary,
+            robot_id=robot_id,
+            method=method or settings.method or DEFAULT_METHOD,
+            overrides=(*settings.overrides, *overrides),
+            seed=seed,
+            record=record,
+            zenoh_config=zenoh_config,
+            until=until,
+            timeout=timeout,
+            allow_remote_control=allow_remote_control,
+        )
+        with Create2(port, floor=floor_spec) as robot:
+            result = execute(robot, options, backend="create2", extra_info={"port": port, "floor": floor_spec})
+        click.echo(json.dumps(result_json(result)) if as_json else result_text(result))
+        return 0 if result.localized else 1
+
+    return run_guarded(body)

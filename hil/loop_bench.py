@@ -1,0 +1,160 @@
+"""Benchmark of the onboard loop through the real serial path: `python -m hil.loop_bench`.
+
+Runs the mock Create 2 on a pseudo-terminal at ``--speed`` N and, in this process, the serial driver, the
+real localizer and the loop with Zenoh and MCAP recording (what `antnav run` does on the robot laptop),
+and reports what the issue asks for: overruns, tick jitter and compute time per tick, wall time to
+localized, estimate error. By default the mock runs in its own process (`antnav mock`), as a real robot
+is a separate machine: in-process (``--mock in-process``, what `antnav demo` does) its simulation thread
+competes with the loop for the GIL and the numbers measure the mock as much as the loop.
+Targets: at speed 20 no overruns and a full localization on paper-map-1 in under 30 s of wall time; at
+speed 1 tick jitter p99 under 5 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hil.cli.demo import DEMO_FLOOR_SPEC, errors
+from hil.cli.run import RunOptions, execute
+from localization.boundary_map import load_map
+
+
+@contextlib.contextmanager
+def mock_process(map_name: str, speed: float, seed: int, truth_file: Path) -> Iterator[tuple[str, Callable[[], Any]]]:
+    """`antnav mock --pty` in a subprocess: yields its port and a reader of its latest true pose."""
+    cmd = [sys.executable, "-m", "hil.cli.main", "mock", "--map", map_name, "--pty", "--speed", str(speed)]
+    cmd += ["--seed", str(seed), "--truth-file", str(truth_file)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline() if proc.stdout else ""
+        if not line.startswith("port: "):
+            raise RuntimeError(f"antnav mock did not start (printed {line!r})")
+
+        def truth() -> tuple[float, Any]:
+            return _last_truth(truth_file)
+
+        yield line.removeprefix("port: ").strip(), truth
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def _last_truth(path: Path) -> tuple[float, Any]:
+    """The newest complete line of the mock's truth file (JSON lines: robot_time, x, y, theta)."""
+    with open(path, "rb") as f:
+        f.seek(0, 2)
+        f.seek(max(0, f.tell() - 1024))
+        lines = f.read().splitlines()
+    for raw in reversed(lines):
+        try:
+            doc = json.loads(raw)
+        except ValueError:
+            continue  # a line still being written
+        return float(doc["robot_time"]), np.array([doc["x"], doc["y"], doc["theta"]])
+    return 0.0, np.full(3, np.nan)
+
+
+@contextlib.contextmanager
+def mock_in_process(map_name: str, speed: float, seed: int) -> Iterator[tuple[str, Callable[[], Any]]]:
+    from firmware_mock.server import serve_mock
+
+    with serve_mock(load_map(map_name), transport="pty", speed=speed, noise=0.1, seed=seed) as handle:
+        yield handle.port, handle.truth
+
+
+def bench_once(
+    map_name: str, speed: float, seed: int, timeout: float, until: str, record: bool, mock: str
+) -> dict[str, Any]:
+    """One session; ``until`` 'localized' or 'forever' (then it runs for ``timeout`` robot seconds)."""
+    from driver.create2 import Create2
+
+    boundary = load_map(map_name)
+    with tempfile.TemporaryDirectory() as tmp:
+        options = RunOptions(
+            boundary=boundary,
+            robot_id=f"bench{seed}",
+            seed=seed,
+            record=Path(tmp) / "bench.mcap" if record else None,
+            until=until,
+            timeout=timeout,
+            status=False,
+        )
+        if mock == "process":
+            serving = mock_process(map_name, speed, seed, Path(tmp) / "truth.jsonl")
+        else:
+            serving = mock_in_process(map_name, speed, seed)
+        with serving as (port, read_truth):
+            with Create2(port, floor=DEMO_FLOOR_SPEC) as robot:
+                started = time.monotonic()
+                result = execute(robot, options, backend=f"mock-pty-{mock}", truth=read_truth)
+                wall = time.monotonic() - started
+            _, truth = read_truth()
+    report = {"map": map_name, "speed": speed, "seed": seed, "mock": mock, "localized": result.localized}
+    report["wall_s"] = round(wall, 2)
+    report["robot_time"] = result.last.robot_time if result.last else 0.0
+    report.update(result.stats.summary())
+    err = errors(result, np.asarray(truth))
+    report["pos_err"], report["heading_err"] = err["pos_err"], err["heading_err"]
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m hil.loop_bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--map", default="paper-map-1")
+    parser.add_argument("--speed", type=float, default=20.0)
+    parser.add_argument("--seeds", type=int, default=3, help="Runs with seeds 0..N-1.")
+    parser.add_argument("--timeout", type=float, default=1200.0, help="Robot seconds per run.")
+    parser.add_argument(
+        "--until", choices=["localized", "forever"], default="localized", help="forever: run --timeout robot seconds"
+    )
+    parser.add_argument("--no-record", action="store_true", help="Without the MCAP recorder.")
+    parser.add_argument("--mock", choices=["process", "in-process"], default="process")
+    args = parser.parse_args(argv)
+    runs = []
+    for seed in range(args.seeds):
+        run = bench_once(args.map, args.speed, seed, args.timeout, args.until, not args.no_record, args.mock)
+        print(json.dumps(run), file=sys.stderr)
+        runs.append(run)
+
+    def median(key: str) -> float | None:
+        values = [r[key] for r in runs if r.get(key) is not None]
+        return float(np.median(values)) if values else None
+
+    summary = {
+        "map": args.map,
+        "speed": args.speed,
+        "mock": args.mock,
+        "runs": len(runs),
+        "localized": sum(r["localized"] for r in runs),
+        "overruns_total": sum(r["overruns"] for r in runs),
+        "wall_s_median": median("wall_s"),
+        "wall_s_max": max(r["wall_s"] for r in runs),
+        "jitter_ms_p99_median": median("jitter_ms_p99"),
+        "jitter_ms_p99_max": max((r["jitter_ms_p99"] or 0.0) for r in runs),
+        "compute_ms_p50_median": median("compute_ms_p50"),
+        "busy_ms_p99_median": median("busy_ms_p99"),
+        "pos_err_median": median("pos_err"),
+        "heading_err_median": median("heading_err"),
+    }
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
