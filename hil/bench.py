@@ -60,6 +60,9 @@ class LocalizationRun:
     work: float = 0.0
     overrides: tuple[str, ...] = ()
     keep_trajectory: bool = False
+    #: Time localizer steps with the thread's CPU clock instead of the wall clock: on a shared machine
+    #: the wall clock also counts the time the scheduler gave to other processes.
+    cpu_time: bool = False
 
 
 @dataclass
@@ -77,7 +80,7 @@ class LocalizationResult:
     divergences: int = 0
     robot_time: float = 0.0
     wall_time: float = 0.0
-    #: Wall-clock microseconds of each localizer step while the particle filter ran.
+    #: Microseconds (wall clock, or CPU with ``cpu_time``) of each localizer step while the filter ran.
     step_us: NDArray[np.float32] = field(default_factory=lambda: np.zeros(0, np.float32))
     #: With work: (robot time, position error, heading error, phase) every second after localization.
     work_samples: list[tuple[float, float, float, str]] = field(default_factory=list)
@@ -122,6 +125,7 @@ def localization_run(run: LocalizationRun) -> LocalizationResult:
     result = LocalizationResult(run.index, run.method)
     track: dict[str, list[Any]] = {"truth": [], "odom": [], "estimate": []}
     step_ns: list[int] = []
+    clock = time.thread_time_ns if run.cpu_time else time.perf_counter_ns
     counts = world.encoder_counts
     seen_events = 0
     end_time = run.timeout
@@ -134,9 +138,9 @@ def localization_run(run: LocalizationRun) -> LocalizationResult:
         )
         counts = (sample.left_counts, sample.right_counts)
         filter_was_active = localizer.filter_active
-        t0 = time.perf_counter_ns()
+        t0 = clock()
         command, estimate = localizer.step(delta, sample.floor)
-        elapsed = time.perf_counter_ns() - t0
+        elapsed = clock() - t0
         if filter_was_active or localizer.filter_active:
             step_ns.append(elapsed)
         robot.drive(command.v, command.omega)

@@ -158,6 +158,9 @@ METHOD_PRESETS: dict[Method, dict[str, Any]] = {
         "search.detect_divergence": True,
         "search.search_timeout": 300.0,
         "search.cross_check": True,
+        # The rigid fit is good to ~0.1 m (p90 0.15 m, 0.03 rad): a filter farther off than this is drifting.
+        "search.cross_check_distance": 0.3,
+        "search.cross_check_heading": 0.15,
         "particle_filter.agreement_smoothing": 0.995,
     },
     Method.GLOBAL_MCL: {

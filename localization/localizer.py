@@ -375,18 +375,17 @@ class Localizer:
         self._converged_for = self._converged_for + self.period if converged else 0.0
         settled = converged and self._converged_for >= cfg.converge_hold - 1e-9
         if searching:
-            after_corner = self._last_corner > self._seeded_at and self.time - self._last_corner <= cfg.converge_window
-            if not math.isfinite(cfg.converge_window):
-                after_corner = True
             confirmed = self._confirmed or not cfg.cross_check
-            if settled and after_corner and confirmed and self.time - self._seeded_at >= cfg.min_search_time - 1e-9:
+            searched_enough = self.time - self._seeded_at >= cfg.min_search_time - 1e-9
+            if settled and confirmed and searched_enough and self._after_corner(self._seeded_at):
                 self._set_phase(Phase.LOCALIZED, "localized")
                 self._boundary_since = self.time
             return
         work = self.config.work
         if not work.enabled:
             return
-        if self.phase == Phase.LOCALIZED and settled and self.time - self._boundary_since >= work.min_boundary_time:
+        back_long_enough = self.time - self._boundary_since >= work.min_boundary_time
+        if self.phase == Phase.LOCALIZED and settled and back_long_enough and self._after_corner(self._boundary_since):
             self.wall_follower.search()
             self.work_pattern.target = None
             self._set_phase(Phase.WORK, "work")
@@ -394,6 +393,13 @@ class Localizer:
             position_std > work.return_position_std or heading_std > work.return_heading_std
         ):
             self._set_phase(Phase.RETURN_TO_BOUNDARY, "return")
+
+    def _after_corner(self, since: float) -> bool:
+        """Has the robot passed a corner after ``since``, and recently enough (``converge_window``)?"""
+        window = self.config.search.converge_window
+        if not math.isfinite(window):
+            return True
+        return self._last_corner > since and self.time - self._last_corner <= window
 
     def _diverged(self, searching: bool, position_std: float) -> bool:
         cfg = self.config.search

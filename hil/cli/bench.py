@@ -103,6 +103,12 @@ def command() -> None:
 )
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Localizer parameter override.")
 @click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
+@click.option(
+    "--cpu-time",
+    is_flag=True,
+    help="Time localizer steps with the thread CPU clock (wall clock by default; on a shared machine the wall "
+    "clock also counts time given to other processes).",
+)
 @json_option
 def localization_command(
     boundary: BoundaryMap,
@@ -116,6 +122,7 @@ def localization_command(
     plot_dir: Path | None,
     overrides: tuple[str, ...],
     processes: int | None,
+    cpu_time: bool,
     as_json: bool,
 ) -> None:
     """Independent simulated localizations from random start poses.
@@ -133,7 +140,7 @@ def localization_command(
             raise click.BadParameter(str(exc), param_hint="--set") from None
     geojson = json.dumps(boundary.to_geojson())
     specs = [
-        LocalizationRun(geojson, method, noise, seed, i, timeout, particles, work, tuple(overrides))
+        LocalizationRun(geojson, method, noise, seed, i, timeout, particles, work, tuple(overrides), cpu_time=cpu_time)
         for method in methods
         for i in range(runs)
     ]
