@@ -144,14 +144,20 @@ def test_work_away_from_the_boundary_and_come_back():
     boundary = load_map("paper-map-1")
     sim = Simulation(boundary, seed=6, overrides=["work.enabled=true", "work.return_position_std=0.3"])
     assert sim.run_until(lambda loc: loc.localized, 1200.0)
-    assert sim.run_until(lambda loc: loc.phase == Phase.WORK, sim.world.time + 120.0)
-    inside = []
-    assert sim.run_until(
-        lambda loc: inside.append(bool(boundary.contains(sim.world.pose[:2]))) or loc.phase == Phase.RETURN_TO_BOUNDARY,
-        sim.world.time + 900.0,
-    )
-    assert all(inside)  # the work pattern stays inside the field
-    assert sim.run_until(lambda loc: loc.phase == Phase.LOCALIZED, sim.world.time + 300.0)
-    assert sim.localizer.phase in LOCALIZED_PHASES
+    phases, outside = [], []
+
+    def watch(loc):
+        phases.append(loc.phase)
+        if loc.phase == Phase.WORK and not boundary.contains(sim.world.pose[:2]):
+            outside.append(float(boundary.distance_to_boundary(sim.world.pose[:2])))
+        return False
+
+    sim.run_until(watch, sim.world.time + 900.0)
+    assert all(p in LOCALIZED_PHASES for p in phases)  # never lost on the way
+    changes = [p for k, p in enumerate(phases) if k == 0 or phases[k - 1] != p]
+    assert changes.count(Phase.WORK) >= 2  # worked, came back to the boundary, worked again
+    assert Phase.RETURN_TO_BOUNDARY in changes
+    assert phases.count(Phase.WORK) > 0.1 * len(phases)
+    assert max(outside, default=0.0) < 0.3  # a boundary contact while working ends the excursion
     pos_err, _ = pose_errors(sim.localizer.estimate.pose, sim.world.pose)
     assert pos_err < 0.5 and math.isfinite(pos_err)
