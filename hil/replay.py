@@ -46,7 +46,9 @@ class ReplayResult:
 
     @property
     def identical(self) -> bool:
-        return self.mismatches == 0 and self.compared == self.ticks and self.ticks > 0
+        """Every recorded estimate reproduced; a cut log may lack the state of its very last input."""
+        missing = self.ticks - self.compared
+        return self.ticks > 0 and self.mismatches == 0 and missing <= (1 if self.truncated else 0)
 
 
 def _outputs(localizer: Any, command: Any, estimate: Any) -> dict[str, Any]:

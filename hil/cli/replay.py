@@ -118,7 +118,7 @@ def command(
     try:
         log = read_run(file)
     except LogFormatError as exc:
-        raise click.ClickException(str(exc)) from None
+        raise click.BadParameter(str(exc), param_hint="FILE") from None
     if log.truncated:
         click.echo(f"warning: {file} is truncated ({log.truncation_reason}); replaying up to the cut", err=True)
     last_particles: dict[str, Any] = {}

@@ -1,0 +1,178 @@
+"""Record a run, replay it bit for bit; what-if overrides, plots, publishing, truncated and foreign files."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from firmware_mock.sim_robot import SimulatedRobot
+from firmware_mock.world import SimulatedWorld, random_start_pose
+from hil.cli.main import main
+from hil.cli.run import RunOptions, execute
+from hil.recorder import read_run
+from hil.replay import replay
+from hil.zenoh_bus import free_tcp_endpoint, make_config
+from localization.boundary_map import load_map
+
+CREATE2_RIGHT_CLIFF = (0.07, -0.14)
+
+
+#: A start that localizes quickly (about 280 robot seconds) keeps the module fast; any run would do.
+QUICK_SEED = 5
+
+
+def record_simulated_run(path: Path, seed: int = QUICK_SEED, timeout: float = 600.0, until: str = "localized") -> None:
+    boundary = load_map("paper-map-1")
+    rng = np.random.default_rng(seed)
+    world = SimulatedWorld(boundary, random_start_pose(boundary, rng), rng)
+    robot = SimulatedRobot(world, sensor_offset=CREATE2_RIGHT_CLIFF)
+    options = RunOptions(boundary=boundary, seed=seed, record=path, until=until, timeout=timeout, status=False)
+    execute(robot, options, backend="simulated", truth=lambda wall_time: (wall_time, robot.truth))
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("replay") / "run.mcap"
+    record_simulated_run(path)
+    return path
+
+
+def test_replay_reproduces_every_recorded_estimate(recorded, capsys):
+    assert main(["replay", str(recorded), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    log = read_run(recorded)
+    states = log.topic("/antnav/state")
+    assert out["identical"] is True and out["mismatches"] == 0 and out["truncated"] is False
+    assert out["ticks"] == len(states) == out["compared"]
+    assert out["localized"] == states[-1]["localized"]
+    assert out["final"]["pose"] == states[-1]["pose"]  # bit for bit, not approximately
+
+
+def test_other_parameters_change_the_estimates(recorded, capsys):
+    code = main(["replay", str(recorded), "--set", "particle_filter.n_particles=300", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["identical"] is False and out["mismatches"] > 0
+    assert out["overrides"] == ["particle_filter.n_particles=300"]
+
+
+def test_an_unknown_parameter_is_a_one_line_error(recorded, capsys):
+    assert main(["replay", str(recorded), "--set", "no_such.key=1"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no_such" in err[0]
+
+
+def test_a_changed_log_is_detected_as_not_reproduced(recorded, tmp_path):
+    """Replay must notice when the recorded estimates are not what the localizer computes."""
+    log = read_run(recorded)
+    states = log.topic("/antnav/state")
+    k = next(i for i, s in enumerate(states) if s["pose"] is not None) + 3
+    states[k]["pose"] = {**states[k]["pose"], "x": np.nextafter(states[k]["pose"]["x"], np.inf)}  # one ulp
+    result = replay(log)
+    assert not result.identical and result.mismatches == 1 and result.first_mismatch == states[k]["tick"]
+
+
+def test_plot_writes_a_png(recorded, tmp_path, capsys):
+    png = tmp_path / "run.png"
+    assert main(["replay", str(recorded), "--plot", str(png), "--json"]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads(capsys.readouterr().out)["plot"] == str(png)
+
+
+def test_publish_streams_the_replay_to_zenoh(recorded, capsys):
+    endpoint = free_tcp_endpoint()
+    viewer = zenoh.open(make_config(connect=[endpoint]))
+    states = []
+    sub = viewer.declare_subscriber("antnav/robot/state", lambda s: states.append(json.loads(s.payload.to_bytes())))
+    try:
+        # The publisher only starts after the subscription exists; give the replay's session a head start by
+        # letting it listen on the endpoint the viewer connects to (the viewer retries the connection).
+        config = Path(recorded).parent / "zenoh.json5"
+        config.write_text(
+            json.dumps(
+                {
+                    "mode": "peer",
+                    "listen": {"endpoints": [endpoint]},
+                    "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+                }
+            )
+        )
+        assert main(["replay", str(recorded), "--publish", "--rate", "0", "--zenoh-config", str(config)]) == 0
+        time.sleep(0.3)
+        ticks = len(read_run(recorded).topic("/antnav/input"))
+        assert 0 < len(states) <= ticks  # samples before the peers connected are dropped, never queued
+        assert states[-1]["tick"] == ticks - 1
+        assert states[-1]["phase"] == read_run(recorded).topic("/antnav/state")[-1]["phase"]
+    finally:
+        sub.undeclare()
+        viewer.close()
+    capsys.readouterr()
+
+
+def test_a_truncated_log_replays_up_to_the_cut_with_a_warning(recorded, tmp_path, capsys):
+    cut = tmp_path / "cut.mcap"
+    data = recorded.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    assert main(["replay", str(cut)]) == 0
+    captured = capsys.readouterr()
+    assert captured.err.startswith("warning:") and "truncated" in captured.err and "up to the cut" in captured.err
+    assert "identical to the recorded estimates (bit for bit)" in captured.out
+
+
+@pytest.mark.parametrize("content", [b"not an mcap file", None])
+def test_a_file_that_is_not_an_antnav_log_is_a_one_line_error(tmp_path, capsys, content):
+    path = tmp_path / "x.mcap"
+    if content is not None:
+        path.write_bytes(content)
+    assert main(["replay", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(path) in err[0]
+
+
+def test_sigkill_a_recording_process_and_replay_what_is_on_disk(tmp_path, capsys):
+    """A loop killed mid-run (power loss) leaves a log that replays identically up to the last flush."""
+    path = tmp_path / "killed.mcap"
+    script = textwrap.dedent(
+        f"""
+        import sys, time
+        sys.path.insert(0, {os.path.dirname(__file__)!r})
+        import test_replay
+        from firmware_mock.sim_robot import SimulatedRobot
+
+        slow = SimulatedRobot.next_sample
+        def paced(self, timeout=0.0):  # a robot that streams at 10x real time, so the kill lands mid-run
+            time.sleep(0.005)
+            sample = slow(self, timeout)
+            if round(sample.robot_time / 0.05) % 40 == 0:
+                print(round(sample.robot_time), flush=True)
+            return sample
+        SimulatedRobot.next_sample = paced
+        test_replay.record_simulated_run(__import__("pathlib").Path({str(path)!r}), until="forever", timeout=1e9)
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    progress = []  # (wall time, robot seconds) as the recording process reports them
+    try:
+        while not progress or progress[-1][1] < 20:
+            line = proc.stdout.readline()
+            assert line, "the recording process died"
+            progress.append((time.monotonic(), int(line)))
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        killed = time.monotonic()
+        proc.wait(10)
+    assert main(["replay", str(path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["truncated"] is True and out["identical"] is True
+    # Flushed about every second: what the process reported 1.5 s before the kill is on disk.
+    safe = max((robot for wall, robot in progress if wall < killed - 1.5), default=0)
+    assert out["ticks"] * 0.05 >= safe
