@@ -6,10 +6,11 @@ N times faster and a slow laptop never changes the maths. The loop talks to :cla
 only and never knows whether a serial Create 2 or the in-process simulator is behind it.
 
 Safety: every exit of :meth:`Loop.run` (localized, timeout, remote stop, an exception, Ctrl-C, SIGTERM via
-:func:`raise_on_sigterm`) stops the wheels in ``finally``. A stream that goes quiet for
-``stall_timeout`` wall seconds stops the wheels at once (a Create 2 keeps its last velocity otherwise) and
-after ``lost_timeout`` the run ends with :class:`RobotTimeout`. The checks run on every tick, overrun or
-not; an overrun only defers the optional extras (particles).
+:func:`raise_on_sigterm`) stops the wheels in ``finally``. A stream that goes quiet for ``stall_after``
+robot seconds (converted to wall time at the pace the robot has been streaming, so a mock at speed 20 is
+caught as early in robot time as a real robot) stops the wheels at once (a Create 2 keeps its last
+velocity otherwise), and after ``lost_timeout`` wall seconds the run ends with :class:`RobotTimeout`.
+The checks run on every tick, overrun or not; an overrun only defers the optional extras (particles).
 
 The hot path is lean: one small JSON state message per tick on the bus; records are handed to the
 recorder's own thread; particles go out at most every ``particle_period`` of robot time.
@@ -22,6 +23,7 @@ import math
 import signal
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from enum import Enum
@@ -45,6 +47,10 @@ TICK_PERIOD = 0.05
 PARTICLE_PERIOD = 0.2
 #: Tolerance on the tick grid (simulators accumulate 0.05 in floating point).
 GRID_EPSILON = 1e-6
+#: Ticks over which the robot's streaming pace is measured (2 robot seconds).
+PACE_WINDOW = 40
+#: The stall watchdog never waits less than this (wall seconds; thread wake-ups are not faster).
+MIN_STALL_WALL = 0.005
 
 
 class Terminated(Exception):
@@ -200,8 +206,8 @@ class LoopConfig:
     until: str = "localized"
     #: Robot seconds after the first sample at which the run ends (None: no limit).
     timeout: float | None = None
-    #: Wall seconds without a sample after which the wheels are stopped while waiting.
-    stall_timeout: float = 0.2
+    #: Robot seconds without a sample after which the wheels are stopped while waiting (4 ticks).
+    stall_after: float = 0.2
     #: Wall seconds without a sample after which the stream counts as lost (RobotTimeout).
     lost_timeout: float = 2.0
     particle_period: float = PARTICLE_PERIOD
@@ -240,6 +246,8 @@ class Loop:
         self._odom_pose = np.zeros(3)
         self._counts: tuple[int, int] | None = None
         self._first: RobotSample | None = None
+        #: (robot time, wall time) of recent tick samples: the pace the robot streams at right now.
+        self._pace: deque[tuple[float, float]] = deque(maxlen=PACE_WINDOW)
         self._next_index = 0
         self._last_extras = -math.inf
         self._phase = ""
@@ -306,16 +314,25 @@ class Loop:
     # -- samples and the tick grid ----------------------------------------------------------------------
     def _wait_sample(self) -> RobotSample:
         """The next sample; a quiet stream stops the wheels at once and ends the run when lost."""
+        stall_wall = max(MIN_STALL_WALL, self.config.stall_after * self._wall_per_robot_second())
+        started = self.clock()
         try:
-            return self.robot.next_sample(self.config.stall_timeout)
+            return self.robot.next_sample(stall_wall)
         except RobotTimeout:
             pass
         self.robot.stop()
         self.stats.stalls += 1
         self._command = (0.0, 0.0)
-        self._log(foxglove.LOG_WARNING, f"no sensor data for {self.config.stall_timeout} s: wheels stopped")
-        remaining = self.config.lost_timeout - self.config.stall_timeout
-        sample = self.robot.next_sample(max(remaining, 0.0))  # RobotTimeout propagates: the stream is lost
+        self._log(foxglove.LOG_WARNING, f"no sensor data for {stall_wall * 1e3:.0f} ms: wheels stopped")
+        deadline = started + self.config.lost_timeout
+        while True:  # the driver may report the same silence too: it is lost only when the deadline passes
+            try:
+                sample = self.robot.next_sample(max(deadline - self.clock(), 0.0))
+                break
+            except RobotTimeout:
+                if self.clock() >= deadline:
+                    raise
+                time.sleep(MIN_STALL_WALL)  # a backend that reports at once must not make this a busy loop
         self._log(foxglove.LOG_INFO, "sensor stream back")
         return sample
 
@@ -335,12 +352,12 @@ class Loop:
                 self._next_index = reached + 1
                 return sample
 
-    def _tick_period_wall(self, sample: RobotSample) -> float:
-        """One tick period in wall seconds at the pace the robot streams (50 ms / speed of a mock)."""
-        first = self._first
-        if first is None or sample.robot_time - first.robot_time < TICK_PERIOD:
-            return TICK_PERIOD
-        return TICK_PERIOD * (sample.wall_time - first.wall_time) / (sample.robot_time - first.robot_time)
+    def _wall_per_robot_second(self) -> float:
+        """Wall seconds per robot second over the last ticks (1/speed of a mock); 1.0 until known."""
+        if len(self._pace) < 2 or self._pace[-1][0] - self._pace[0][0] < TICK_PERIOD:
+            return 1.0
+        (r0, w0), (r1, w1) = self._pace[0], self._pace[-1]
+        return (w1 - w0) / (r1 - r0)
 
     # -- one tick -------------------------------------------------------------------------------------
     def _tick_once(self, sample: RobotSample) -> TickRecord:
@@ -359,7 +376,8 @@ class Loop:
             phase = phase_name(self.localizer.phase)
         compute = self.clock() - started
         record = self._record(sample, delta, phase, estimate, compute)
-        period = self._tick_period_wall(sample)
+        self._pace.append((sample.robot_time, sample.wall_time))
+        period = TICK_PERIOD * self._wall_per_robot_second()
         self._publish(record, extras_allowed=self.clock() - started < 0.5 * period)
         busy = self.clock() - started
         stats = self.stats

@@ -77,7 +77,10 @@ class StreamRobot:
 
     sensor_offset = (0.07, -0.14)
 
-    def __init__(self, counts_per_frame=(3, 5), fail_at: dict[int, BaseException] | None = None, frames=10_000):
+    def __init__(
+        self, counts_per_frame=(3, 5), fail_at: dict[int, BaseException] | None = None, frames=10_000, pace=None
+    ):
+        self.pace = pace  # wall seconds per robot second of the sample timestamps (None: time.monotonic())
         self.frame = 0
         self.counts = [65530, 10]  # left wraps after two frames
         self.per_frame = counts_per_frame
@@ -87,16 +90,21 @@ class StreamRobot:
 
     def next_sample(self, timeout):
         self.calls.append(("next_sample", timeout))
-        if self.frame in self.fail_at:
-            raise self.fail_at.pop(self.frame)
+        if self.frame in self.fail_at:  # one exception, or a list raised one per call
+            failure = self.fail_at[self.frame]
+            if not isinstance(failure, list):
+                raise self.fail_at.pop(self.frame)
+            error = failure.pop(0)
+            if not failure:
+                del self.fail_at[self.frame]
+            raise error
         if self.frame >= self.frames:
             raise RobotTimeout("stream lost")
         self.frame += 1
         self.counts = [(c + d) % 65536 for c, d in zip(self.counts, self.per_frame, strict=True)]
         t = 0.015 * self.frame
-        return RobotSample(
-            t, time.monotonic(), self.counts[0], self.counts[1], self.frame % 2 == 0, frames_good=self.frame
-        )
+        wall = time.monotonic() if self.pace is None else self.pace * t
+        return RobotSample(t, wall, self.counts[0], self.counts[1], self.frame % 2 == 0, frames_good=self.frame)
 
     def drive(self, v, omega):
         self.calls.append(("drive", v, omega))
@@ -177,7 +185,7 @@ def test_every_exception_stops_the_wheels(boundary, failure):
     if isinstance(failure, RobotTimeout):
         robot.frames = 30  # the stream ends: first a stall (wheels stopped), then lost
     with pytest.raises(type(failure)):
-        Loop(robot, ScriptedLocalizer(localize_after=None), boundary).run()
+        Loop(robot, ScriptedLocalizer(localize_after=None), boundary, LoopConfig(lost_timeout=0.3)).run()
     assert robot.calls[-1] == ("stop",)
     drives = [c for c in robot.calls if c[0] == "drive"]
     assert drives, "the loop never drove"
@@ -211,17 +219,33 @@ def test_sigterm_raises_inside_the_loop_and_stops_the_wheels(boundary):
 
 def test_a_stall_stops_the_wheels_before_waiting_and_the_run_goes_on(boundary):
     robot = StreamRobot(fail_at={20: RobotTimeout("quiet")})
-    result = Loop(robot, ScriptedLocalizer(localize_after=15), boundary, LoopConfig(stall_timeout=0.1)).run()
+    result = Loop(robot, ScriptedLocalizer(localize_after=15), boundary, LoopConfig(stall_after=0.1)).run()
     assert result.localized and result.stats.stalls == 1
     stall = next(k for k, c in enumerate(robot.calls) if c == ("stop",))
-    assert robot.calls[stall + 1] == ("next_sample", pytest.approx(1.9))  # then waits for the rest of lost_timeout
+    assert robot.calls[stall + 1] == ("next_sample", pytest.approx(2.0, abs=0.1))  # the rest of lost_timeout
     assert all(c[0] != "drive" for c in robot.calls[stall : stall + 2])
+
+
+def test_the_drivers_own_timeout_reports_during_a_stall_do_not_end_the_run(boundary):
+    robot = StreamRobot(fail_at={20: [RobotTimeout("quiet"), RobotTimeout("driver: no frame for 100 ms")]})
+    result = Loop(robot, ScriptedLocalizer(localize_after=15), boundary).run()
+    assert result.localized and result.stats.stalls == 1
+
+
+@pytest.mark.parametrize(("pace", "expected_wait"), [(1.0, 0.2), (1 / 20, 0.01), (1e-4, 0.005)])
+def test_the_stall_watchdog_waits_the_same_robot_time_at_any_speed(boundary, pace, expected_wait):
+    """0.2 robot seconds at the pace the robot streams: 200 ms for a real robot, 10 ms for a mock at speed 20."""
+    robot = StreamRobot(pace=pace)
+    Loop(robot, ScriptedLocalizer(localize_after=60), boundary).run()
+    waits = [c[1] for c in robot.calls if c[0] == "next_sample"]
+    assert waits[0] == pytest.approx(0.2)  # pace unknown yet: real time assumed
+    assert waits[-1] == pytest.approx(expected_wait)
 
 
 def test_a_lost_stream_never_drives_on(boundary):
     robot = StreamRobot(frames=40)
     with pytest.raises(RobotTimeout):
-        Loop(robot, ScriptedLocalizer(localize_after=None), boundary).run()
+        Loop(robot, ScriptedLocalizer(localize_after=None), boundary, LoopConfig(lost_timeout=0.3)).run()
     last_sample = max(k for k, c in enumerate(robot.calls) if c[0] == "next_sample")
     assert all(c[0] != "drive" for c in robot.calls[last_sample - 1 :])
     assert ("stop",) in robot.calls[last_sample - 1 :]
