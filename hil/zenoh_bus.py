@@ -96,7 +96,9 @@ class Bus:
     """One zenoh session publishing and serving under ``antnav/<robot-id>/``.
 
     Publishers are declared once per subkey and cached: declaring costs a round of messages, and a put
-    right after a declaration is lost until it has propagated.
+    right after a declaration is lost until it has propagated. Each publisher has a matching listener, so
+    whether anybody listens is a flag read (``matching_status`` costs milliseconds per call) and a put to
+    nobody is skipped: with no viewer connected the 20 Hz loop pays nothing for the bus.
     """
 
     def __init__(self, robot_id: str, config: zenoh.Config) -> None:
@@ -110,6 +112,7 @@ class Bus:
         #: Endpoints this session listens on (what a viewer passes to ``--connect``).
         self.listen_endpoints: list[str] = listen if isinstance(listen, list) else []
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self._matching: dict[str, bool] = {}  # updated by zenoh's matching listeners
         self._entities: list[Any] = []  # queryables, subscribers, tokens: undeclared on close
         self._closed = False
 
@@ -126,19 +129,28 @@ class Bus:
                 express=True,
             )
             self._publishers[subkey] = pub
+            self._entities.append(pub.declare_matching_listener(lambda status: self._set_matching(subkey, status)))
+            self._matching[subkey] = bool(pub.matching_status.matching)
         return pub
 
+    def _set_matching(self, subkey: str, status: zenoh.MatchingStatus) -> None:
+        self._matching[subkey] = bool(status.matching)
+
     def publish(self, subkey: str, payload: dict[str, Any]) -> None:
-        """Put ``payload`` as compact JSON; never blocks behind a slow subscriber (DROP)."""
-        self.publish_json_text(subkey, json.dumps(payload, separators=(",", ":")))
+        """Put ``payload`` as compact JSON; never blocks behind a slow subscriber (DROP); no-op for nobody."""
+        if self.has_subscribers(subkey):
+            self.publish_json_text(subkey, json.dumps(payload, separators=(",", ":")))
 
     def publish_json_text(self, subkey: str, text: str) -> None:
         """Put an already encoded JSON document (lets a caller encode once for the log and the bus)."""
-        self.publisher(subkey).put(text)
+        pub = self.publisher(subkey)
+        if self._matching[subkey]:
+            pub.put(text)
 
     def has_subscribers(self, subkey: str) -> bool:
         """Whether anybody listens on ``subkey`` now (lets a caller skip building an expensive payload)."""
-        return bool(self.publisher(subkey).matching_status.matching)
+        self.publisher(subkey)
+        return self._matching[subkey]
 
     def declare_queryable(self, subkey: str, handler: Callable[[], dict[str, Any] | str]) -> zenoh.Queryable:
         """Answer every get on ``subkey`` with ``handler()`` (a dict is sent as JSON)."""

@@ -206,3 +206,12 @@ def test_a_process_with_callbacks_exits_once_the_bus_closes():
     )
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=30)
     assert proc.returncode == 0 and proc.stdout.strip() == "closed", proc.stderr
+
+
+def test_matching_follows_subscribers_coming_and_going(pair):
+    robot, viewer = pair
+    assert robot.has_subscribers("state") is False
+    sub = viewer.declare_subscriber("antnav/r1/state", lambda s: None)
+    assert wait_for(lambda: robot.has_subscribers("state"))
+    sub.undeclare()
+    assert wait_for(lambda: not robot.has_subscribers("state"))
