@@ -49,8 +49,9 @@ PARTICLE_PERIOD = 0.2
 GRID_EPSILON = 1e-6
 #: Ticks over which the robot's streaming pace is measured (2 robot seconds).
 PACE_WINDOW = 40
-#: The stall watchdog never waits less than this (wall seconds; thread wake-ups are not faster).
-MIN_STALL_WALL = 0.005
+#: The stall watchdog never waits less than this (wall seconds): a loaded laptop deschedules a process
+#: for 10-20 ms now and then, which must not count as a stalled robot.
+MIN_STALL_WALL = 0.02
 
 
 class Terminated(Exception):

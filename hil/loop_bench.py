@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from hil.cli.demo import DEMO_FLOOR_SPEC, errors
+from hil.cli.demo import DEMO_FLOOR_SPEC, TruthTrack, errors
 from hil.cli.run import RunOptions, execute
 from localization.boundary_map import load_map
 
@@ -42,7 +42,8 @@ def mock_process(map_name: str, speed: float, seed: int, truth_file: Path) -> It
         if not line.startswith("port: "):
             raise RuntimeError(f"antnav mock did not start (printed {line!r})")
 
-        def truth() -> tuple[float, Any]:
+        def truth(wall_time: float | None = None) -> tuple[float, Any]:
+            """The newest truth written (the file has no wall times: pairing is approximate)."""
             return _last_truth(truth_file)
 
         yield line.removeprefix("port: ").strip(), truth
@@ -75,7 +76,9 @@ def mock_in_process(map_name: str, speed: float, seed: int) -> Iterator[tuple[st
     from firmware_mock.server import serve_mock
 
     with serve_mock(load_map(map_name), transport="pty", speed=speed, noise=0.1, seed=seed) as handle:
-        yield handle.port, handle.truth
+        track = TruthTrack()
+        handle.add_truth_listener(track)
+        yield handle.port, track.at
 
 
 def bench_once(
@@ -104,7 +107,7 @@ def bench_once(
                 started = time.monotonic()
                 result = execute(robot, options, backend=f"mock-pty-{mock}", truth=read_truth)
                 wall = time.monotonic() - started
-            _, truth = read_truth()
+            _, truth = read_truth(result.last.wall_time if result.last else time.monotonic())
     report = {"map": map_name, "speed": speed, "seed": seed, "mock": mock, "localized": result.localized}
     report["wall_s"] = round(wall, 2)
     report["robot_time"] = result.last.robot_time if result.last else 0.0

@@ -232,9 +232,9 @@ def test_the_drivers_own_timeout_reports_during_a_stall_do_not_end_the_run(bound
     assert result.localized and result.stats.stalls == 1
 
 
-@pytest.mark.parametrize(("pace", "expected_wait"), [(1.0, 0.2), (1 / 20, 0.01), (1e-4, 0.005)])
+@pytest.mark.parametrize(("pace", "expected_wait"), [(1.0, 0.2), (1 / 20, 0.02), (1 / 5, 0.04)])
 def test_the_stall_watchdog_waits_the_same_robot_time_at_any_speed(boundary, pace, expected_wait):
-    """0.2 robot seconds at the pace the robot streams: 200 ms for a real robot, 10 ms for a mock at speed 20."""
+    """0.2 robot seconds at the pace the robot streams (200 ms real time, 40 ms at speed 5), at least 20 ms."""
     robot = StreamRobot(pace=pace)
     Loop(robot, ScriptedLocalizer(localize_after=60), boundary).run()
     waits = [c[1] for c in robot.calls if c[0] == "next_sample"]

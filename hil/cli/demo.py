@@ -65,6 +65,11 @@ class TruthTrack:
                 i -= 1
             return self._truths[i]
 
+    def window(self, start: float, end: float) -> list[tuple[float, np.ndarray]]:
+        """The (robot time, pose) pairs with ``start <= robot time <= end`` (the mock's robot time)."""
+        with self._lock:
+            return [(t, pose) for t, pose in self._truths if start <= t <= end]
+
 
 def private_copy(boundary: BoundaryMap) -> BoundaryMap:
     """The same map with its own shapely polygon, for the mock's simulation thread.
