@@ -88,30 +88,32 @@ def test_plot_writes_a_png(recorded, tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["plot"] == str(png)
 
 
-def test_publish_streams_the_replay_to_zenoh(recorded, capsys):
+def test_publish_streams_the_replay_to_zenoh(recorded, tmp_path, capsys):
     endpoint = free_tcp_endpoint()
-    viewer = zenoh.open(make_config(connect=[endpoint]))
+    viewer = zenoh.open(make_config(listen=[endpoint]))
     states = []
     sub = viewer.declare_subscriber("antnav/robot/state", lambda s: states.append(json.loads(s.payload.to_bytes())))
     try:
-        # The publisher only starts after the subscription exists; give the replay's session a head start by
-        # letting it listen on the endpoint the viewer connects to (the viewer retries the connection).
-        config = Path(recorded).parent / "zenoh.json5"
+        # A standard zenoh config file for the replay: a peer that connects to the viewer.
+        config = tmp_path / "zenoh.json5"
         config.write_text(
             json.dumps(
                 {
                     "mode": "peer",
-                    "listen": {"endpoints": [endpoint]},
+                    "connect": {"endpoints": [endpoint]},
+                    "listen": {"endpoints": [free_tcp_endpoint()]},
                     "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
                 }
             )
         )
         assert main(["replay", str(recorded), "--publish", "--rate", "0", "--zenoh-config", str(config)]) == 0
         time.sleep(0.3)
-        ticks = len(read_run(recorded).topic("/antnav/input"))
-        assert 0 < len(states) <= ticks  # samples before the peers connected are dropped, never queued
-        assert states[-1]["tick"] == ticks - 1
-        assert states[-1]["phase"] == read_run(recorded).topic("/antnav/state")[-1]["phase"]
+        recorded_states = read_run(recorded).topic("/antnav/state")
+        # As fast as possible with DROP congestion control: some states are dropped, never queued or reordered.
+        ticks = [s["tick"] for s in states]
+        assert len(ticks) > len(recorded_states) / 2 and ticks == sorted(set(ticks))
+        by_tick = {s["tick"]: s for s in recorded_states}
+        assert all(s == by_tick[s["tick"]] for s in states)  # the replayed estimates, identical to the log
     finally:
         sub.undeclare()
         viewer.close()
