@@ -38,6 +38,8 @@ from localization.wall_follower import Mode, WallFollower
 #: Success bounds of the issue: declared localized with errors below these (m, rad).
 SUCCESS_POSITION = 0.3
 SUCCESS_HEADING = 0.3
+#: Wall-follower bench: the lap starts when the following sensor is this close to the boundary (m).
+CONTACT_DISTANCE = 0.1
 #: With ``work``: error samples are taken this often (robot seconds).
 WORK_SAMPLE_PERIOD = 1.0
 
@@ -331,8 +333,10 @@ class WallFollowerRun:
 def wall_follower_run(run: WallFollowerRun) -> dict[str, Any]:
     """One lap after the first contact: MSE of the sensor's distance to the boundary and mean speed U / T.
 
-    The lap is measured on the true sensor position projected onto the boundary ring, so the round is
-    complete when the projection has advanced one circumference (counter-clockwise).
+    The lap starts at the first *true* contact (following, with the sensor within CONTACT_DISTANCE of the
+    boundary: a contact faked by sensor noise deep inside the field is not the boundary) and is measured
+    on the true sensor position projected onto the boundary ring: complete when the projection has
+    advanced one circumference (counter-clockwise).
     """
     boundary = load_boundary(run.map_source)
     base = make_config(run.method, map_name=boundary.name).wall_follower
@@ -347,9 +351,11 @@ def wall_follower_run(run: WallFollowerRun) -> dict[str, Any]:
     while world.time < run.timeout:
         command = follower.step(robot.next_sample().floor)
         robot.drive(command.v, command.omega)
-        if follower.mode == Mode.SEARCH and last is None:
-            continue
         sensor = world.sensor_position(robot.sensor_offset)
+        if last is None and (
+            follower.mode != Mode.FOLLOW or float(boundary.distance_to_boundary(sensor)) > CONTACT_DISTANCE
+        ):
+            continue
         position = ring.project(shapely.Point(sensor))
         if last is None:
             started = world.time

@@ -136,6 +136,7 @@ METHOD_PRESETS: dict[Method, dict[str, Any]] = {
         "wall_follower.single_mean_update": True,
         "wall_follower.initial_relative_velocity": 1.0,
         "wall_follower.lost_timeout": 10.0,
+        "wall_follower.contact_steps": 3,
         "dominant_points.start_delay": 5.0,
         # Land navigation: the paper's metric (mean |dtheta|), gates from the map's self-similarity, and a
         # rigid fit of the path to the map instead of the lagging vertex estimate.
@@ -168,6 +169,7 @@ METHOD_PRESETS: dict[Method, dict[str, Any]] = {
         "wall_follower.single_mean_update": True,
         "wall_follower.initial_relative_velocity": 1.0,
         "wall_follower.lost_timeout": 10.0,
+        "wall_follower.contact_steps": 3,
         "particle_filter.n_particles": 2000,
         "search.converge_heading_std": 0.05,
         "search.converge_position_std": 0.15,

@@ -58,6 +58,11 @@ class WallFollowerConfig:
     #: flipped readings in a row (1.0 -> 0.7 -> 0.49) then fake a contact deep inside the field, about once
     #: per 20 s at 10 % noise; the reference code that produced the paper's numbers used 0.3.
     contact_threshold: float = 0.3
+    #: Searching stops once mu_d has been at or below the threshold for this many steps in a row (paper:
+    #: 1). Driving straight out of the field keeps the sensor outside, while noise seldom flips several
+    #: readings in a row: 3 steps (about 6 outside readings) cost 0.1 m of overshoot and make a fake
+    #: contact rare even at 40 % noise.
+    contact_steps: int = 1
     #: Update mu_d once on the switch step (True) or twice like the reference code (False).
     single_mean_update: bool = False
     #: Relative velocity when following starts: 1 continues at v0, 0 is the reference code's hard brake.
@@ -99,6 +104,7 @@ class WallFollower:
         self.losses = 0
         self._lost_steps = math.inf if math.isinf(config.lost_timeout) else round(config.lost_timeout / self.period)
         self.slow_mean = 1.0
+        self._below_threshold = 0  # consecutive search steps with the mean at or below the threshold
         self._slow_gain = self.period / config.lost_window
         self._steps_off_boundary = 0
         self._recover_time = 0.0
@@ -112,6 +118,7 @@ class WallFollower:
         """Start over: drive straight until the next boundary contact (used after leaving the boundary)."""
         self.mode = Mode.SEARCH
         self.mean = 1.0
+        self._below_threshold = 0
 
     def step(self, inside: bool) -> Command:
         """One control step with the latest binary reading (True: sensor over the field)."""
@@ -119,7 +126,9 @@ class WallFollower:
         s = 1.0 if inside else 0.0
         self.mean = cfg.a_mu * self.mean + (1.0 - cfg.a_mu) * s
         self.slow_mean += self._slow_gain * (s - self.slow_mean)
-        if self.mode == Mode.SEARCH and self.mean <= cfg.contact_threshold:
+        if self.mode == Mode.SEARCH:
+            self._below_threshold = self._below_threshold + 1 if self.mean <= cfg.contact_threshold else 0
+        if self.mode == Mode.SEARCH and self._below_threshold >= cfg.contact_steps:
             self._start_following()
             if not cfg.single_mean_update:  # the reference code falls through into mode 1
                 self.mean = cfg.a_mu * self.mean + (1.0 - cfg.a_mu) * s

@@ -56,6 +56,22 @@ def test_localizes_on_both_paper_maps(map_name, index):
     assert result.first_pos_err < 0.3 and result.first_heading_err < 0.3
 
 
+GARDEN = {
+    "type": "Polygon",
+    "coordinates": [[[0, 0], [9, 0], [11, 4], [8, 9], [5, 7], [1, 9], [-1, 4], [0, 0]]],
+}
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_localizes_on_a_map_nobody_tuned(seed):
+    """A user's own garden: no per-map parameters exist; antnav derives its gates from the map."""
+    garden = map_from_geojson(GARDEN, name="my-garden")
+    sim = Simulation(garden, seed=seed)
+    assert sim.run_until(lambda loc: loc.localized, 1200.0)
+    pos_err, heading_err = pose_errors(sim.localizer.estimate.pose, sim.world.pose)
+    assert pos_err < 0.3 and heading_err < 0.3
+
+
 def test_same_seed_same_result_bit_for_bit():
     runs = [localization_run(LocalizationRun("paper-map-2", "antnav", 0.1, seed=3, index=1)) for _ in range(2)]
     a, b = runs

@@ -46,6 +46,23 @@ def test_search_drives_straight_until_contact_then_follows_hand_computed():
     assert command.omega == pytest.approx(omega)
 
 
+def test_contact_must_be_confirmed_for_several_steps():
+    """contact_steps=3: the mean is at or below 0.3 from the 4th outside reading on (0.2401, 0.168, ...),
+    so following would start at the 6th; an inside reading in between (mean back to 0.418) starts the
+    count over, and then 0.292, 0.205, 0.143 are the three steps that confirm the contact."""
+    wf = WallFollower(dataclasses.replace(FIXED, contact_steps=3), PERIOD)
+    for _ in range(5):
+        wf.step(False)
+    assert wf.mode == Mode.SEARCH
+    wf.step(True)
+    assert wf.mean == pytest.approx(0.7 * 0.16807 + 0.3)
+    for _ in range(2):
+        wf.step(False)
+    assert wf.mode == Mode.SEARCH
+    wf.step(False)
+    assert wf.mode == Mode.FOLLOW and wf.mean == pytest.approx(0.7**3 * (0.7 * 0.16807 + 0.3))
+
+
 def test_paper_mode_updates_the_mean_twice_and_brakes_at_contact():
     wf = WallFollower(WallFollowerConfig(), PERIOD)
     for _ in range(4):
