@@ -137,6 +137,7 @@ class LoopStats:
     compute: list[float] = field(default_factory=list)  # closing sample -> command sent
     busy: list[float] = field(default_factory=list)  # the whole tick, publishing and recording included
     latency: list[float] = field(default_factory=list)  # closing sample received -> tick started (lag)
+    sample_wall: list[float] = field(default_factory=list)  # when the closing sample arrived (driver clock)
     overruns: int = 0  # ticks whose work took longer than a tick period of the stream
     missed_ticks: int = 0  # grid points skipped because no sample fell into them (stream gaps)
     stalls: int = 0  # times the stream went quiet and the wheels were stopped
@@ -151,12 +152,21 @@ class LoopStats:
         """|wall interval between ticks - robot interval scaled to wall|, seconds, per tick after the first.
 
         Scaling by the run's wall-per-robot ratio removes both the mock's speed-up and the 15 ms frame
-        grid of the Create 2 (ticks close on frames 45 or 60 ms apart): what remains is the loop's lateness.
+        grid of the Create 2 (ticks close on frames 45 or 60 ms apart). What remains is the lateness of the
+        tick, from the loop itself (``latency``) and from the stream (see :meth:`stream_jitter`).
         """
-        if len(self.tick_wall) < 3:
+        return self._jitter(self.tick_wall)
+
+    def stream_jitter(self) -> NDArray[np.float64]:
+        """The same measure on the arrival times of the samples that closed the ticks: the robot's side
+        (serial link, a mock competing for the CPU), which the loop cannot make better."""
+        return self._jitter(self.sample_wall)
+
+    def _jitter(self, wall: list[float]) -> NDArray[np.float64]:
+        if len(wall) < 3:
             return np.zeros(0)
-        ratio = self.wall_per_robot_second()
-        return np.abs(np.diff(self.tick_wall) - ratio * np.diff(self.tick_robot))
+        ratio = (wall[-1] - wall[0]) / (self.tick_robot[-1] - self.tick_robot[0])
+        return np.abs(np.diff(wall) - ratio * np.diff(self.tick_robot))
 
     def summary(self) -> dict[str, Any]:
         """Numbers for reports: milliseconds, percentiles over the run."""
@@ -176,6 +186,7 @@ class LoopStats:
             "jitter_ms_p50": pct(jitter, 50),
             "jitter_ms_p99": pct(jitter, 99),
             "jitter_ms_max": pct(jitter, 100),
+            "stream_jitter_ms_p99": pct(self.stream_jitter(), 99),
             "compute_ms_p50": pct(self.compute, 50),
             "compute_ms_p99": pct(self.compute, 99),
             "busy_ms_p50": pct(self.busy, 50),
@@ -387,6 +398,7 @@ class Loop:
         stats.compute.append(compute)
         stats.busy.append(busy)
         stats.latency.append(started - sample.wall_time)
+        stats.sample_wall.append(sample.wall_time)
         stats.overruns += busy > period
         return record
 

@@ -150,6 +150,8 @@ def main(argv: list[str] | None = None) -> int:
         "wall_s_max": max(r["wall_s"] for r in runs),
         "jitter_ms_p99_median": median("jitter_ms_p99"),
         "jitter_ms_p99_max": max((r["jitter_ms_p99"] or 0.0) for r in runs),
+        "stream_jitter_ms_p99_median": median("stream_jitter_ms_p99"),
+        "latency_ms_p99_median": median("latency_ms_p99"),
         "compute_ms_p50_median": median("compute_ms_p50"),
         "busy_ms_p99_median": median("busy_ms_p99"),
         "pos_err_median": median("pos_err"),
