@@ -8,9 +8,15 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import signal
+import subprocess
+import sys
+import threading
+import time
 
 import numpy as np
 import pytest
+import zenoh
 
 from driver.create2 import Create2
 from firmware_mock.server import serve_mock
@@ -18,6 +24,7 @@ from hil.cli.demo import DEMO_FLOOR_SPEC, TruthTrack, private_copy
 from hil.cli.main import main
 from hil.cli.run import RunOptions, execute
 from hil.recorder import read_run
+from hil.zenoh_bus import free_tcp_endpoint, make_config
 from localization.boundary_map import load_map
 
 #: A start from which the localizer finishes in a few hundred robot seconds (~15-25 s of wall time here).
@@ -76,3 +83,74 @@ def test_heading_error_is_wrapped():
     )
     out = errors(LoopResult("localized", last, LoopStats()), (1.3, 2.4, -math.pi + 0.05))
     assert out["pos_err"] == pytest.approx(0.5) and out["heading_err"] == pytest.approx(0.1)
+
+
+def test_run_on_a_port_times_out_in_robot_seconds_with_the_json_fields(tmp_path, capsys):
+    boundary = load_map("paper-map-1")
+    config = tmp_path / "robot.toml"
+    config.write_text('[floor]\nspec = "cliff:right"\n\n[localizer]\nparticle_filter.n_particles = 500\n')
+    with serve_mock(private_copy(boundary), transport="pty", speed=SPEED, seed=3) as mock:
+        args = ["run", "--port", mock.port, "--map", "paper-map-1", "--config", str(config), "--timeout", "5"]
+        code = main([*args, "--robot-id", "e2e-run", "--record", str(tmp_path / "run.mcap"), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 1 and out["localized"] is False and out["phase"] in ("search_boundary", "follow_match")
+    assert set(out) >= {"phase", "localized", "pose", "cov", "robot_time", "ticks", "frames_good", "frames_bad"}
+    assert 5.0 <= out["robot_time"] < 5.1 and out["ticks"] == pytest.approx(100, abs=2)
+    meta = read_run(tmp_path / "run.mcap").metadata
+    assert meta["params"]["particle_filter"]["n_particles"] == 500 and meta["floor"] == "cliff:right"
+
+
+def test_sigterm_stops_the_wheels_of_antnav_run(tmp_path):
+    """The robot owner's Ctrl-C / SIGTERM: `antnav run` stops the wheels and exits with 143."""
+    truth_file = tmp_path / "truth.jsonl"
+    mock = subprocess.Popen(
+        [sys.executable, "-m", "hil.cli.main", "mock", "--pty", "--speed", "5", "--truth-file", str(truth_file)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        port = mock.stdout.readline().removeprefix("port: ").strip()
+        run = subprocess.Popen(
+            [sys.executable, "-m", "hil.cli.main", "run", "--port", port, "--until", "forever", "--robot-id", "sig"],
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        time.sleep(4.0)  # connected and driving (20 robot seconds)
+        run.send_signal(signal.SIGTERM)
+        _, err = run.communicate(timeout=20)
+        assert run.returncode == 143 and "wheels stopped" in err, err
+        time.sleep(1.5)  # 7.5 robot seconds later the robot has not moved
+        lines = [json.loads(line) for line in truth_file.read_text().splitlines() if line.strip()]
+        path = np.array([(p["x"], p["y"]) for p in lines])
+        assert np.ptp(path, axis=0).max() > 0.5  # it was driving ...
+        assert lines[-1]["robot_time"] - lines[-60]["robot_time"] > 2.5
+        assert np.ptp(path[-60:], axis=0).max() < 1e-6  # ... and stands still since the SIGTERM
+    finally:
+        mock.send_signal(signal.SIGINT)
+        mock.wait(10)
+
+
+def test_remote_stop_over_zenoh_only_with_allow_remote_control(tmp_path, capsys):
+    endpoint = free_tcp_endpoint()
+    config = tmp_path / "zenoh.json5"
+    config.write_text(
+        json.dumps({"mode": "peer", "listen": {"endpoints": [endpoint]}, "scouting": {"multicast": {"enabled": False}}})
+    )
+    boundary = load_map("paper-map-1")
+    with zenoh.open(make_config(connect=[endpoint])) as operator:
+        publisher = operator.declare_publisher("antnav/remote/command")
+
+        def send_stop_when_running():
+            deadline = time.monotonic() + 20
+            while time.monotonic() < deadline and not publisher.matching_status.matching:
+                time.sleep(0.01)
+            publisher.put(json.dumps({"command": "stop"}))
+
+        with serve_mock(private_copy(boundary), transport="pty", speed=SPEED, seed=4) as mock:
+            sender = threading.Thread(target=send_stop_when_running, daemon=True)
+            sender.start()
+            args = ["run", "--port", mock.port, "--until", "forever", "--robot-id", "remote", "--json"]
+            code = main([*args, "--zenoh-config", str(config), "--allow-remote-control", "--timeout", "600"])
+            sender.join(5)
+    out = json.loads(capsys.readouterr().out)
+    assert code == 1 and out["reason"] == "stopped" and out["robot_time"] < 600
