@@ -97,6 +97,9 @@ def execute(
     recorder = None
     try:
         with open_bus(options.robot_id, options.zenoh_config) as bus:
+            if options.status:
+                where = ", ".join(bus.listen_endpoints) or "as configured"
+                click.echo(f"zenoh: antnav/{options.robot_id}/... on {where} (antnav view --connect ...)", err=True)
             if options.record is not None:
                 recorder = Recorder(options.record, info, options.boundary, robot_id=options.robot_id)
             remote = RemoteControl() if options.allow_remote_control else None
