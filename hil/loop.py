@@ -142,12 +142,6 @@ class LoopStats:
     missed_ticks: int = 0  # grid points skipped because no sample fell into them (stream gaps)
     stalls: int = 0  # times the stream went quiet and the wheels were stopped
 
-    def wall_per_robot_second(self) -> float:
-        """Wall seconds per robot second over the run (1/speed of a mock running as fast as it streams)."""
-        if len(self.tick_robot) < 2 or self.tick_robot[-1] <= self.tick_robot[0]:
-            return 1.0
-        return (self.tick_wall[-1] - self.tick_wall[0]) / (self.tick_robot[-1] - self.tick_robot[0])
-
     def jitter(self) -> NDArray[np.float64]:
         """|wall interval between ticks - robot interval scaled to wall|, seconds, per tick after the first.
 
@@ -289,8 +283,10 @@ class Loop:
             reason = f"{type(exc).__name__}: {exc}"
             raise
         finally:
-            self.robot.stop()
-            self._finish(reason)
+            try:
+                self.robot.stop()
+            finally:
+                self._finish(reason)
 
     def _announce(self) -> None:
         if self.bus is not None:

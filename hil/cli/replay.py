@@ -14,7 +14,7 @@ from hil.loop import PARTICLE_PERIOD
 from hil.recorder import LogFormatError, RunLog, read_run
 from hil.replay import ReplayedTick, ReplayResult, replay
 from hil.runtime import SettingsError
-from hil.state import particles_message, pose_array
+from hil.state import particles_message, pose_array, pose_dict
 from hil.zenoh_bus import Bus, BusError, open_bus
 
 
@@ -49,8 +49,7 @@ class Publisher:
                 self.bus.publish("particles", particles_message(tick.robot_time, particles, weights))
             truth = self._truth_at(tick.robot_time)
             if truth is not None:
-                x, y, theta = (float(v) for v in truth)
-                self.bus.publish("truth", {"robot_time": tick.robot_time, "pose": {"x": x, "y": y, "theta": theta}})
+                self.bus.publish("truth", {"robot_time": tick.robot_time, "pose": pose_dict(truth)})
 
     def _truth_at(self, robot_time: float) -> Any:
         """The last recorded truth at or before ``robot_time`` (truth is recorded at 5 Hz)."""
