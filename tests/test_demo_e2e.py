@@ -29,9 +29,13 @@ from hil.recorder import read_run
 from hil.zenoh_bus import free_tcp_endpoint, make_config
 from localization.boundary_map import load_map
 
-#: A start from which the localizer finishes in a few hundred robot seconds (~15-25 s of wall time here).
+#: A start from which the localizer finishes in a few hundred robot seconds.
 E2E_SEED = 1
+#: Robot time 20x real time for the short runs; the full localization runs at 10x, where a loaded 2-core
+#: machine still keeps up (at 20x with the mock in the same process it reached 13-17x and the lag showed
+#: in the accuracy).
 SPEED = 20
+LOCALIZATION_SPEED = 10
 
 
 def assert_messages_validate(path, per_topic: int = 40) -> None:
@@ -47,7 +51,9 @@ def assert_messages_validate(path, per_topic: int = 40) -> None:
 
 def test_demo_localizes_through_the_serial_path_and_its_log_replays_exactly(tmp_path, capsys):
     record = tmp_path / "demo.mcap"
-    code = main(["demo", "--json", "--seed", str(E2E_SEED), "--speed", str(SPEED), "--record", str(record)])
+    code = main(
+        ["demo", "--json", "--seed", str(E2E_SEED), "--speed", str(LOCALIZATION_SPEED), "--record", str(record)]
+    )
     out = json.loads(capsys.readouterr().out)
     assert code == 0 and out["localized"] is True, out
     assert out["pos_err"] < 0.3 and out["heading_err"] < 0.3, out
