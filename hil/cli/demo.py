@@ -25,6 +25,8 @@ from localization.geometry import wrap_angle
 #: Fast enough that a localization (a few hundred robot seconds) takes well under a minute of wall time,
 #: slow enough that the loop keeps up without overruns on a 2-core laptop.
 DEFAULT_SPEED = 20.0
+#: The default start: one from which a localization takes a few hundred robot seconds (seed 0 takes ~800).
+DEFAULT_SEED = 1
 #: Robot seconds after which the demo gives up (the localization bench's success limit).
 DEFAULT_TIMEOUT = 1200.0
 #: The demo follows the boundary with the front-right cliff sensor, (0.15, -0.04) m in base_link. Its
@@ -105,7 +107,11 @@ def errors(result: LoopResult, truth_pose: Any) -> dict[str, Any]:
     help="Robot time runs N times faster than real time.",
 )
 @click.option(
-    "--seed", type=int, default=0, show_default=True, help="Seed of the mock (start pose, noise) and localizer."
+    "--seed",
+    type=int,
+    default=DEFAULT_SEED,
+    show_default=True,
+    help="Seed of the mock (start pose, noise) and of the localizer.",
 )
 @click.option("--faults", default=None, help="Mock faults, e.g. drop=0.001,flip=0.001,stall=1s@60s.")
 @click.option(
