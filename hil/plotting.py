@@ -38,7 +38,7 @@ class RunArtists:
         (self.truth_path,) = ax.plot([], [], color="black", lw=1.0, ls="--", label="truth")
         (self.pose_arrow,) = ax.plot([], [], color="tab:blue", lw=2.5, marker="o", markevery=[0])
         (self.truth_arrow,) = ax.plot([], [], color="black", lw=2.0, marker="o", markevery=[0])
-        self.title = ax.set_title("")
+        self.title = ax.set_title("", fontsize="small", family="monospace")
         ax.legend(loc="upper right", fontsize="small")
 
     def update(
