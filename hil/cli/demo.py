@@ -25,8 +25,8 @@ from localization.geometry import wrap_angle
 #: Fast enough that a localization (a few hundred robot seconds) takes well under a minute of wall time,
 #: slow enough that the loop keeps up without overruns on a 2-core laptop.
 DEFAULT_SPEED = 20.0
-#: The default start: one from which a localization takes a few hundred robot seconds (seed 0 takes ~800).
-DEFAULT_SEED = 1
+#: The default seed of the mock (start pose, noise) and the localizer; nothing is picked per seed.
+DEFAULT_SEED = 0
 #: Robot seconds after which the demo gives up (the localization bench's success limit).
 DEFAULT_TIMEOUT = 1200.0
 #: The demo follows the boundary with the front-right cliff sensor, (0.15, -0.04) m in base_link. Its
