@@ -429,7 +429,10 @@ def serve_mock(
         raise ValueError(f"speed {speed} must be a positive number (1 = real time)")
     if transport not in ("pty", "tcp"):
         raise ValueError(f"transport {transport!r} must be 'pty' or 'tcp'")
-    session = build_session(boundary, noise=noise, seed=seed, start=start, faults=faults, cliff=cliff, battery=battery)
+    # The simulation thread gets its own polygon: the caller's may be in use by a localizer thread.
+    session = build_session(
+        boundary.copy(), noise=noise, seed=seed, start=start, faults=faults, cliff=cliff, battery=battery
+    )
     link = _PtyTransport() if transport == "pty" else _TcpTransport(host, port)
     truth_out = None
     bus = None

@@ -70,6 +70,15 @@ class BoundaryMap:
     def bounds(self) -> tuple[float, float, float, float]:
         return tuple(self.polygon.bounds)  # type: ignore[return-value]
 
+    def copy(self) -> BoundaryMap:
+        """The same map with its own shapely polygon, for use from another thread.
+
+        GEOS prepared geometries are not thread-safe (libgeos/geos#825) and shapely releases the GIL, so
+        the mock's simulation thread and the localizer must not share one polygon: doing so occasionally
+        gave wrong ``contains`` answers, which made a run irreproducible by replay.
+        """
+        return BoundaryMap(self.name, self.vertices.copy(), tuple(h.copy() for h in self.holes), self.geojson)
+
     def contains(self, points: ArrayLike) -> NDArray[np.bool_]:
         """Vectorised "is this point inside the field" for points of shape (..., 2).
 

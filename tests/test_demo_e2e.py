@@ -22,7 +22,7 @@ from mcap.reader import make_reader
 
 from driver.create2 import Create2
 from firmware_mock.server import serve_mock
-from hil.cli.demo import DEMO_FLOOR_SPEC, TruthTrack, private_copy
+from hil.cli.demo import DEMO_FLOOR_SPEC, TruthTrack
 from hil.cli.main import main
 from hil.cli.run import RunOptions, execute
 from hil.recorder import read_run
@@ -72,7 +72,7 @@ def test_faults_never_crash_and_a_stalled_stream_stops_the_wheels():
     boundary = load_map("paper-map-1")
     faults = "drop=0.0005,flip=0.0005,stall=1s@30s"
     track = TruthTrack()
-    with serve_mock(private_copy(boundary), transport="pty", speed=SPEED, noise=0.1, seed=2, faults=faults) as mock:
+    with serve_mock(boundary, transport="pty", speed=SPEED, noise=0.1, seed=2, faults=faults) as mock:
         mock.add_truth_listener(track)
         with Create2(mock.port, floor=DEMO_FLOOR_SPEC) as robot:
             options = RunOptions(boundary=boundary, seed=2, until="forever", timeout=60.0, status=False)
@@ -109,7 +109,7 @@ def test_run_on_a_port_times_out_in_robot_seconds_with_the_json_fields(tmp_path,
     boundary = load_map("paper-map-1")
     config = tmp_path / "robot.toml"
     config.write_text('[floor]\nspec = "cliff:right"\n\n[localizer]\nparticle_filter.n_particles = 500\n')
-    with serve_mock(private_copy(boundary), transport="pty", speed=SPEED, seed=3) as mock:
+    with serve_mock(boundary, transport="pty", speed=SPEED, seed=3) as mock:
         args = ["run", "--port", mock.port, "--map", "paper-map-1", "--config", str(config), "--timeout", "5"]
         code = main([*args, "--robot-id", "e2e-run", "--record", str(tmp_path / "run.mcap"), "--json"])
     out = json.loads(capsys.readouterr().out)
@@ -166,7 +166,7 @@ def test_remote_stop_over_zenoh_only_with_allow_remote_control(tmp_path, capsys)
                 time.sleep(0.01)
             publisher.put(json.dumps({"command": "stop"}))
 
-        with serve_mock(private_copy(boundary), transport="pty", speed=SPEED, seed=4) as mock:
+        with serve_mock(boundary, transport="pty", speed=SPEED, seed=4) as mock:
             sender = threading.Thread(target=send_stop_when_running, daemon=True)
             sender.start()
             args = ["run", "--port", mock.port, "--until", "forever", "--robot-id", "remote", "--json"]

@@ -99,3 +99,12 @@ def test_any_ring_either_loads_valid_or_raises_map_error(points):
     assert m.polygon.is_valid and m.area > 0
     x, y = m.vertices.T
     assert np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0
+
+
+def test_copy_has_its_own_polygon_and_the_same_geometry():
+    m = load_map("paper-map-2")
+    c = m.copy()
+    assert c.polygon is not m.polygon
+    assert c.name == m.name and np.array_equal(c.vertices, m.vertices)
+    pts = np.random.default_rng(0).uniform(-7, 7, size=(500, 2))
+    assert np.array_equal(c.contains(pts), m.contains(pts))

@@ -19,7 +19,7 @@ import numpy as np
 from hil.cli.common import json_option, map_option
 from hil.cli.run import RunOptions, execute, result_json, result_text, run_guarded
 from hil.loop import LoopResult
-from localization.boundary_map import BoundaryMap, map_from_geojson
+from localization.boundary_map import BoundaryMap
 from localization.geometry import wrap_angle
 
 #: Fast enough that a localization (a few hundred robot seconds) takes well under a minute of wall time,
@@ -74,16 +74,6 @@ class TruthTrack:
         """The (robot time, pose) pairs with ``start <= robot time <= end`` (the mock's robot time)."""
         with self._lock:
             return [(t, pose) for t, pose in self._truths if start <= t <= end]
-
-
-def private_copy(boundary: BoundaryMap) -> BoundaryMap:
-    """The same map with its own shapely polygon, for the mock's simulation thread.
-
-    GEOS prepared geometries are not thread-safe (libgeos/geos#825): the mock's sensor model and the
-    localizer's particle filter calling ``contains_xy`` on one prepared polygon from two threads (shapely
-    releases the GIL) occasionally got wrong answers, which made a run irreproducible by replay.
-    """
-    return map_from_geojson(boundary.to_geojson(), name=boundary.name)
 
 
 def errors(result: LoopResult, truth_pose: Any) -> dict[str, Any]:
@@ -165,9 +155,7 @@ def command(
         with contextlib.ExitStack() as stack:
             try:
                 handle = stack.enter_context(
-                    serve_mock(
-                        private_copy(boundary), transport="pty", speed=speed, noise=0.1, seed=seed, faults=faults
-                    )
+                    serve_mock(boundary, transport="pty", speed=speed, noise=0.1, seed=seed, faults=faults)
                 )
             except ValueError as exc:  # a bad --faults spec: the mock's message lists the known keys
                 raise click.BadParameter(str(exc), param_hint="--faults") from None
