@@ -125,7 +125,10 @@ class LocalizerConfig:
 METHOD_PRESETS: dict[Method, dict[str, Any]] = {
     Method.PAPER: {
         "method": "paper",
-        # The authors' paper-era code: 500 particles, weights overwritten each step, resampling below 0.9 N.
+        # Where the paper's text is silent, the authors' paper-era code: 500 particles, weights overwritten
+        # each step, resampling below 0.9 N. Where text and code differ, the text: seeding spread mu + 3 sigma
+        # (map table below) and stop at heading std 0.2 (the code: 0.2 m / 0.5 rad and 0.1 rad, reachable with
+        # --set search.seed_sigma=0.2,0.2,0.5 --set search.converge_heading_std=0.1).
         "particle_filter.n_particles": 500,
         "particle_filter.accumulate_weights": False,
         "particle_filter.resample_ess_fraction": 0.9,
