@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import click
@@ -35,3 +36,9 @@ map_option = click.option(
 )
 seed_option = click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
 json_option = click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
+zenoh_config_option = click.option(
+    "--zenoh-config",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="A standard Zenoh config file (router/client mode, TLS, access control) instead of the loopback peer default.",
+)

@@ -16,7 +16,7 @@ from typing import Any
 import click
 import numpy as np
 
-from hil.cli.common import json_option, map_option
+from hil.cli.common import json_option, map_option, zenoh_config_option
 from hil.cli.run import RunOptions, execute, result_json, result_text, run_guarded
 from hil.loop import LoopResult
 from localization.boundary_map import BoundaryMap
@@ -110,12 +110,7 @@ def errors(result: LoopResult, truth_pose: Any) -> dict[str, Any]:
     default=None,
     help="MCAP log path (default: antnav-runs/demo-<map>-<time>.mcap).",
 )
-@click.option(
-    "--zenoh-config",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="A standard Zenoh config file instead of loopback peer.",
-)
+@zenoh_config_option
 @click.option("--robot-id", default="demo", show_default=True, help="Zenoh keys live under antnav/<robot-id>/.")
 @click.option(
     "--timeout",

@@ -20,7 +20,7 @@ import numpy as np
 from firmware_mock.faults import FaultSpec, FaultSpecError, parse_faults
 from firmware_mock.sensors import CanLineSensorConfig
 from firmware_mock.server import MockHandle, serve_mock
-from hil.cli.common import map_option, seed_option
+from hil.cli.common import map_option, seed_option, zenoh_config_option
 from localization.boundary_map import BoundaryMap
 
 #: Truth goes out on Zenoh at most this often (wall seconds), however fast robot time runs.
@@ -143,12 +143,7 @@ def _serve_until_signalled(mock: MockHandle) -> None:
 )
 @click.option("--zenoh", "use_zenoh", is_flag=True, help="Publish the truth on Zenoh (antnav/<robot-id>/truth).")
 @click.option("--robot-id", default="mock", show_default=True, help="Zenoh keys live under antnav/<robot-id>/.")
-@click.option(
-    "--zenoh-config",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="A standard Zenoh config file instead of the loopback peer default.",
-)
+@zenoh_config_option
 def command(
     boundary: BoundaryMap,
     use_pty: bool,

@@ -9,7 +9,7 @@ from typing import Any
 
 import click
 
-from hil.cli.common import json_option
+from hil.cli.common import json_option, zenoh_config_option
 from hil.loop import PARTICLE_PERIOD
 from hil.recorder import LogFormatError, RunLog, read_run
 from hil.replay import ReplayedTick, ReplayResult, replay
@@ -96,12 +96,7 @@ def plot_run(path: Path, result: ReplayResult, log: RunLog, particles: Any) -> N
 )
 @click.option("--plot", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Draw the run to a PNG.")
 @click.option("--robot-id", default=None, help="Publish under antnav/<robot-id>/ (default: the recorded robot id).")
-@click.option(
-    "--zenoh-config",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="A standard Zenoh config file instead of loopback peer.",
-)
+@zenoh_config_option
 @json_option
 def command(
     file: Path,

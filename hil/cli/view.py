@@ -12,7 +12,7 @@ from typing import Any
 import click
 import numpy as np
 
-from hil.cli.common import json_option
+from hil.cli.common import json_option, zenoh_config_option
 from hil.state import pose_array
 from hil.zenoh_bus import DEFAULT_ENDPOINT, Bus, BusError, make_config
 from localization.boundary_map import BoundaryMap, MapError, map_from_geojson
@@ -108,12 +108,7 @@ def status_text(state: dict[str, Any]) -> str:
     show_default=True,
     help="Zenoh endpoint of the robot's loop (what `antnav run` listens on).",
 )
-@click.option(
-    "--zenoh-config",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="A standard Zenoh config file instead of the loopback peer default.",
-)
+@zenoh_config_option
 @click.option("--once", is_flag=True, help="Print the latest state and exit (no window).")
 @click.option("--wait", type=float, default=10.0, show_default=True, help="Seconds to wait for a first state.")
 @json_option
