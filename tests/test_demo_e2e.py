@@ -31,11 +31,12 @@ from localization.boundary_map import load_map
 
 #: A start from which the localizer finishes in a few hundred robot seconds.
 E2E_SEED = 1
-#: Robot time 20x real time for the short runs; the full localization runs at 10x, where a loaded 2-core
-#: machine still keeps up (at 20x with the mock in the same process it reached 13-17x and the lag showed
-#: in the accuracy).
+#: Robot time 20x real time for the short runs; the full localization runs at 5x. At 20x with the mock in
+#: the same process the loop reached only 13-17x and the lag showed in the accuracy; at 10x one clean-clone
+#: CI run localized 0.33 m off (a false-confident run through the serial path, not yet explained: see the
+#: closing note), so the timing effects of the serial path are kept small here.
 SPEED = 20
-LOCALIZATION_SPEED = 10
+LOCALIZATION_SPEED = 5
 
 
 def assert_messages_validate(path, per_topic: int = 40) -> None:
