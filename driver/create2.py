@@ -358,7 +358,7 @@ class Create2:
                 self._stop_quietly()
                 return
             try:
-                self.session.write(codec.drive_direct(left=left, right=right))
+                self.session.write(codec.drive_direct(left=left, right=right), drain=False)
             except PortClosed:
                 return  # the reader saw the port fail too: next_sample reports it
             self._last_drive_wall = time.monotonic()

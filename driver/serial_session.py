@@ -123,22 +123,28 @@ class SerialSession:
         self._thread.start()
 
     # -- writing ----------------------------------------------------------------------------------------
-    def write(self, command: bytes) -> None:
-        """Write one complete command atomically; PortClosed while the port is down."""
+    def write(self, command: bytes, *, drain: bool = True) -> None:
+        """Write one complete command atomically; PortClosed while the port is down.
+
+        ``drain`` waits until the bytes have left the laptop (tcdrain), so a stop has really gone out when
+        this returns. The loop's per-tick drive commands skip it: the kernel sends them anyway, and the wait
+        (~0.4 ms for 5 bytes at 115200 baud) was the largest part of a tick at speed 20.
+        """
         with self._write_lock:
             port = self._port
             if port is None:
                 raise PortClosed(f"serial port {self.url} is closed (cable pulled? robot off?); reconnecting")
             if self.desynchronised:
-                self._send(port, RESYNC)
+                self._send(port, RESYNC, drain)
                 self.desynchronised = False
-            self._send(port, command)
+            self._send(port, command, drain)
 
-    def _send(self, port: serial.SerialBase, data: bytes) -> None:
+    def _send(self, port: serial.SerialBase, data: bytes, drain: bool) -> None:
         self.desynchronised = True  # until the whole write returned
         try:
             port.write(data)
-            port.flush()
+            if drain:
+                port.flush()
         except (serial.SerialException, OSError) as exc:
             raise PortClosed(f"writing to {self.url} failed ({exc}); reconnecting") from None
         self.desynchronised = False

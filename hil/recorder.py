@@ -57,9 +57,10 @@ from localization.boundary_map import BoundaryMap
 
 PROFILE = "antnav"
 METADATA_NAME = "antnav"
-FORMAT_VERSION = 1
-#: At most this many particles go into the foxglove.PosesInFrame topic (arrows get slow in the app).
-MAX_PARTICLE_POSES = 500
+FORMAT_VERSION = 2  # 2: particle columns as base64 float32
+#: At most this many particles go into the foxglove.PosesInFrame topic: arrows get slow in the app, and
+#: encoding 500 took ~2 ms of GIL per set (100 ms per wall second at speed 20), 100 take 0.4 ms.
+MAX_PARTICLE_POSES = 100
 #: Largest record the reader accepts (a corrupted length must not allocate gigabytes).
 RECORD_SIZE_LIMIT = 256 * 2**20
 

@@ -7,14 +7,17 @@ round-trip repr, so a pose read back from the JSON log is bit-for-bit the pose t
 
 from __future__ import annotations
 
+import base64
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-#: Particle values are rounded to this many decimals in the compact ``particles`` message (0.1 mm/mrad).
-PARTICLE_DECIMALS = 4
+#: How the columns of the compact ``particles`` message are encoded: little-endian float32, base64. A
+#: thousand particles encode in tens of microseconds (JSON number lists took ~1 ms and held the GIL: at
+#: speed 20 that alone made the loop overrun), and float32 keeps 1 um on a 10 m map.
+PARTICLE_ENCODING = "float32-le-base64"
 
 
 def pose_dict(pose: ArrayLike | None) -> dict[str, float] | None:
@@ -80,17 +83,43 @@ class TickRecord:
 
 
 def particles_message(robot_time: float, particles: ArrayLike, weights: ArrayLike | None) -> dict[str, Any]:
-    """The compact ``particles`` message: columns rounded to 0.1 mm / 0.1 mrad, weights normalised."""
-    p = np.round(np.asarray(particles, dtype=float).reshape(-1, 3), PARTICLE_DECIMALS)
+    """The compact ``particles`` message: x, y, theta (and normalised weights) as base64 float32 columns."""
+    p = np.asarray(particles, dtype=float).reshape(-1, 3)
     message: dict[str, Any] = {
         "robot_time": robot_time,
         "count": int(p.shape[0]),
-        "x": p[:, 0].tolist(),
-        "y": p[:, 1].tolist(),
-        "theta": p[:, 2].tolist(),
+        "encoding": PARTICLE_ENCODING,
+        "x": _encode_column(p[:, 0]),
+        "y": _encode_column(p[:, 1]),
+        "theta": _encode_column(p[:, 2]),
     }
     if weights is not None:
         w = np.asarray(weights, dtype=float)
         total = float(w.sum())
-        message["weight"] = np.round(w / total if total > 0 else w, 8).tolist()
+        message["weight"] = _encode_column(w / total if total > 0 else w)
     return message
+
+
+def particles_from_message(message: Any) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """The (n, 3) particles and the weights (or None) of a ``particles`` message; ValueError when malformed."""
+    if not isinstance(message, dict) or message.get("encoding") != PARTICLE_ENCODING:
+        found = message.get("encoding") if isinstance(message, dict) else type(message).__name__
+        raise ValueError(f"not an antnav particles message (encoding {found!r}, expected {PARTICLE_ENCODING!r})")
+    count = message.get("count")
+    columns = [_decode_column(message, key, count) for key in ("x", "y", "theta")]
+    weights = _decode_column(message, "weight", count) if "weight" in message else None
+    return np.column_stack(columns), weights
+
+
+def _encode_column(values: NDArray[np.float64]) -> str:
+    return base64.b64encode(np.ascontiguousarray(values, dtype="<f4").tobytes()).decode("ascii")
+
+
+def _decode_column(message: dict[str, Any], key: str, count: Any) -> NDArray[np.float64]:
+    try:
+        column = np.frombuffer(base64.b64decode(message[key], validate=True), dtype="<f4").astype(float)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"particles message: column {key!r} is missing or not base64 float32 ({exc})") from None
+    if column.size != count:
+        raise ValueError(f"particles message: column {key!r} has {column.size} values, count says {count}")
+    return column

@@ -322,6 +322,9 @@ def test_state_particles_and_map_over_zenoh(boundary):
             alive_during, replies = [], []
 
             def query_while_running(record):
+                # Pace the ticks a little (a real loop publishes at 20 Hz): an unpaced burst of 40 messages
+                # may lose some to DROP congestion control on a busy machine, by design.
+                time.sleep(0.002)
                 if record.tick == 5:  # declarations need a moment to propagate: wait inside the tick
                     wait_until(lambda: list(viewer.liveliness().get("antnav/r9/**")))
                     alive_during.append(len(list(viewer.liveliness().get("antnav/r9/**"))))
@@ -359,6 +362,22 @@ def test_recorded_inputs_are_what_the_localizer_received(boundary, tmp_path):
     messages = [m["message"] for m in log.topic("/antnav/log")]
     assert messages[0].startswith("loop started") and messages[-1] == "loop ended: localized; wheels stopped"
     assert [m["phase"] for m in log.topic("/antnav/localizer")] == ["driving", "localized", "localized"]
+
+
+def test_truth_not_yet_available_is_skipped_not_fatal(boundary, tmp_path):
+    robot, _ = sim_robot(boundary)
+    asked = []
+
+    def truth(wall_time):  # a mock in another process: its first poses arrive after a while
+        asked.append(wall_time)
+        if len(asked) <= 5:
+            raise LookupError("the mock has not reported its pose yet")
+        return wall_time, robot.truth
+
+    with Recorder(tmp_path / "run.mcap", {"seed": 0}, boundary) as rec:
+        result = Loop(robot, ScriptedLocalizer(localize_after=50), boundary, recorder=rec, truth=truth).run()
+    assert result.reason == "localized" and len(asked) == 13
+    assert len(read_run(tmp_path / "run.mcap").topic("/antnav/truth")) == 13 - 5
 
 
 def test_stats_report_jitter_compute_and_realtime_factor(boundary):

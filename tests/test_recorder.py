@@ -21,7 +21,7 @@ from mcap.writer import Writer
 from driver.interface import RobotSample
 from hil import foxglove
 from hil.recorder import TOPICS, LogFormatError, Recorder, RecorderError, read_run
-from hil.state import TickRecord
+from hil.state import TickRecord, particles_from_message
 from localization.boundary_map import load_map
 
 RUN_INFO = {"package_version": "0.1.0", "map_name": "paper-map-1", "seed": 7, "params": {"method": "antnav"}}
@@ -129,8 +129,10 @@ def test_read_back_metadata_and_exact_floats(recorded, boundary):
     scene = log.topic("/antnav/boundary")[0]
     line = scene["entities"][0]["lines"][0]
     assert line["type"] == foxglove.LINE_LOOP and len(line["points"]) == len(boundary.vertices)
-    assert len(log.topic("/antnav/particle_poses")[0]["poses"]) == 400  # 1200 subsampled with stride 3
-    assert log.topic("/antnav/particles")[0]["count"] == 1200
+    assert len(log.topic("/antnav/particle_poses")[0]["poses"]) == 100  # 1200 subsampled with stride 12
+    particles, weights = particles_from_message(log.topic("/antnav/particles")[0])
+    np.testing.assert_allclose(particles, np.random.default_rng(0).normal(size=(1200, 3)), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(weights, np.full(1200, 1 / 1200), rtol=1e-6)
     serial = log.topic("/antnav/serial")[0]
     assert [base64.b64decode(d) for d in serial["data"]] == [sample(0.0).raw, b"\x13"]
     sensors = log.topic("/antnav/sensors")[0]

@@ -13,7 +13,7 @@ import click
 import numpy as np
 
 from hil.cli.common import json_option, zenoh_config_option
-from hil.state import pose_array
+from hil.state import particles_from_message, pose_array
 from hil.zenoh_bus import DEFAULT_ENDPOINT, Bus, BusError, make_config
 from localization.boundary_map import BoundaryMap, MapError, map_from_geojson
 
@@ -51,10 +51,12 @@ class Feed:
         self.received.set()
 
     def _on_particles(self, message: Any) -> None:
-        if isinstance(message, dict) and {"x", "y", "theta"} <= set(message):
-            particles = np.column_stack([message["x"], message["y"], message["theta"]])
-            with self._lock:
-                self.particles = particles
+        try:
+            particles, _ = particles_from_message(message)
+        except ValueError:
+            return  # another publisher's or an older antnav's message: keep the last good set
+        with self._lock:
+            self.particles = particles
 
     def _on_truth(self, message: Any) -> None:
         pose = pose_array(message.get("pose")) if isinstance(message, dict) else None
