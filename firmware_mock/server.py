@@ -367,7 +367,15 @@ class MockHandle:
     def _write_truth(self, robot_time: float, pose: NDArray[np.float64]) -> None:
         if self._truth_out is None:
             return
-        line = {"robot_time": round(robot_time, 6), "x": float(pose[0]), "y": float(pose[1]), "theta": float(pose[2])}
+        line = {
+            "robot_time": round(robot_time, 6),
+            "x": float(pose[0]),
+            "y": float(pose[1]),
+            "theta": float(pose[2]),
+            # CLOCK_MONOTONIC is one clock for every process on the machine: a reader in another process
+            # pairs its samples (RobotSample.wall_time) with the truth of the same moment.
+            "wall_time": time.monotonic(),
+        }
         self._truth_out.write(json.dumps(line) + "\n")
         self._truth_lines += 1
         if self._truth_lines % TRUTH_FLUSH_EVERY == 0:

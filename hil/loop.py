@@ -237,7 +237,8 @@ class Loop:
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         """``truth(wall_time)``, from a mock only: its (robot time, true pose) when the tick's sample, received
-        at ``wall_time``, was sent; published and recorded at 5 Hz next to the estimate of that sample."""
+        at ``wall_time``, was sent (LookupError while it has none yet); published and recorded at 5 Hz next
+        to the estimate of that sample."""
         self.robot = robot
         self.localizer = localizer
         self.boundary = boundary
@@ -473,7 +474,10 @@ class Loop:
             if self.bus is not None and self.bus.has_subscribers("particles"):
                 self.bus.publish("particles", particles_message(record.robot_time, particles, weights))
         if self.truth is not None:
-            truth_time, truth_pose = self.truth(record.wall_time)
+            try:
+                truth_time, truth_pose = self.truth(record.wall_time)
+            except LookupError:  # the mock has not reported a pose yet
+                return
             if self.recorder is not None:
                 self.recorder.truth(record.robot_time, truth_pose)
             if self.bus is not None:

@@ -19,8 +19,9 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -32,21 +33,20 @@ from localization.boundary_map import load_map
 
 
 @contextlib.contextmanager
-def mock_process(map_name: str, speed: float, seed: int, truth_file: Path) -> Iterator[tuple[str, Callable[[], Any]]]:
-    """`antnav mock --pty` in a subprocess: yields its port and a reader of its latest true pose."""
+def mock_process(map_name: str, speed: float, seed: int, truth_file: Path) -> Iterator[tuple[str, TruthTrack]]:
+    """`antnav mock --pty` in a subprocess: yields its port and its true poses, tailed from its truth file."""
     cmd = [sys.executable, "-m", "hil.cli.main", "mock", "--map", map_name, "--pty", "--speed", str(speed)]
     cmd += ["--seed", str(seed), "--truth-file", str(truth_file)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    track = TruthTrack(history=1 << 16)
+    stop = threading.Event()
+    tail = threading.Thread(target=_tail_truth, args=(truth_file, track, stop), name="antnav-truth-tail", daemon=True)
     try:
         line = proc.stdout.readline() if proc.stdout else ""
         if not line.startswith("port: "):
             raise RuntimeError(f"antnav mock did not start (printed {line!r})")
-
-        def truth(wall_time: float | None = None) -> tuple[float, Any]:
-            """The newest truth written (the file has no wall times: pairing is approximate)."""
-            return _last_truth(truth_file)
-
-        yield line.removeprefix("port: ").strip(), truth
+        tail.start()
+        yield line.removeprefix("port: ").strip(), track
     finally:
         proc.send_signal(signal.SIGINT)
         try:
@@ -54,31 +54,35 @@ def mock_process(map_name: str, speed: float, seed: int, truth_file: Path) -> It
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+        stop.set()
+        if tail.is_alive():
+            tail.join()
 
 
-def _last_truth(path: Path) -> tuple[float, Any]:
-    """The newest complete line of the mock's truth file (JSON lines: robot_time, x, y, theta)."""
+def _tail_truth(path: Path, track: TruthTrack, stop: threading.Event, period: float = 0.02) -> None:
+    """Feed the mock's truth lines (with their wall times) to ``track`` as they are flushed.
+
+    On its own thread: reading a file another process appends to took up to 4 ms now and then, which on
+    the loop's thread (at speed 20 a tick has 2.5 ms) counted as overruns of the loop itself.
+    """
     with open(path, "rb") as f:
-        f.seek(0, 2)
-        f.seek(max(0, f.tell() - 1024))
-        lines = f.read().splitlines()
-    for raw in reversed(lines):
-        try:
-            doc = json.loads(raw)
-        except ValueError:
-            continue  # a line still being written
-        return float(doc["robot_time"]), np.array([doc["x"], doc["y"], doc["theta"]])
-    return 0.0, np.full(3, np.nan)
+        pending = b""
+        while not stop.wait(period):
+            pending += f.read()
+            *lines, pending = pending.split(b"\n")
+            for raw in lines:
+                doc = json.loads(raw)
+                track.add(float(doc["robot_time"]), np.array([doc["x"], doc["y"], doc["theta"]]), doc["wall_time"])
 
 
 @contextlib.contextmanager
-def mock_in_process(map_name: str, speed: float, seed: int) -> Iterator[tuple[str, Callable[[], Any]]]:
+def mock_in_process(map_name: str, speed: float, seed: int) -> Iterator[tuple[str, TruthTrack]]:
     from firmware_mock.server import serve_mock
 
     with serve_mock(load_map(map_name), transport="pty", speed=speed, noise=0.1, seed=seed) as handle:
         track = TruthTrack()
         handle.add_truth_listener(track)
-        yield handle.port, track.at
+        yield handle.port, track
 
 
 def bench_once(
@@ -102,12 +106,12 @@ def bench_once(
             serving = mock_process(map_name, speed, seed, Path(tmp) / "truth.jsonl")
         else:
             serving = mock_in_process(map_name, speed, seed)
-        with serving as (port, read_truth):
-            with Create2(port, floor=DEMO_FLOOR_SPEC) as robot:
-                started = time.monotonic()
-                result = execute(robot, options, backend=f"mock-pty-{mock}", truth=read_truth)
-                wall = time.monotonic() - started
-            _, truth = read_truth(result.last.wall_time if result.last else time.monotonic())
+        with serving as (port, track), Create2(port, floor=DEMO_FLOOR_SPEC) as robot:
+            started = time.monotonic()
+            result = execute(robot, options, backend=f"mock-pty-{mock}", truth=track.at)
+            wall = time.monotonic() - started
+        # After the mock stopped: its last truth lines are flushed and tailed.
+        _, truth = track.at(result.last.wall_time if result.last else time.monotonic())
     report = {"map": map_name, "speed": speed, "seed": seed, "mock": mock, "localized": result.localized}
     report["wall_s"] = round(wall, 2)
     report["robot_time"] = result.last.robot_time if result.last else 0.0

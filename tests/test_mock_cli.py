@@ -53,7 +53,10 @@ def test_first_line_is_the_port_and_sigterm_exits_cleanly(args, pattern, tmp_pat
         code, err = stop_mock(proc)
     assert code == 0, err
     lines = [json.loads(line) for line in truth_file.read_text().splitlines()]
-    assert lines[0] == {"robot_time": 0.0, "x": 3.0, "y": 3.0, "theta": 0.0}
+    first_pose = {k: lines[0][k] for k in ("robot_time", "x", "y", "theta")}
+    assert first_pose == {"robot_time": 0.0, "x": 3.0, "y": 3.0, "theta": 0.0}
+    walls = [line["wall_time"] for line in lines]  # this machine's monotonic clock: pairs with another process
+    assert walls == sorted(walls) and abs(walls[-1] - time.monotonic()) < 5.0
     assert len(lines) > 10
 
 

@@ -57,8 +57,12 @@ class TruthTrack:
         self._lock = threading.Lock()
 
     def __call__(self, robot_time: float, pose: np.ndarray) -> None:  # the mock's sim thread: be quick
+        self.add(robot_time, pose, time.monotonic())
+
+    def add(self, robot_time: float, pose: np.ndarray, wall_time: float) -> None:
+        """A truth produced at ``wall_time`` (time.monotonic(), from any process on this machine)."""
         with self._lock:
-            self._walls.append(time.monotonic())
+            self._walls.append(wall_time)
             self._truths.append((robot_time, pose))
 
     def at(self, wall_time: float) -> tuple[float, np.ndarray]:
