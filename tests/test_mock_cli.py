@@ -30,7 +30,12 @@ def start_mock(*args: str) -> subprocess.Popen:
 
 def stop_mock(proc: subprocess.Popen) -> tuple[int, str]:
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=20)
+    try:
+        _, err = proc.communicate(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()  # never leak a mock into the rest of the run
+        proc.communicate()
+        raise
     return proc.returncode, err
 
 
@@ -98,3 +103,20 @@ def test_zenoh_publishes_the_truth():
         code, err = stop_mock(proc)
     assert code == 0, err
     assert set(messages[0]) == {"robot_time", "pose"} and set(messages[0]["pose"]) == {"x", "y", "theta"}
+
+
+def test_a_burst_of_sigterms_still_exits():
+    """A handler that took the wait's lock deadlocked when SIGTERM landed while the main thread held it."""
+    for _ in range(5):
+        proc = start_mock("--pty", "--speed", "5")
+        try:
+            assert proc.stdout.readline().startswith("port: ")
+            for _ in range(20):
+                proc.send_signal(signal.SIGTERM)
+                time.sleep(0.001)
+            proc.communicate(timeout=20)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+        assert proc.returncode in (0, -signal.SIGTERM)  # exited, or a later SIGTERM cut the shutdown: never hung

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 import signal
-import threading
 import time
 from contextlib import ExitStack
 from pathlib import Path
@@ -100,11 +99,16 @@ def _zenoh_truth_publisher(robot_id: str, zenoh_config: Path | None):
 
 
 def _serve_until_signalled(mock: MockHandle) -> None:
-    stop = threading.Event()
-    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    """Serve until SIGTERM, Ctrl-C or the mock stops by itself.
+
+    The SIGTERM handler only sets a flag: a handler that takes a lock (``Event.set``) while the main
+    thread waits on the same Event deadlocked when a second signal arrived during the first.
+    """
+    signalled: list[int] = []
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: signalled.append(signum))
     try:
-        while not stop.is_set() and mock.running:
-            stop.wait(0.2)
+        while not signalled and mock.running:
+            time.sleep(0.05)
     except KeyboardInterrupt:
         pass
     finally:
