@@ -7,7 +7,8 @@ localized, estimate error. By default the mock runs in its own process (`antnav 
 is a separate machine: in-process (``--mock in-process``, what `antnav demo` does) its simulation thread
 competes with the loop for the GIL and the numbers measure the mock as much as the loop.
 Targets: at speed 20 no overruns and a full localization on paper-map-1 in under 30 s of wall time; at
-speed 1 tick jitter p99 under 5 ms.
+speed 1 tick jitter p99 under 5 ms. ``machine_sleep_late_ms_*`` in the summary is how late an otherwise
+idle process woke from 15 ms sleeps during the runs: no loop on that machine can have less jitter.
 """
 
 from __future__ import annotations
@@ -121,6 +122,41 @@ def bench_once(
     return report
 
 
+#: A process that does nothing but sleep 15 ms at a time and reports how late it woke: the floor that the
+#: machine itself (scheduler, hypervisor) puts under any tick jitter measured next to it.
+_SLEEPER = """
+import json, signal, sys, time
+late = []
+signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+try:
+    while True:
+        start = time.monotonic()
+        time.sleep(0.015)
+        late.append(time.monotonic() - start - 0.015)
+finally:
+    print(json.dumps(late))
+"""
+
+
+@contextlib.contextmanager
+def machine_timer_lateness() -> Iterator[dict[str, Any]]:
+    """Measure, in a process of its own, how late a 15 ms sleep wakes during the block (ms, p50/p99/max)."""
+    proc = subprocess.Popen([sys.executable, "-c", _SLEEPER], stdout=subprocess.PIPE, text=True)
+    report: dict[str, Any] = {}
+    try:
+        yield report
+    finally:
+        proc.terminate()
+        out, _ = proc.communicate(timeout=10)
+        late = np.asarray(json.loads(out or "[]")) * 1e3
+        if late.size:
+            report.update(
+                machine_sleep_late_ms_p50=round(float(np.percentile(late, 50)), 3),
+                machine_sleep_late_ms_p99=round(float(np.percentile(late, 99)), 3),
+                machine_sleep_late_ms_max=round(float(late.max()), 3),
+            )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m hil.loop_bench", description=__doc__.splitlines()[0])
     parser.add_argument("--map", default="paper-map-1")
@@ -134,10 +170,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mock", choices=["process", "in-process"], default="process")
     args = parser.parse_args(argv)
     runs = []
-    for seed in range(args.seeds):
-        run = bench_once(args.map, args.speed, seed, args.timeout, args.until, not args.no_record, args.mock)
-        print(json.dumps(run), file=sys.stderr)
-        runs.append(run)
+    with machine_timer_lateness() as machine:
+        for seed in range(args.seeds):
+            run = bench_once(args.map, args.speed, seed, args.timeout, args.until, not args.no_record, args.mock)
+            print(json.dumps(run), file=sys.stderr)
+            runs.append(run)
 
     def median(key: str) -> float | None:
         values = [r[key] for r in runs if r.get(key) is not None]
@@ -160,6 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         "busy_ms_p99_median": median("busy_ms_p99"),
         "pos_err_median": median("pos_err"),
         "heading_err_median": median("heading_err"),
+        **machine,
     }
     print(json.dumps(summary))
     return 0

@@ -387,3 +387,12 @@ def test_stats_report_jitter_compute_and_realtime_factor(boundary):
     assert summary["ticks"] == 100 and summary["overruns"] == 0 and summary["missed_ticks"] == 0
     assert summary["compute_ms_p50"] > 0 and summary["realtime_factor"] > 1  # the simulator is not real time
     assert result.stats.jitter().shape == (99,)
+
+
+def test_machine_timer_lateness_measures_the_floor_under_the_jitter():
+    from hil.loop_bench import machine_timer_lateness
+
+    with machine_timer_lateness() as report:
+        time.sleep(0.5)
+    p50, p99, worst = (report[f"machine_sleep_late_ms_{k}"] for k in ("p50", "p99", "max"))
+    assert 0.0 <= p50 <= p99 <= worst < 500.0
