@@ -276,7 +276,7 @@ def test_stop_ends_streams_and_goes_off(client):
     client.send(START, STREAM, 1, 35)
     assert len(client.frames_with(2, 3)) == 3
     client.send(STOP)
-    client.drain()
+    client.drain(quiet=0.3)  # longer than this VM's worst scheduling stalls (~160 ms): Stop has been read
     assert client.read_for(0.1) == b""  # no stream
     client.send(SENSORS, 35)
     assert client.read_for(0.05) == b""  # Off: deaf to everything but Start
