@@ -65,6 +65,8 @@ class LocalizationRun:
     #: Time localizer steps with the thread's CPU clock instead of the wall clock: on a shared machine
     #: the wall clock also counts the time the scheduler gave to other processes.
     cpu_time: bool = False
+    #: Where the binary sensor sits in base_link (m): the paper's (0.3, 0) or a Create 2 cliff sensor.
+    sensor_offset: tuple[float, float] = PAPER_SENSOR_OFFSET
 
 
 @dataclass
@@ -122,7 +124,7 @@ def localization_run(run: LocalizationRun) -> LocalizationResult:
     world_rng, localizer_rng = run_seeds(run.seed, run.index)
     start = random_start_pose(boundary, world_rng)
     world = SimulatedWorld(boundary, start, world_rng, WorldConfig(noise_factor=run.noise))
-    robot = SimulatedRobot(world, sensor_offset=PAPER_SENSOR_OFFSET, period=config.period)
+    robot = SimulatedRobot(world, sensor_offset=run.sensor_offset, period=config.period)
     localizer = Localizer(boundary, config, localizer_rng, sensor_offset=robot.sensor_offset)
     result = LocalizationResult(run.index, run.method)
     track: dict[str, list[Any]] = {"truth": [], "odom": [], "estimate": []}

@@ -52,6 +52,14 @@ def test_results_do_not_depend_on_the_number_of_processes(capsys):
     assert one == two
 
 
+def test_the_sensor_position_changes_the_runs(capsys):
+    paper = bench(capsys, "--processes", "1", "--timeout", "300")
+    cliff = bench(capsys, "--processes", "1", "--timeout", "300", "--sensor", "front-right")
+    for doc in (paper, cliff):
+        doc.pop("compute")
+    assert set(cliff) == FIELDS - {"compute"} and cliff != paper
+
+
 def test_a_comma_list_gives_one_object_per_method_in_order(capsys):
     docs = bench(capsys, "--method", "antnav,paper", "--timeout", "400")
     assert [d["method"] for d in docs] == ["antnav", "paper"]
@@ -65,6 +73,7 @@ def test_a_comma_list_gives_one_object_per_method_in_order(capsys):
         (["--set", "search.nope=1"], "unknown config key 'search.nope'"),
         (["--runs", "0"], "--runs"),
         (["--map", "no-such-map"], "no map named 'no-such-map'"),
+        (["--sensor", "top"], "'top' is not one of 'paper', 'left'"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(capsys, args, needle):

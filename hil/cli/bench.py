@@ -10,6 +10,8 @@ from typing import Any
 
 import click
 
+from driver.robot_model import CLIFF_SENSOR_POSITIONS
+from firmware_mock.sim_robot import PAPER_SENSOR_OFFSET
 from hil.cli.common import json_option, map_option, seed_option
 from localization.boundary_map import BoundaryMap
 from localization.config import ConfigError, Method, make_config
@@ -109,6 +111,13 @@ def command() -> None:
     help="Time localizer steps with the thread CPU clock (wall clock by default; on a shared machine the wall "
     "clock also counts time given to other processes).",
 )
+@click.option(
+    "--sensor",
+    type=click.Choice(["paper", *CLIFF_SENSOR_POSITIONS]),
+    default="paper",
+    show_default=True,
+    help="Where the binary sensor sits: the paper's (0.3 m, 0) ahead, or one of the Create 2's cliff sensors.",
+)
 @json_option
 def localization_command(
     boundary: BoundaryMap,
@@ -123,6 +132,7 @@ def localization_command(
     overrides: tuple[str, ...],
     processes: int | None,
     cpu_time: bool,
+    sensor: str,
     as_json: bool,
 ) -> None:
     """Independent simulated localizations from random start poses.
@@ -139,8 +149,11 @@ def localization_command(
         except ConfigError as exc:
             raise click.BadParameter(str(exc), param_hint="--set") from None
     geojson = json.dumps(boundary.to_geojson())
+    offset = PAPER_SENSOR_OFFSET if sensor == "paper" else CLIFF_SENSOR_POSITIONS[sensor]
     specs = [
-        LocalizationRun(geojson, method, noise, seed, i, timeout, particles, work, tuple(overrides), cpu_time=cpu_time)
+        LocalizationRun(
+            geojson, method, noise, seed, i, timeout, particles, work, tuple(overrides), cpu_time, offset
+        )
         for method in methods
         for i in range(runs)
     ]
