@@ -152,7 +152,17 @@ def localization_command(
     offset = PAPER_SENSOR_OFFSET if sensor == "paper" else CLIFF_SENSOR_POSITIONS[sensor]
     specs = [
         LocalizationRun(
-            geojson, method, noise, seed, i, timeout, particles, work, tuple(overrides), cpu_time, offset
+            geojson,
+            method,
+            noise,
+            seed,
+            i,
+            timeout,
+            particles,
+            work,
+            tuple(overrides),
+            cpu_time=cpu_time,
+            sensor_offset=offset,
         )
         for method in methods
         for i in range(runs)
