@@ -84,3 +84,19 @@ def test_run_artists_draw_and_update_in_place():
     assert x == pytest.approx([2.0, 2.0]) and y == pytest.approx([1.0, 1.4])
     assert artists.particles.get_data()[0].shape == (30,)
     plt.close(fig)
+
+
+def test_feed_decodes_particles_and_keeps_the_last_good_set():
+    from hil.cli.view import Feed
+    from hil.state import particles_message
+
+    class NoBus:
+        def declare_subscriber(self, key, callback):
+            return None
+
+    feed = Feed(NoBus())
+    particles = np.array([[1.0, 2.0, 0.5], [3.0, 4.0, -1.0]])
+    feed._on_particles(particles_message(1.0, particles, np.ones(2)))
+    np.testing.assert_allclose(feed.snapshot()["particles"], particles, rtol=1e-6)
+    feed._on_particles({"x": [9.0], "y": [9.0], "theta": [0.0]})  # an older antnav's format: ignored
+    np.testing.assert_allclose(feed.snapshot()["particles"], particles, rtol=1e-6)
