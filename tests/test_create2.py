@@ -234,7 +234,9 @@ def test_low_battery_is_a_safety_stop(boundary):
 
 
 def test_command_watchdog_stops_a_hung_loop(boundary):
-    safety = SafetyConfig(command_timeout=0.3)
+    # A generous stream watchdog: a 100+ ms scheduling stall of a loaded machine would otherwise stop the
+    # wheels first (rightly), and this test is about the command watchdog.
+    safety = SafetyConfig(command_timeout=0.3, stream_timeout=1.0)
     with _robot_on_mock(boundary, safety=safety) as (mock, robot):
         _drive_until(robot, 0.1, 0.0, lambda s: s.packets[41] == 100)
         time.sleep(0.6)  # the loop "hangs": no drive() for longer than command_timeout
