@@ -25,6 +25,8 @@ class MapType(click.ParamType):
 
 
 MAP = MapType()
+#: A strictly positive number (speeds, robot-second timeouts).
+POSITIVE = click.FloatRange(min=0, min_open=True)
 
 map_option = click.option(
     "--map",
@@ -42,3 +44,10 @@ zenoh_config_option = click.option(
     default=None,
     help="A standard Zenoh config file (router/client mode, TLS, access control) instead of the loopback peer default.",
 )
+
+
+def robot_id_option(default: str) -> Any:
+    """``--robot-id`` of a command that publishes on Zenoh under ``antnav/<robot-id>/``."""
+    return click.option(
+        "--robot-id", default=default, show_default=True, help="Zenoh keys live under antnav/<robot-id>/."
+    )

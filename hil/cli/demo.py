@@ -16,7 +16,7 @@ from typing import Any
 import click
 import numpy as np
 
-from hil.cli.common import json_option, map_option, zenoh_config_option
+from hil.cli.common import POSITIVE, json_option, map_option, robot_id_option, zenoh_config_option
 from hil.cli.run import RunOptions, execute, result_json, result_text, run_guarded
 from hil.loop import LoopResult
 from localization.boundary_map import BoundaryMap
@@ -98,7 +98,7 @@ def errors(result: LoopResult, truth_pose: Any) -> dict[str, Any]:
 @map_option
 @click.option(
     "--speed",
-    type=click.FloatRange(min=0, min_open=True),
+    type=POSITIVE,
     default=DEFAULT_SPEED,
     show_default=True,
     help="Robot time runs N times faster than real time.",
@@ -118,10 +118,10 @@ def errors(result: LoopResult, truth_pose: Any) -> dict[str, Any]:
     help="MCAP log path (default: antnav-runs/demo-<map>-<time>.mcap).",
 )
 @zenoh_config_option
-@click.option("--robot-id", default="demo", show_default=True, help="Zenoh keys live under antnav/<robot-id>/.")
+@robot_id_option("demo")
 @click.option(
     "--timeout",
-    type=click.FloatRange(min=0, min_open=True),
+    type=POSITIVE,
     default=DEFAULT_TIMEOUT,
     show_default=True,
     help="Robot seconds before giving up.",

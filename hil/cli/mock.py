@@ -19,7 +19,7 @@ import numpy as np
 from firmware_mock.faults import FaultSpec, FaultSpecError, parse_faults
 from firmware_mock.sensors import CanLineSensorConfig
 from firmware_mock.server import MockHandle, serve_mock
-from hil.cli.common import map_option, seed_option, zenoh_config_option
+from hil.cli.common import POSITIVE, map_option, robot_id_option, seed_option, zenoh_config_option
 from localization.boundary_map import BoundaryMap
 
 #: Truth goes out on Zenoh at most this often (wall seconds), however fast robot time runs.
@@ -121,7 +121,7 @@ def _serve_until_signalled(mock: MockHandle) -> None:
 @click.option("--tcp", "tcp_port", type=TcpAddress(), default=None, help="Serve on a loopback TCP port instead.")
 @click.option(
     "--speed",
-    type=click.FloatRange(min=0, min_open=True),
+    type=POSITIVE,
     default=1.0,
     show_default=True,
     help="Robot time runs N times faster than real time (a stream frame every 15/N ms).",
@@ -146,7 +146,7 @@ def _serve_until_signalled(mock: MockHandle) -> None:
     "--can", "can_config", type=CanSpec(), default=None, help="Also send a CAN line sensor, e.g. virtual:antnav."
 )
 @click.option("--zenoh", "use_zenoh", is_flag=True, help="Publish the truth on Zenoh (antnav/<robot-id>/truth).")
-@click.option("--robot-id", default="mock", show_default=True, help="Zenoh keys live under antnav/<robot-id>/.")
+@robot_id_option("mock")
 @zenoh_config_option
 def command(
     boundary: BoundaryMap,

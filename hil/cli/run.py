@@ -13,7 +13,7 @@ from typing import Any, TextIO
 import click
 
 from driver.interface import Robot
-from hil.cli.common import json_option, map_option, seed_option, zenoh_config_option
+from hil.cli.common import POSITIVE, json_option, map_option, robot_id_option, seed_option, zenoh_config_option
 from hil.loop import Loop, LoopConfig, LoopResult, RemoteControl, Terminated, raise_on_sigterm
 from hil.recorder import Recorder, RecorderError
 from hil.runtime import DEFAULT_FLOOR_SPEC, DEFAULT_METHOD, SettingsError, build_localizer, load_settings, run_info
@@ -186,10 +186,10 @@ def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
     help="TOML settings: [floor] spec = ... (from `antnav calibrate`), [localizer] overrides.",
 )
 @click.option("--record", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write an MCAP log.")
-@click.option("--robot-id", default="robot", show_default=True, help="Zenoh keys live under antnav/<robot-id>/.")
+@robot_id_option("robot")
 @zenoh_config_option
 @click.option("--until", type=click.Choice(["localized", "forever"]), default="localized", show_default=True)
-@click.option("--timeout", type=click.FloatRange(min=0, min_open=True), default=None, help="Robot seconds.")
+@click.option("--timeout", type=POSITIVE, default=None, help="Robot seconds.")
 @click.option("--method", default=None, help="Localizer method: antnav, paper or global-mcl (default antnav).")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Localizer parameter override.")
 @seed_option
