@@ -462,3 +462,16 @@ def test_can_floor_sensor_through_the_driver(boundary):
             samples = [_next(robot) for _ in range(20)]
             assert all(s.floor is True for s in samples)  # 0.3 m ahead of (2, 2): over the field
         _assert_released(mock)
+
+
+def test_drive_commands_skip_tcdrain_but_stops_drain(boundary):
+    """tcdrain on every tick cost ~0.4 ms at speed 20; a stop must still have left the laptop on return."""
+    with _robot_on_mock(boundary) as (_, robot):
+        port = robot.session._port
+        drains = []
+        original = port.flush
+        port.flush = lambda: (drains.append(True), original())
+        robot.drive(0.1, 0.0)
+        assert drains == []
+        robot.stop()
+        assert drains == [True]

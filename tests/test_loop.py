@@ -396,3 +396,26 @@ def test_machine_timer_lateness_measures_the_floor_under_the_jitter():
         time.sleep(0.5)
     p50, p99, worst = (report[f"machine_sleep_late_ms_{k}"] for k in ("p50", "p99", "max"))
     assert 0.0 <= p50 <= p99 <= worst < 500.0
+
+
+def test_truth_tail_pairs_the_mock_truth_file_by_wall_time(tmp_path):
+    import threading
+
+    from hil.cli.demo import TruthTrack
+    from hil.loop_bench import _tail_truth
+
+    path = tmp_path / "truth.jsonl"
+    path.write_text('{"robot_time": 0.0, "x": 1.0, "y": 2.0, "theta": 0.0, "wall_time": 100.0}\n{"robot_time"')
+    track, stop = TruthTrack(), threading.Event()
+    tail = threading.Thread(target=_tail_truth, args=(path, track, stop, 0.01))
+    tail.start()
+    try:
+        assert wait_until(lambda: track.window(0.0, 1.0))
+        with open(path, "a") as f:  # the rest of a half-written line, then another
+            f.write(': 0.05, "x": 1.5, "y": 2.0, "theta": 0.1, "wall_time": 100.1}\n')
+        assert wait_until(lambda: len(track.window(0.0, 1.0)) == 2)
+    finally:
+        stop.set()
+        tail.join()
+    assert track.at(100.09)[0] == 0.05 and track.at(100.02)[0] == 0.0
+    assert list(track.at(100.2)[1]) == [1.5, 2.0, 0.1]
