@@ -1,4 +1,4 @@
-"""The iRobot Create 2 over its serial Open Interface, as a :class:`driver.interface.Robot`.
+"""The iRobot Create 2 over its serial Open Interface, as a :class:`antnav.driver.interface.Robot`.
 
 Connect: Start, then **Full** mode (Safe mode would stop the motors and drop to Passive at every cliff
 crossing, and a cliff sensor is our boundary sensor), verified from packet 35, then a stream of the
@@ -23,7 +23,7 @@ pause the stream and leave the robot in Passive (Start, 128) so it charges.
 
 Robot time: stream slots of 15 ms counted since the stream started, from the frames themselves (each
 good frame is one slot; slots lost to damaged frames are estimated from the garbage bytes between good
-frames, see :mod:`driver.oi.stream`). It is a function of the received bytes only, so a mock running N
+frames, see :mod:`antnav.driver.oi.stream`). It is a function of the received bytes only, so a mock running N
 times faster clocks the loop N times faster and a replayed log gives the same times. A stall (the robot
 sends nothing at all) does not advance it.
 """
@@ -42,14 +42,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from types import FrameType, TracebackType
 
-from driver.errors import PortClosed, RobotModeError, RobotNotAnswering, StreamTooLarge, WrongBaud
-from driver.floor_signal import FloorSignal, parse_floor_spec
-from driver.interface import RobotError, RobotSample, RobotTimeout, SafetyStop
-from driver.oi import codec
-from driver.oi.spec import STREAM_PERIOD, OIMode
-from driver.oi.stream import StreamParser
-from driver.robot_model import CREATE2, RobotModel
-from driver.serial_session import RESYNC, SerialSession
+from antnav.driver.errors import PortClosed, RobotModeError, RobotNotAnswering, StreamTooLarge, WrongBaud
+from antnav.driver.floor_signal import FloorSignal, parse_floor_spec
+from antnav.driver.interface import RobotError, RobotSample, RobotTimeout, SafetyStop
+from antnav.driver.oi import codec
+from antnav.driver.oi.spec import STREAM_PERIOD, OIMode
+from antnav.driver.oi.stream import StreamParser
+from antnav.driver.robot_model import CREATE2, RobotModel
+from antnav.driver.serial_session import RESYNC, SerialSession
 
 #: What the loop and the safety checks need, in this order: bumps and wheel drops, cliff bits,
 #: charging state, voltage, charge, capacity, cliff signals, charger sources, mode, requested wheel

@@ -1,13 +1,13 @@
 """The errors a robot owner meets when connecting a Create 2, each a one-line message with the likely fix.
 
-All are :class:`driver.interface.RobotError` subclasses, so the CLI prints them as one line (exit 1).
+All are :class:`antnav.driver.interface.RobotError` subclasses, so the CLI prints them as one line (exit 1).
 """
 
 from __future__ import annotations
 
 import glob
 
-from driver.interface import RobotError, RobotTimeout
+from antnav.driver.interface import RobotError, RobotTimeout
 
 
 class PortNotFound(RobotError):

@@ -24,8 +24,8 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from driver.interface import RobotError, RobotTimeout
-from driver.robot_model import CLIFF_SENSOR_POSITIONS
+from antnav.driver.interface import RobotError, RobotTimeout
+from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
 
 if TYPE_CHECKING:
     import can

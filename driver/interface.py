@@ -1,7 +1,7 @@
 """The one robot interface the onboard loop talks to.
 
-Two backends implement it: the serial Create 2 driver (:mod:`driver.create2`) and the in-process
-simulated robot the bench uses (:mod:`firmware_mock.sim_robot`). The loop never knows which one it has.
+Two backends implement it: the serial Create 2 driver (:mod:`antnav.driver.create2`) and the in-process
+simulated robot the bench uses (:mod:`antnav.firmware_mock.sim_robot`). The loop never knows which one it has.
 """
 
 from __future__ import annotations

@@ -11,8 +11,8 @@ import math
 
 import numpy as np
 
-from driver.robot_model import CREATE2, RobotModel
-from localization.geometry import wrap_angle
+from antnav.driver.robot_model import CREATE2, RobotModel
+from antnav.localization.geometry import wrap_angle
 
 ENCODER_MODULUS = 65536
 _HALF = ENCODER_MODULUS // 2

@@ -22,8 +22,8 @@ from typing import Protocol
 
 import serial
 
-from driver.errors import PortBusy, PortClosed, PortPermissionDenied, port_not_found
-from driver.interface import RobotError
+from antnav.driver.errors import PortBusy, PortClosed, PortPermissionDenied, port_not_found
+from antnav.driver.interface import RobotError
 
 READ_TIMEOUT = 0.01
 WRITE_TIMEOUT = 0.5

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from firmware_mock.oi_robot import BUMP_LEFT, BUMP_RIGHT, WHEEL_DROP_LEFT, WHEEL_DROP_RIGHT, OIRobot
+from antnav.firmware_mock.oi_robot import BUMP_LEFT, BUMP_RIGHT, WHEEL_DROP_LEFT, WHEEL_DROP_RIGHT, OIRobot
 
 KNOWN_KEYS: tuple[str, ...] = ("drop", "flip", "garbage", "stall", "disconnect", "mode_drop", "wheel_drop", "bump")
 _PROBABILITY_KEYS = ("drop", "flip", "garbage")

@@ -35,12 +35,12 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from driver.odometry import encoder_delta
-from driver.oi.codec import encode_packets, encode_stream_frame, expand_packet_ids
-from driver.oi.spec import BAUD_RATES, FIXED_DATA_BYTES, GROUPS, PACKETS, STREAM_PERIOD, OIMode, Opcode
-from driver.robot_model import CREATE2, RobotModel
-from firmware_mock.sensors import CliffReading, CliffSensors
-from firmware_mock.world import SimulatedWorld
+from antnav.driver.odometry import encoder_delta
+from antnav.driver.oi.codec import encode_packets, encode_stream_frame, expand_packet_ids
+from antnav.driver.oi.spec import BAUD_RATES, FIXED_DATA_BYTES, GROUPS, PACKETS, STREAM_PERIOD, OIMode, Opcode
+from antnav.driver.robot_model import CREATE2, RobotModel
+from antnav.firmware_mock.sensors import CliffReading, CliffSensors
+from antnav.firmware_mock.world import SimulatedWorld
 
 FIRMWARE_VERSION = "r3_robot/tags/release-3.4.1"
 #: Printed after Reset (7). ASCII, CR LF line ends, like the robot's own boot text.

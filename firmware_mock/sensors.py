@@ -18,9 +18,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from driver.robot_model import CLIFF_SENSOR_POSITIONS
-from firmware_mock.world import SimulatedWorld
-from localization.geometry import rotation
+from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
+from antnav.firmware_mock.world import SimulatedWorld
+from antnav.localization.geometry import rotation
 
 if TYPE_CHECKING:
     import can

@@ -40,13 +40,13 @@ from typing import IO
 import numpy as np
 from numpy.typing import NDArray
 
-from driver.oi.spec import BAUD_RATES, STREAM_PERIOD
-from firmware_mock.faults import FaultInjector, FaultSpec, parse_faults
-from firmware_mock.oi_robot import DEFAULT_BAUD, BatteryConfig, OIRobot
-from firmware_mock.sensors import CanLineSensor, CanLineSensorConfig, CliffSensorConfig, CliffSensors
-from firmware_mock.session import MockSession
-from firmware_mock.world import SimulatedWorld, WorldConfig, random_start_pose
-from localization.boundary_map import BoundaryMap
+from antnav.driver.oi.spec import BAUD_RATES, STREAM_PERIOD
+from antnav.firmware_mock.faults import FaultInjector, FaultSpec, parse_faults
+from antnav.firmware_mock.oi_robot import DEFAULT_BAUD, BatteryConfig, OIRobot
+from antnav.firmware_mock.sensors import CanLineSensor, CanLineSensorConfig, CliffSensorConfig, CliffSensors
+from antnav.firmware_mock.session import MockSession
+from antnav.firmware_mock.world import SimulatedWorld, WorldConfig, random_start_pose
+from antnav.localization.boundary_map import BoundaryMap
 
 #: Bytes the mock holds for a slow client beyond what the kernel (pty) or socket buffers.
 OUTBOX_LIMIT = 1024

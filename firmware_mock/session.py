@@ -13,9 +13,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from driver.oi.spec import STREAM_PERIOD
-from firmware_mock.faults import FaultInjector
-from firmware_mock.oi_robot import OIRobot
+from antnav.driver.oi.spec import STREAM_PERIOD
+from antnav.firmware_mock.faults import FaultInjector
+from antnav.firmware_mock.oi_robot import OIRobot
 
 
 def slot_capacity(baud: int) -> int:

@@ -1,4 +1,4 @@
-"""The in-process simulated robot: the :class:`driver.interface.Robot` backend the bench uses.
+"""The in-process simulated robot: the :class:`antnav.driver.interface.Robot` backend the bench uses.
 
 It skips the serial protocol entirely but shares the world, the encoder quantisation and the odometry
 code with the serial mock, so the localizer sees the same kind of data through either backend.
@@ -11,8 +11,8 @@ from types import TracebackType
 import numpy as np
 from numpy.typing import NDArray
 
-from driver.interface import RobotSample
-from firmware_mock.world import SimulatedWorld
+from antnav.driver.interface import RobotSample
+from antnav.firmware_mock.world import SimulatedWorld
 
 #: The paper's sensor: 0.3 m ahead of the odometry frame.
 PAPER_SENSOR_OFFSET = (0.3, 0.0)

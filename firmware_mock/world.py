@@ -20,10 +20,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from driver.odometry import ENCODER_MODULUS
-from driver.robot_model import CREATE2, RobotModel
-from localization.boundary_map import BoundaryMap
-from localization.geometry import sensor_points, wrap_angle
+from antnav.driver.odometry import ENCODER_MODULUS
+from antnav.driver.robot_model import CREATE2, RobotModel
+from antnav.localization.boundary_map import BoundaryMap
+from antnav.localization.geometry import sensor_points, wrap_angle
 
 #: Velocity motion model alphas of the paper's table (alpha_1 .. alpha_6).
 PAPER_VELOCITY_ALPHAS: tuple[float, float, float, float, float, float] = (

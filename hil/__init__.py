@@ -1,1 +1,1 @@
-"""The onboard side of antnav: the 20 Hz loop, Zenoh streaming, MCAP recording and replay, the CLI."""
+"""The onboard side of antnav: the 20 Hz loop, Zenoh streaming, MCAP recording and replay."""

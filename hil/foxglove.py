@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from localization.boundary_map import BoundaryMap
-from localization.geometry import wrap_angle
+from antnav.localization.boundary_map import BoundaryMap
+from antnav.localization.geometry import wrap_angle
 
 MAP_FRAME = "map"
 BASE_FRAME = "base_link"
@@ -32,7 +32,7 @@ LINE_LOOP = 1
 def schema_text(name: str) -> str:
     """The JSON schema shipped in ``hil/schemas/<name>.json`` (``name`` such as ``foxglove.Log``)."""
     file_name = name.removeprefix("foxglove.") + ".json"
-    return resources.files("hil").joinpath("schemas", file_name).read_text(encoding="utf-8")
+    return resources.files("antnav.hil").joinpath("schemas", file_name).read_text(encoding="utf-8")
 
 
 @cache

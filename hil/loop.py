@@ -2,7 +2,7 @@
 
 The clock is the robot's (``RobotSample.robot_time``), not the laptop's: ticks fall on a 50 ms grid of
 robot time even though a Create 2 streams every 15 ms, so a mock running N times faster clocks the loop
-N times faster and a slow laptop never changes the maths. The loop talks to :class:`driver.interface.Robot`
+N times faster and a slow laptop never changes the maths. The loop talks to :class:`antnav.driver.interface.Robot`
 only and never knows whether a serial Create 2 or the in-process simulator is behind it.
 
 Safety: every exit of :meth:`Loop.run` (localized, timeout, remote stop, an exception, Ctrl-C, SIGTERM via
@@ -32,14 +32,14 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from driver.interface import Robot, RobotSample, RobotTimeout
-from driver.odometry import encoder_delta, wheel_increment
-from hil import foxglove
-from hil.recorder import Recorder
-from hil.state import TickRecord, particles_message, pose_dict
-from hil.zenoh_bus import Bus
-from localization.boundary_map import BoundaryMap
-from localization.geometry import compose
+from antnav.driver.interface import Robot, RobotSample, RobotTimeout
+from antnav.driver.odometry import encoder_delta, wheel_increment
+from antnav.hil import foxglove
+from antnav.hil.recorder import Recorder
+from antnav.hil.state import TickRecord, particles_message, pose_dict
+from antnav.hil.zenoh_bus import Bus
+from antnav.localization.boundary_map import BoundaryMap
+from antnav.localization.geometry import compose
 
 #: The paper's (and the localizer's) step: 20 Hz of robot time.
 TICK_PERIOD = 0.05
@@ -86,7 +86,7 @@ class Estimate(Protocol):
 
 
 class Localizer(Protocol):
-    """What the loop needs from :class:`localization.localizer.Localizer`."""
+    """What the loop needs from :class:`antnav.localization.localizer.Localizer`."""
 
     phase: Any  # a str Enum
     localized: bool

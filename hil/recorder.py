@@ -50,10 +50,10 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from numpy.typing import ArrayLike
 
-from driver.interface import RobotSample
-from hil import foxglove
-from hil.state import TickRecord, particles_message
-from localization.boundary_map import BoundaryMap
+from antnav.driver.interface import RobotSample
+from antnav.hil import foxglove
+from antnav.hil.state import TickRecord, particles_message
+from antnav.localization.boundary_map import BoundaryMap
 
 PROFILE = "antnav"
 METADATA_NAME = "antnav"

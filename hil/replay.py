@@ -14,11 +14,11 @@ from typing import Any
 
 import numpy as np
 
-from hil.loop import phase_name
-from hil.recorder import RunLog
-from hil.runtime import localizer_from_run_info
-from hil.state import pose_dict
-from localization.boundary_map import BoundaryMap
+from antnav.hil.loop import phase_name
+from antnav.hil.recorder import RunLog
+from antnav.hil.runtime import localizer_from_run_info
+from antnav.hil.state import pose_dict
+from antnav.localization.boundary_map import BoundaryMap
 
 
 @dataclass

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from localization.boundary_map import BoundaryMap, map_from_geojson
+from antnav.localization.boundary_map import BoundaryMap, map_from_geojson
 
 DEFAULT_FLOOR_SPEC = "cliff:right"
 DEFAULT_METHOD = "antnav"
@@ -95,7 +95,7 @@ def build_localizer(
 
     The method's defaults include the per-map table of ``boundary.name`` when it has one.
     """
-    from localization.config import make_config
+    from antnav.localization.config import make_config
 
     try:
         config = make_config(method, list(overrides), map_name=boundary.name)
@@ -105,8 +105,8 @@ def build_localizer(
 
 
 def _localizer(boundary: BoundaryMap, config: Any, seed: int, sensor_offset: Any) -> tuple[Any, dict[str, Any]]:
-    from localization.config import config_to_dict
-    from localization.localizer import Localizer
+    from antnav.localization.config import config_to_dict
+    from antnav.localization.localizer import Localizer
 
     offset = (float(sensor_offset[0]), float(sensor_offset[1]))
     localizer = Localizer(boundary, config, np.random.default_rng(int(seed)), sensor_offset=offset)
@@ -150,7 +150,7 @@ def localizer_from_run_info(
     The recorded parameter values are used, not the method's current defaults, so a log replays the same
     even after a new version retuned a preset. Returns the localizer, the map and the parameters used.
     """
-    from localization.config import apply_overrides, config_from_dict
+    from antnav.localization.config import apply_overrides, config_from_dict
 
     try:
         boundary = map_from_geojson(info["map_geojson"], name=str(info.get("map_name", "map")))

@@ -234,7 +234,7 @@ def map_from_text(text: str, name: str = "map") -> BoundaryMap:
 def shipped_maps() -> dict[str, str]:
     """Names of the maps that ship with antnav, with their descriptions."""
     out: dict[str, str] = {}
-    for entry in sorted(resources.files("localization.maps").iterdir(), key=lambda e: e.name):
+    for entry in sorted(resources.files("antnav.localization.maps").iterdir(), key=lambda e: e.name):
         if entry.name.endswith(".geojson"):
             doc = json.loads(entry.read_text())
             props = (doc.get("features") or [{}])[0].get("properties") or {}
@@ -247,7 +247,7 @@ def load_map(spec: str | Path) -> BoundaryMap:
     spec_str = str(spec)
     shipped = shipped_maps()
     if spec_str in shipped:
-        text = (resources.files("localization.maps") / f"{spec_str}.geojson").read_text()
+        text = (resources.files("antnav.localization.maps") / f"{spec_str}.geojson").read_text()
         return map_from_text(text, name=spec_str)
     path = Path(spec_str).expanduser()
     if not path.exists():

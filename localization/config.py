@@ -23,10 +23,10 @@ from dataclasses import dataclass, field
 from enum import Enum, StrEnum
 from typing import Any
 
-from localization.dominant_points import DominantPointConfig
-from localization.land_navigation import LandNavigationConfig
-from localization.particle_filter import ParticleFilterConfig
-from localization.wall_follower import WallFollowerConfig
+from antnav.localization.dominant_points import DominantPointConfig
+from antnav.localization.land_navigation import LandNavigationConfig
+from antnav.localization.particle_filter import ParticleFilterConfig
+from antnav.localization.wall_follower import WallFollowerConfig
 
 
 class ConfigError(ValueError):
@@ -108,7 +108,7 @@ class WorkConfig:
 
 @dataclass(frozen=True)
 class LocalizerConfig:
-    """Everything the :class:`~localization.localizer.Localizer` needs besides the map and the rng."""
+    """Everything the :class:`~antnav.localization.localizer.Localizer` needs besides the map and the rng."""
 
     method: Method = Method.PAPER
     #: Control period (s): the paper's 20 Hz.

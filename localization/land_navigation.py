@@ -29,8 +29,8 @@ from enum import StrEnum
 import numpy as np
 from numpy.typing import NDArray
 
-from localization.boundary_map import BoundaryMap
-from localization.geometry import rotation, wrap_angle
+from antnav.localization.boundary_map import BoundaryMap
+from antnav.localization.geometry import rotation, wrap_angle
 
 
 class Metric(StrEnum):

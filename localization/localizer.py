@@ -30,14 +30,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from localization.boundary_map import BoundaryMap
-from localization.config import LocalizerConfig, Method, make_config
-from localization.dominant_points import DominantPoints
-from localization.geometry import wrap_angle
-from localization.land_navigation import Estimator, LandNavigator, Match, MatchStatus
-from localization.particle_filter import ParticleFilter
-from localization.wall_follower import Command, Mode, WallFollower
-from localization.work import RandomWaypoints, boundary_approach
+from antnav.localization.boundary_map import BoundaryMap
+from antnav.localization.config import LocalizerConfig, Method, make_config
+from antnav.localization.dominant_points import DominantPoints
+from antnav.localization.geometry import wrap_angle
+from antnav.localization.land_navigation import Estimator, LandNavigator, Match, MatchStatus
+from antnav.localization.particle_filter import ParticleFilter
+from antnav.localization.wall_follower import Command, Mode, WallFollower
+from antnav.localization.work import RandomWaypoints, boundary_approach
 
 __all__ = ["LOCALIZED_PHASES", "Command", "Estimate", "Event", "Localizer", "Phase"]
 

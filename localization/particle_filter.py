@@ -27,8 +27,8 @@ import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 
-from localization.boundary_map import BoundaryMap
-from localization.geometry import TWO_PI, sensor_points, wrap_angle
+from antnav.localization.boundary_map import BoundaryMap
+from antnav.localization.geometry import TWO_PI, sensor_points, wrap_angle
 
 #: Odometry motion model alphas of the paper's table (Thrun's rot1-trans-rot2 decomposition).
 PAPER_ODOMETRY_ALPHAS: tuple[float, float, float, float] = (0.0849, 0.0412, 0.0316, 0.0173)

@@ -3,7 +3,7 @@
 The sensor mean mu_d is smoothed exponentially; the controller drives it towards 0.5, i.e. the sensor
 wiggles across the boundary line. Sensor inside the field (d < 0) turns the robot right, outside turns it
 left, so the boundary stays on the robot's *right* and the robot travels counter-clockwise around the
-(counter-clockwise) field: the vertex order of :class:`~localization.boundary_map.BoundaryMap`.
+(counter-clockwise) field: the vertex order of :class:`~antnav.localization.boundary_map.BoundaryMap`.
 
 Besides the paper's algorithm this module fixes the reference code's weak spots. Each fix is a switch
 whose default is the paper's behaviour; the ``antnav`` method turns them on (see localization.config):

@@ -14,10 +14,10 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 
-from localization.boundary_map import BoundaryMap
-from localization.config import WorkConfig
-from localization.geometry import wrap_angle
-from localization.wall_follower import Command
+from antnav.localization.boundary_map import BoundaryMap
+from antnav.localization.config import WorkConfig
+from antnav.localization.geometry import wrap_angle
+from antnav.localization.wall_follower import Command
 
 #: Gain of the heading controller (rad/s per rad of heading error).
 HEADING_GAIN = 2.0

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from hil.cli.main import main
+from antnav.cli.main import main
 
 FIELDS = {
     "map",

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from hil.bench import LocalizationRun, localization_run, parallel_map, summarize_localization
+from antnav.evaluation.bench import LocalizationRun, localization_run, parallel_map, summarize_localization
 
 pytestmark = pytest.mark.slow
 

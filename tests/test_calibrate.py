@@ -7,12 +7,12 @@ import tomllib
 
 import pytest
 
-from driver.floor_signal import CliffFloorSignal, parse_floor_spec
-from firmware_mock.oi_robot import OIMode
-from firmware_mock.server import serve_mock
-from hil.cli.main import main
-from hil.runtime import load_settings
-from localization.boundary_map import load_map
+from antnav.cli.main import main
+from antnav.driver.floor_signal import CliffFloorSignal, parse_floor_spec
+from antnav.firmware_mock.oi_robot import OIMode
+from antnav.firmware_mock.server import serve_mock
+from antnav.hil.runtime import load_settings
+from antnav.localization.boundary_map import load_map
 
 # Facing the y = 0 edge of paper-map-1; the right cliff sensor is 8 cm from it: it crosses after 1.6 s.
 NEAR_EDGE = (1.0, 0.15, -math.pi / 2)

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from hil.cli.main import SUBCOMMANDS, main
+from antnav.cli.main import SUBCOMMANDS, main
 
 
 def test_maps_lists_shipped_maps(capsys):
@@ -30,5 +30,5 @@ def test_unknown_command_is_one_line_exit_2(capsys):
 
 
 def test_console_script_runs_as_a_process():
-    proc = subprocess.run([sys.executable, "-m", "hil.cli.main", "maps"], capture_output=True, text=True, timeout=60)
+    proc = subprocess.run([sys.executable, "-m", "antnav.cli.main", "maps"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and "paper-map-1" in proc.stdout

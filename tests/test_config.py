@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from localization.config import (
+from antnav.localization.config import (
     ConfigError,
     LocalizerConfig,
     Method,
@@ -16,7 +16,7 @@ from localization.config import (
     config_to_dict,
     make_config,
 )
-from localization.land_navigation import Estimator, Metric
+from antnav.localization.land_navigation import Estimator, Metric
 
 
 def test_defaults_are_the_papers_values():

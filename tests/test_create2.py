@@ -21,9 +21,9 @@ import tty
 import pytest
 import serial
 
-from driver import create2 as create2_module
-from driver.create2 import LOOP_PACKETS, Create2, SafetyConfig
-from driver.errors import (
+from antnav.driver import create2 as create2_module
+from antnav.driver.create2 import LOOP_PACKETS, Create2, SafetyConfig
+from antnav.driver.errors import (
     PortBusy,
     PortClosed,
     PortNotFound,
@@ -33,13 +33,13 @@ from driver.errors import (
     StreamTooLarge,
     WrongBaud,
 )
-from driver.interface import Robot, RobotError, RobotTimeout, SafetyStop
-from driver.oi.codec import drive_direct, encode_stream_frame, start, stream
-from driver.oi.spec import PACKETS, OIMode
-from driver.serial_session import RESYNC, SerialSession, _open_error
-from firmware_mock.oi_robot import BatteryConfig
-from firmware_mock.server import serve_mock
-from localization.boundary_map import load_map
+from antnav.driver.interface import Robot, RobotError, RobotTimeout, SafetyStop
+from antnav.driver.oi.codec import drive_direct, encode_stream_frame, start, stream
+from antnav.driver.oi.spec import PACKETS, OIMode
+from antnav.driver.serial_session import RESYNC, SerialSession, _open_error
+from antnav.firmware_mock.oi_robot import BatteryConfig
+from antnav.firmware_mock.server import serve_mock
+from antnav.localization.boundary_map import load_map
 
 SPEED = 2.0
 START = (2.0, 2.0, 0.0)  # well inside paper-map-1: all four cliff sensors over the field
@@ -261,7 +261,7 @@ def test_reconnect_after_the_connection_drops(boundary):
 _CHILD = textwrap.dedent(
     """
     import sys
-    from driver.create2 import Create2
+    from antnav.driver.create2 import Create2
     with Create2(sys.argv[1]) as robot:
         print("driving", flush=True)
         while True:
@@ -450,7 +450,7 @@ def test_after_an_interrupted_write_the_next_command_completes_any_pending_one_f
 
 
 def test_can_floor_sensor_through_the_driver(boundary):
-    from firmware_mock.sensors import CanLineSensorConfig
+    from antnav.firmware_mock.sensors import CanLineSensorConfig
 
     channel = f"antnav-create2-{os.getpid()}"
     can_config = CanLineSensorConfig(channel=channel, noise_factor=0.0)

@@ -20,14 +20,14 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from driver.create2 import Create2
-from firmware_mock.server import serve_mock
-from hil.cli.demo import DEMO_FLOOR_SPEC, TruthTrack
-from hil.cli.main import main
-from hil.cli.run import RunOptions, execute
-from hil.recorder import read_run
-from hil.zenoh_bus import free_tcp_endpoint, make_config
-from localization.boundary_map import load_map
+from antnav.cli.demo import DEMO_FLOOR_SPEC, TruthTrack
+from antnav.cli.main import main
+from antnav.cli.run import RunOptions, execute
+from antnav.driver.create2 import Create2
+from antnav.firmware_mock.server import serve_mock
+from antnav.hil.recorder import read_run
+from antnav.hil.zenoh_bus import free_tcp_endpoint, make_config
+from antnav.localization.boundary_map import load_map
 
 #: A start from which the localizer finishes in a few hundred robot seconds.
 E2E_SEED = 1
@@ -95,9 +95,9 @@ def test_bad_fault_specs_are_one_line_errors(spec, capsys):
 
 
 def test_heading_error_is_wrapped():
-    from hil.cli.demo import errors
-    from hil.loop import LoopResult, LoopStats
-    from hil.state import TickRecord
+    from antnav.cli.demo import errors
+    from antnav.hil.loop import LoopResult, LoopStats
+    from antnav.hil.state import TickRecord
 
     last = TickRecord(
         0, 1.0, 1.0, (0, 0, 0), True, (0, 0, 0), (0, 0), "localized", True, (1.0, 2.0, math.pi - 0.05), None, 0, 0, 0, 0
@@ -125,14 +125,14 @@ def test_sigterm_stops_the_wheels_of_antnav_run(tmp_path):
     """The robot owner's Ctrl-C / SIGTERM: `antnav run` stops the wheels and exits with 143."""
     truth_file = tmp_path / "truth.jsonl"
     mock = subprocess.Popen(
-        [sys.executable, "-m", "hil.cli.main", "mock", "--pty", "--speed", "5", "--truth-file", str(truth_file)],
+        [sys.executable, "-m", "antnav.cli.main", "mock", "--pty", "--speed", "5", "--truth-file", str(truth_file)],
         stdout=subprocess.PIPE,
         text=True,
     )
     try:
         port = mock.stdout.readline().removeprefix("port: ").strip()
         run = subprocess.Popen(
-            [sys.executable, "-m", "hil.cli.main", "run", "--port", port, "--until", "forever", "--robot-id", "sig"],
+            [sys.executable, "-m", "antnav.cli.main", "run", "--port", port, "--until", "forever", "--robot-id", "sig"],
             stderr=subprocess.PIPE,
             text=True,
         )

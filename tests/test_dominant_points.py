@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from localization.dominant_points import DominantPointConfig, DominantPoints
+from antnav.localization.dominant_points import DominantPointConfig, DominantPoints
 
 
 def test_hand_computed_corner():

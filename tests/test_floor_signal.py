@@ -8,8 +8,8 @@ import uuid
 import numpy as np
 import pytest
 
-from driver import floor_signal
-from driver.floor_signal import (
+from antnav.driver import floor_signal
+from antnav.driver.floor_signal import (
     CanFloorSignal,
     CliffFloorSignal,
     FloorSignal,
@@ -18,7 +18,7 @@ from driver.floor_signal import (
     parse_floor_spec,
     two_level_split,
 )
-from driver.interface import RobotError, RobotTimeout
+from antnav.driver.interface import RobotError, RobotTimeout
 
 # -- the spec ---------------------------------------------------------------------------------------------
 

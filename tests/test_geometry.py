@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from localization.geometry import compose, relative, sensor_points, wrap_angle
+from antnav.localization.geometry import compose, relative, sensor_points, wrap_angle
 
 angles = st.floats(min_value=-1e4, max_value=1e4, allow_nan=False)
 

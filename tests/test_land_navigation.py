@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from localization.boundary_map import load_map, map_from_geojson
-from localization.geometry import rotation, wrap_angle
-from localization.land_navigation import (
+from antnav.localization.boundary_map import load_map, map_from_geojson
+from antnav.localization.geometry import rotation, wrap_angle
+from antnav.localization.land_navigation import (
     Estimator,
     LandNavigationConfig,
     LandNavigator,

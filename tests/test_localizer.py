@@ -8,13 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from driver.odometry import encoder_delta, wheel_increment
-from firmware_mock.sim_robot import SimulatedRobot
-from firmware_mock.world import SimulatedWorld, WorldConfig, random_start_pose
-from hil.bench import LocalizationRun, localization_run, pose_errors
-from localization.boundary_map import load_map, map_from_geojson
-from localization.config import make_config
-from localization.localizer import LOCALIZED_PHASES, Command, Localizer, Phase
+from antnav.driver.odometry import encoder_delta, wheel_increment
+from antnav.evaluation.bench import LocalizationRun, localization_run, pose_errors
+from antnav.firmware_mock.sim_robot import SimulatedRobot
+from antnav.firmware_mock.world import SimulatedWorld, WorldConfig, random_start_pose
+from antnav.localization.boundary_map import load_map, map_from_geojson
+from antnav.localization.config import make_config
+from antnav.localization.localizer import LOCALIZED_PHASES, Command, Localizer, Phase
 
 
 class Simulation:

@@ -14,15 +14,15 @@ import numpy as np
 import pytest
 import zenoh
 
-from driver.interface import RobotSample, RobotTimeout, SafetyStop
-from driver.odometry import wheel_increment
-from firmware_mock.sim_robot import SimulatedRobot
-from firmware_mock.world import SimulatedWorld
-from hil.loop import TICK_PERIOD, Loop, LoopConfig, RemoteControl, Terminated, raise_on_sigterm
-from hil.recorder import Recorder, read_run
-from hil.zenoh_bus import Bus, free_tcp_endpoint, make_config
-from localization.boundary_map import load_map
-from localization.geometry import compose
+from antnav.driver.interface import RobotSample, RobotTimeout, SafetyStop
+from antnav.driver.odometry import wheel_increment
+from antnav.firmware_mock.sim_robot import SimulatedRobot
+from antnav.firmware_mock.world import SimulatedWorld
+from antnav.hil.loop import TICK_PERIOD, Loop, LoopConfig, RemoteControl, Terminated, raise_on_sigterm
+from antnav.hil.recorder import Recorder, read_run
+from antnav.hil.zenoh_bus import Bus, free_tcp_endpoint, make_config
+from antnav.localization.boundary_map import load_map
+from antnav.localization.geometry import compose
 
 
 class Phase(StrEnum):
@@ -390,7 +390,7 @@ def test_stats_report_jitter_compute_and_realtime_factor(boundary):
 
 
 def test_machine_timer_lateness_measures_the_floor_under_the_jitter():
-    from hil.loop_bench import machine_timer_lateness
+    from antnav.evaluation.loop_bench import machine_timer_lateness
 
     with machine_timer_lateness() as report:
         time.sleep(0.5)
@@ -401,8 +401,8 @@ def test_machine_timer_lateness_measures_the_floor_under_the_jitter():
 def test_truth_tail_pairs_the_mock_truth_file_by_wall_time(tmp_path):
     import threading
 
-    from hil.cli.demo import TruthTrack
-    from hil.loop_bench import _tail_truth
+    from antnav.cli.demo import TruthTrack
+    from antnav.evaluation.loop_bench import _tail_truth
 
     path = tmp_path / "truth.jsonl"
     path.write_text('{"robot_time": 0.0, "x": 1.0, "y": 2.0, "theta": 0.0, "wall_time": 100.0}\n{"robot_time"')

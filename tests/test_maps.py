@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from localization.boundary_map import MapError, load_map, map_from_geojson, shipped_maps
+from antnav.localization.boundary_map import MapError, load_map, map_from_geojson, shipped_maps
 
 
 def polygon(coords, holes=()):

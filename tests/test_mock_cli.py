@@ -13,15 +13,15 @@ import time
 import pytest
 import serial
 
-from hil.cli.main import main
-from hil.zenoh_bus import Bus, make_config
+from antnav.cli.main import main
+from antnav.hil.zenoh_bus import Bus, make_config
 
 START, SENSORS = 128, 142
 
 
 def start_mock(*args: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "hil.cli.main", "mock", "--map", "paper-map-1", "--speed", "10", *args],
+        [sys.executable, "-m", "antnav.cli.main", "mock", "--map", "paper-map-1", "--speed", "10", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -12,8 +12,8 @@ import time
 import pytest
 import serial
 
-from firmware_mock.server import serve_mock
-from localization.boundary_map import load_map
+from antnav.firmware_mock.server import serve_mock
+from antnav.localization.boundary_map import load_map
 
 # Opcodes (spec p.8-22).
 RESET, START, BAUD, SAFE, FULL, DRIVE, SENSORS, DRIVE_DIRECT, STREAM, QUERY_LIST, PAUSE_RESUME, STOP = (

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import serial
 
-from firmware_mock.faults import KNOWN_KEYS, FaultInjector, FaultSpec, FaultSpecError, parse_faults
-from firmware_mock.server import build_session, serve_mock
-from localization.boundary_map import load_map
+from antnav.firmware_mock.faults import KNOWN_KEYS, FaultInjector, FaultSpec, FaultSpecError, parse_faults
+from antnav.firmware_mock.server import build_session, serve_mock
+from antnav.localization.boundary_map import load_map
 
 START, FULL, SAFE, DRIVE_DIRECT, STREAM, SENSORS = 128, 132, 131, 145, 148, 142
 #: mode (35) and both encoders (43, 44): n = 2 + 3 + 3 = 8, frame 11 bytes.

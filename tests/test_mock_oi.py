@@ -9,11 +9,11 @@ import time
 import numpy as np
 import pytest
 
-from driver.oi.codec import decode_packets
-from firmware_mock.oi_robot import BOOT_BANNER, FIRMWARE_VERSION, drive_wheel_speeds
-from firmware_mock.server import build_session, serve_mock
-from firmware_mock.session import MockSession
-from localization.boundary_map import load_map
+from antnav.driver.oi.codec import decode_packets
+from antnav.firmware_mock.oi_robot import BOOT_BANNER, FIRMWARE_VERSION, drive_wheel_speeds
+from antnav.firmware_mock.server import build_session, serve_mock
+from antnav.firmware_mock.session import MockSession
+from antnav.localization.boundary_map import load_map
 
 START, SAFE, FULL, DRIVE, DRIVE_DIRECT, DRIVE_PWM, STREAM, SENSORS = 128, 131, 132, 137, 145, 146, 148, 142
 STRAIGHT = (0x80, 0x00)

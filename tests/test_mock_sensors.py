@@ -9,11 +9,11 @@ import can
 import numpy as np
 import pytest
 
-from driver.robot_model import CLIFF_SENSOR_POSITIONS
-from firmware_mock.sensors import CLIFF_ORDER, CanLineSensorConfig, CliffSensorConfig, CliffSensors
-from firmware_mock.server import serve_mock
-from firmware_mock.world import SimulatedWorld
-from localization.boundary_map import load_map
+from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
+from antnav.firmware_mock.sensors import CLIFF_ORDER, CanLineSensorConfig, CliffSensorConfig, CliffSensors
+from antnav.firmware_mock.server import serve_mock
+from antnav.firmware_mock.world import SimulatedWorld
+from antnav.localization.boundary_map import load_map
 
 
 @pytest.fixture(scope="module")

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import serial
 
-from firmware_mock.server import serve_mock
-from localization.boundary_map import load_map
+from antnav.firmware_mock.server import serve_mock
+from antnav.localization.boundary_map import load_map
 
 START, FULL, DRIVE_DIRECT, STREAM, SENSORS, PAUSE_RESUME = 128, 132, 145, 148, 142, 150
 

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from driver.odometry import OdometryIntegrator, encoder_delta, wheel_increment
-from driver.robot_model import CREATE2
+from antnav.driver.odometry import OdometryIntegrator, encoder_delta, wheel_increment
+from antnav.driver.robot_model import CREATE2
 
 MPC = CREATE2.metres_per_count  # pi * 72 mm / 508.8 = 0.4446 mm
 B = CREATE2.wheel_base

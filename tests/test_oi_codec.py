@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from driver.oi import codec
-from driver.oi.codec import CodecError
-from driver.oi.spec import FIXED_DATA_BYTES, GROUPS, PACKETS, Opcode, packet_size
+from antnav.driver.oi import codec
+from antnav.driver.oi.codec import CodecError
+from antnav.driver.oi.spec import FIXED_DATA_BYTES, GROUPS, PACKETS, Opcode, packet_size
 
 # -- golden vectors from the spec text --------------------------------------------------------------
 

@@ -10,10 +10,10 @@ import random
 
 import pytest
 
-from driver.create2 import LOOP_PACKETS
-from driver.oi.codec import encode_stream_frame
-from driver.oi.spec import PACKETS
-from driver.oi.stream import StreamParser
+from antnav.driver.create2 import LOOP_PACKETS
+from antnav.driver.oi.codec import encode_stream_frame
+from antnav.driver.oi.spec import PACKETS
+from antnav.driver.oi.stream import StreamParser
 
 FRAMES = 5_000
 

@@ -10,11 +10,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from shapely.geometry import LinearRing, Point
 
-from driver.odometry import encoder_delta, wheel_increment
-from firmware_mock.world import SimulatedWorld, WorldConfig
-from localization.boundary_map import load_map, map_from_geojson
-from localization.geometry import compose, sensor_points, wrap_angle
-from localization.particle_filter import (
+from antnav.driver.odometry import encoder_delta, wheel_increment
+from antnav.firmware_mock.world import SimulatedWorld, WorldConfig
+from antnav.localization.boundary_map import load_map, map_from_geojson
+from antnav.localization.geometry import compose, sensor_points, wrap_angle
+from antnav.localization.particle_filter import (
     ParticleFilter,
     ParticleFilterConfig,
     circular_mean,

@@ -16,8 +16,8 @@ import math
 import numpy as np
 import pytest
 
-from localization.boundary_map import BoundaryMap, load_map, map_from_geojson
-from localization.particle_filter import ParticleFilter, ParticleFilterConfig
+from antnav.localization.boundary_map import BoundaryMap, load_map, map_from_geojson
+from antnav.localization.particle_filter import ParticleFilter, ParticleFilterConfig
 
 
 def star_map(n_vertices: int, seed: int = 0) -> BoundaryMap:

@@ -18,11 +18,11 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from driver.interface import RobotSample
-from hil import foxglove
-from hil.recorder import TOPICS, LogFormatError, Recorder, RecorderError, read_run
-from hil.state import TickRecord, particles_from_message
-from localization.boundary_map import load_map
+from antnav.driver.interface import RobotSample
+from antnav.hil import foxglove
+from antnav.hil.recorder import TOPICS, LogFormatError, Recorder, RecorderError, read_run
+from antnav.hil.state import TickRecord, particles_from_message
+from antnav.localization.boundary_map import load_map
 
 RUN_INFO = {"package_version": "0.1.0", "map_name": "paper-map-1", "seed": 7, "params": {"method": "antnav"}}
 
@@ -192,8 +192,8 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path):
     script = textwrap.dedent(
         f"""
         import sys, time
-        from hil.recorder import Recorder
-        from localization.boundary_map import load_map
+        from antnav.hil.recorder import Recorder
+        from antnav.localization.boundary_map import load_map
         sys.path.insert(0, {os.path.dirname(__file__)!r})
         from test_recorder import tick_record
         rec = Recorder({str(path)!r}, {{"seed": 1}}, load_map("paper-map-1"), flush_interval=0.2)

@@ -15,14 +15,14 @@ import numpy as np
 import pytest
 import zenoh
 
-from firmware_mock.sim_robot import SimulatedRobot
-from firmware_mock.world import SimulatedWorld, random_start_pose
-from hil.cli.main import main
-from hil.cli.run import RunOptions, execute
-from hil.recorder import read_run
-from hil.replay import replay
-from hil.zenoh_bus import free_tcp_endpoint, make_config
-from localization.boundary_map import load_map
+from antnav.cli.main import main
+from antnav.cli.run import RunOptions, execute
+from antnav.firmware_mock.sim_robot import SimulatedRobot
+from antnav.firmware_mock.world import SimulatedWorld, random_start_pose
+from antnav.hil.recorder import read_run
+from antnav.hil.replay import replay
+from antnav.hil.zenoh_bus import free_tcp_endpoint, make_config
+from antnav.localization.boundary_map import load_map
 
 CREATE2_RIGHT_CLIFF = (0.07, -0.14)
 
@@ -148,7 +148,7 @@ def test_sigkill_a_recording_process_and_replay_what_is_on_disk(tmp_path, capsys
         import sys, time
         sys.path.insert(0, {os.path.dirname(__file__)!r})
         import test_replay
-        from firmware_mock.sim_robot import SimulatedRobot
+        from antnav.firmware_mock.sim_robot import SimulatedRobot
 
         slow = SimulatedRobot.next_sample
         def paced(self, timeout=0.0):  # a robot that streams at 10x real time, so the kill lands mid-run

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from hil.runtime import RunSettings, SettingsError, load_settings
+from antnav.hil.runtime import RunSettings, SettingsError, load_settings
 
 
 def test_no_file_gives_defaults():

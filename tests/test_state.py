@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from hil.state import PARTICLE_ENCODING, particles_from_message, particles_message
+from antnav.hil.state import PARTICLE_ENCODING, particles_from_message, particles_message
 
 
 def test_particles_round_trip_through_json_within_float32() -> None:

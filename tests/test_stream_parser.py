@@ -11,9 +11,9 @@ import random
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from driver.oi.codec import encode_stream_frame
-from driver.oi.spec import GROUPS, PACKETS
-from driver.oi.stream import StreamParser
+from antnav.driver.oi.codec import encode_stream_frame
+from antnav.driver.oi.spec import GROUPS, PACKETS
+from antnav.driver.oi.stream import StreamParser
 
 LOOP_STREAM = [7, 9, 10, 11, 12, 21, 22, 25, 26, 28, 29, 30, 31, 34, 35, 41, 42, 43, 44]
 BANNER = b"bl-start\r\nSTR730\r\nbootloader id: #x47186549 82ECCFFF\r\nr3_robot/tags/release-3.3.0:6011 CLEAN\r\n"

@@ -9,11 +9,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
-from hil.cli.main import main
-from hil.cli.view import status_text
-from hil.plotting import RunArtists
-from hil.zenoh_bus import Bus, free_tcp_endpoint, make_config
-from localization.boundary_map import load_map
+from antnav.cli.main import main
+from antnav.cli.view import status_text
+from antnav.evaluation.plotting import RunArtists
+from antnav.hil.zenoh_bus import Bus, free_tcp_endpoint, make_config
+from antnav.localization.boundary_map import load_map
 
 STATE = {
     "robot_id": "r1",
@@ -87,8 +87,8 @@ def test_run_artists_draw_and_update_in_place():
 
 
 def test_feed_decodes_particles_and_keeps_the_last_good_set():
-    from hil.cli.view import Feed
-    from hil.state import particles_message
+    from antnav.cli.view import Feed
+    from antnav.hil.state import particles_message
 
     class NoBus:
         def declare_subscriber(self, key, callback):

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import shapely
 
-from firmware_mock.sim_robot import SimulatedRobot
-from firmware_mock.world import SimulatedWorld, WorldConfig
-from localization.boundary_map import map_from_geojson
-from localization.wall_follower import Command, Mode, WallFollower, WallFollowerConfig
+from antnav.firmware_mock.sim_robot import SimulatedRobot
+from antnav.firmware_mock.world import SimulatedWorld, WorldConfig
+from antnav.localization.boundary_map import map_from_geojson
+from antnav.localization.wall_follower import Command, Mode, WallFollower, WallFollowerConfig
 
 PERIOD = 0.05
 #: antnav's fixes on (the defaults are the paper's behaviour).

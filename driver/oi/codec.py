@@ -9,7 +9,7 @@ import operator
 from collections.abc import Iterable, Mapping, Sequence
 from typing import NamedTuple
 
-from driver.oi.spec import BAUD_RATES, GROUPS, PACKETS, STREAM_HEADER, STREAM_PERIOD, Opcode, packet_size
+from antnav.driver.oi.spec import BAUD_RATES, GROUPS, PACKETS, STREAM_HEADER, STREAM_PERIOD, Opcode, packet_size
 
 
 class CodecError(ValueError):

@@ -34,8 +34,8 @@ import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from driver.oi.codec import CodecError, expand_packet_ids
-from driver.oi.spec import GROUPS, PACKETS, STREAM_HEADER
+from antnav.driver.oi.codec import CodecError, expand_packet_ids
+from antnav.driver.oi.spec import GROUPS, PACKETS, STREAM_HEADER
 
 #: A run of at least this many printable ASCII characters (or tab, CR, LF) is text the robot printed.
 MIN_TEXT_RUN = 8

@@ -17,9 +17,15 @@ from typing import Any
 import click
 import tomli_w
 
-from driver.create2 import Create2
-from driver.floor_signal import WEAK_MARGIN_SIGMAS, Calibration, CliffFloorSignal, calibrate_threshold, parse_floor_spec
-from driver.interface import RobotTimeout
+from antnav.driver.create2 import Create2
+from antnav.driver.floor_signal import (
+    WEAK_MARGIN_SIGMAS,
+    Calibration,
+    CliffFloorSignal,
+    calibrate_threshold,
+    parse_floor_spec,
+)
+from antnav.driver.interface import RobotTimeout
 
 #: --creep: slow enough to read many frames on each side of the boundary line (0.75 mm per frame).
 CREEP_SPEED = 0.05

@@ -11,18 +11,18 @@ import sys
 
 import click
 
-from driver.interface import RobotError
-from localization.boundary_map import MapError, shipped_maps
+from antnav.driver.interface import RobotError
+from antnav.localization.boundary_map import MapError, shipped_maps
 
 #: Subcommands and the modules that define them (one module per family).
 SUBCOMMANDS: dict[str, str] = {
-    "demo": "hil.cli.demo",
-    "run": "hil.cli.run",
-    "mock": "hil.cli.mock",
-    "replay": "hil.cli.replay",
-    "bench": "hil.cli.bench",
-    "view": "hil.cli.view",
-    "calibrate": "hil.cli.calibrate",
+    "demo": "antnav.cli.demo",
+    "run": "antnav.cli.run",
+    "mock": "antnav.cli.mock",
+    "replay": "antnav.cli.replay",
+    "bench": "antnav.cli.bench",
+    "view": "antnav.cli.view",
+    "calibrate": "antnav.cli.calibrate",
 }
 
 

@@ -16,11 +16,11 @@ from typing import Any
 import click
 import numpy as np
 
-from hil.cli.common import POSITIVE, json_option, map_option, robot_id_option, zenoh_config_option
-from hil.cli.run import RunOptions, execute, result_json, result_text, run_guarded
-from hil.loop import LoopResult
-from localization.boundary_map import BoundaryMap
-from localization.geometry import wrap_angle
+from antnav.cli.common import POSITIVE, json_option, map_option, robot_id_option, zenoh_config_option
+from antnav.cli.run import RunOptions, execute, result_json, result_text, run_guarded
+from antnav.hil.loop import LoopResult
+from antnav.localization.boundary_map import BoundaryMap
+from antnav.localization.geometry import wrap_angle
 
 #: Fast enough that a localization (a few hundred robot seconds) takes well under a minute of wall time
 #: (10x: 27-29 s here), slow enough that the loop keeps up on a 2-core laptop with the mock in the same
@@ -141,8 +141,8 @@ def command(
     """Run the mock robot on a pseudo-terminal and localize it through the serial driver."""
 
     def body() -> int:
-        from driver.create2 import Create2
-        from firmware_mock.server import serve_mock
+        from antnav.driver.create2 import Create2
+        from antnav.firmware_mock.server import serve_mock
 
         record_path = record or default_record_path(boundary.name)
         options = RunOptions(

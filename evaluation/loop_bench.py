@@ -1,4 +1,4 @@
-"""Benchmark of the onboard loop through the real serial path: `python -m hil.loop_bench`.
+"""Benchmark of the onboard loop through the real serial path: `python -m antnav.evaluation.loop_bench`.
 
 Runs the mock Create 2 on a pseudo-terminal at ``--speed`` N and, in this process, the serial driver, the
 real localizer and the loop with Zenoh and MCAP recording (what `antnav run` does on the robot laptop),
@@ -28,15 +28,15 @@ from typing import Any
 
 import numpy as np
 
-from hil.cli.demo import DEMO_FLOOR_SPEC, TruthTrack, errors
-from hil.cli.run import RunOptions, execute
-from localization.boundary_map import load_map
+from antnav.cli.demo import DEMO_FLOOR_SPEC, TruthTrack, errors
+from antnav.cli.run import RunOptions, execute
+from antnav.localization.boundary_map import load_map
 
 
 @contextlib.contextmanager
 def mock_process(map_name: str, speed: float, seed: int, truth_file: Path) -> Iterator[tuple[str, TruthTrack]]:
     """`antnav mock --pty` in a subprocess: yields its port and its true poses, tailed from its truth file."""
-    cmd = [sys.executable, "-m", "hil.cli.main", "mock", "--map", map_name, "--pty", "--speed", str(speed)]
+    cmd = [sys.executable, "-m", "antnav.cli.main", "mock", "--map", map_name, "--pty", "--speed", str(speed)]
     cmd += ["--seed", str(seed), "--truth-file", str(truth_file)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     track = TruthTrack(history=1 << 16)
@@ -78,7 +78,7 @@ def _tail_truth(path: Path, track: TruthTrack, stop: threading.Event, period: fl
 
 @contextlib.contextmanager
 def mock_in_process(map_name: str, speed: float, seed: int) -> Iterator[tuple[str, TruthTrack]]:
-    from firmware_mock.server import serve_mock
+    from antnav.firmware_mock.server import serve_mock
 
     with serve_mock(load_map(map_name), transport="pty", speed=speed, noise=0.1, seed=seed) as handle:
         track = TruthTrack()
@@ -90,7 +90,7 @@ def bench_once(
     map_name: str, speed: float, seed: int, timeout: float, until: str, record: bool, mock: str
 ) -> dict[str, Any]:
     """One session; ``until`` 'localized' or 'forever' (then it runs for ``timeout`` robot seconds)."""
-    from driver.create2 import Create2
+    from antnav.driver.create2 import Create2
 
     boundary = load_map(map_name)
     with tempfile.TemporaryDirectory() as tmp:
@@ -158,7 +158,7 @@ def machine_timer_lateness() -> Iterator[dict[str, Any]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hil.loop_bench", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m antnav.evaluation.loop_bench", description=__doc__.splitlines()[0])
     parser.add_argument("--map", default="paper-map-1")
     parser.add_argument("--speed", type=float, default=20.0)
     parser.add_argument("--seeds", type=int, default=3, help="Runs with seeds 0..N-1.")

@@ -10,11 +10,11 @@ from typing import Any
 
 import click
 
-from driver.robot_model import CLIFF_SENSOR_POSITIONS
-from firmware_mock.sim_robot import PAPER_SENSOR_OFFSET
-from hil.cli.common import json_option, map_option, seed_option
-from localization.boundary_map import BoundaryMap
-from localization.config import ConfigError, Method, make_config
+from antnav.cli.common import json_option, map_option, seed_option
+from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
+from antnav.firmware_mock.sim_robot import PAPER_SENSOR_OFFSET
+from antnav.localization.boundary_map import BoundaryMap
+from antnav.localization.config import ConfigError, Method, make_config
 
 
 class FloatList(click.ParamType):
@@ -140,7 +140,13 @@ def localization_command(
     Success: localized within --timeout with position error < 0.3 m and heading error < 0.3 rad;
     false-confident: localized outside those bounds. Run i's seeds derive from (--seed, i) alone.
     """
-    from hil.bench import LocalizationRun, localization_run, parallel_map, summarize_localization, summarize_work
+    from antnav.evaluation.bench import (
+        LocalizationRun,
+        localization_run,
+        parallel_map,
+        summarize_localization,
+        summarize_work,
+    )
 
     methods = _methods(method_list)
     for method in methods:
@@ -188,8 +194,8 @@ def localization_command(
 def _plot_localization(boundary: BoundaryMap, first_spec: Any, results: list[Any], directory: Path, work: bool) -> None:
     from dataclasses import replace
 
-    from hil import bench_plots
-    from hil.bench import localization_run
+    from antnav.evaluation import bench_plots
+    from antnav.evaluation.bench import localization_run
 
     stem = f"{boundary.name}-{first_spec.method}"
     label = f"{boundary.name}, {first_spec.method}, {len(results)} runs, noise {first_spec.noise:g}"
@@ -272,7 +278,7 @@ def wall_follower_command(
     as_json: bool,
 ) -> None:
     """MSE of the sensor's distance to the boundary and mean velocity U/T over one lap (paper, Fig. 5-7)."""
-    from hil.bench import WallFollowerRun, parallel_map, summarize_wall_follower, wall_follower_run
+    from antnav.evaluation.bench import WallFollowerRun, parallel_map, summarize_wall_follower, wall_follower_run
 
     geojson = json.dumps(boundary.to_geojson())
     specs = [
@@ -286,7 +292,7 @@ def wall_follower_command(
         laps = parallel_map(wall_follower_run, specs, processes, bar.update)
     rows = summarize_wall_follower(specs, laps)
     if plot_dir is not None:
-        from hil import bench_plots
+        from antnav.evaluation import bench_plots
 
         for path in bench_plots.wall_follower_figures(rows, f"{boundary.name}, {method} wall follower", plot_dir):
             click.echo(f"wrote {path}", err=True)

@@ -5,8 +5,8 @@ clocks (wall-clock compute time of every localizer step). Each run gets its seed
 index) through a ``numpy.random.SeedSequence``, so a result never depends on how many processes share the
 work or in which order they finish.
 
-A run: a random start pose inside the map, a :class:`~firmware_mock.world.SimulatedWorld` with the
-paper's motion noise and sensor noise factor, the in-process :class:`~firmware_mock.sim_robot.SimulatedRobot`
+A run: a random start pose inside the map, a :class:`~antnav.firmware_mock.world.SimulatedWorld` with the
+paper's motion noise and sensor noise factor, the in-process :class:`~antnav.firmware_mock.sim_robot.SimulatedRobot`
 at 20 Hz with the sensor 0.3 m ahead, odometry from its encoder counts (the very code the serial driver
 uses), and the localizer stepped once per sample.
 """
@@ -26,14 +26,14 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 
-from driver.odometry import encoder_delta, wheel_increment
-from firmware_mock.sim_robot import PAPER_SENSOR_OFFSET, SimulatedRobot
-from firmware_mock.world import SimulatedWorld, WorldConfig, random_start_pose
-from localization.boundary_map import BoundaryMap, load_map, map_from_text
-from localization.config import make_config
-from localization.geometry import wrap_angle
-from localization.localizer import Event, Localizer
-from localization.wall_follower import Mode, WallFollower
+from antnav.driver.odometry import encoder_delta, wheel_increment
+from antnav.firmware_mock.sim_robot import PAPER_SENSOR_OFFSET, SimulatedRobot
+from antnav.firmware_mock.world import SimulatedWorld, WorldConfig, random_start_pose
+from antnav.localization.boundary_map import BoundaryMap, load_map, map_from_text
+from antnav.localization.config import make_config
+from antnav.localization.geometry import wrap_angle
+from antnav.localization.localizer import Event, Localizer
+from antnav.localization.wall_follower import Mode, WallFollower
 
 #: Success bounds of the issue: declared localized with errors below these (m, rad).
 SUCCESS_POSITION = 0.3

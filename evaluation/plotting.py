@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from localization.boundary_map import BoundaryMap
+from antnav.localization.boundary_map import BoundaryMap
 
 ARROW_LENGTH = 0.4  # m
 

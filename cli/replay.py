@@ -9,13 +9,13 @@ from typing import Any
 
 import click
 
-from hil.cli.common import json_option, zenoh_config_option
-from hil.loop import PARTICLE_PERIOD
-from hil.recorder import LogFormatError, RunLog, read_run
-from hil.replay import ReplayedTick, ReplayResult, replay
-from hil.runtime import SettingsError
-from hil.state import particles_message, pose_array, pose_dict
-from hil.zenoh_bus import Bus, BusError, open_bus
+from antnav.cli.common import json_option, zenoh_config_option
+from antnav.hil.loop import PARTICLE_PERIOD
+from antnav.hil.recorder import LogFormatError, RunLog, read_run
+from antnav.hil.replay import ReplayedTick, ReplayResult, replay
+from antnav.hil.runtime import SettingsError
+from antnav.hil.state import particles_message, pose_array, pose_dict
+from antnav.hil.zenoh_bus import Bus, BusError, open_bus
 
 
 class Publisher:
@@ -64,7 +64,7 @@ def plot_run(path: Path, result: ReplayResult, log: RunLog, particles: Any) -> N
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from hil.plotting import RunArtists
+    from antnav.evaluation.plotting import RunArtists
 
     fig, ax = plt.subplots(figsize=(8, 7))
     artists = RunArtists(ax, result.boundary)

@@ -16,11 +16,11 @@ from typing import Any
 import click
 import numpy as np
 
-from firmware_mock.faults import FaultSpec, FaultSpecError, parse_faults
-from firmware_mock.sensors import CanLineSensorConfig
-from firmware_mock.server import MockHandle, serve_mock
-from hil.cli.common import POSITIVE, map_option, robot_id_option, seed_option, zenoh_config_option
-from localization.boundary_map import BoundaryMap
+from antnav.cli.common import POSITIVE, map_option, robot_id_option, seed_option, zenoh_config_option
+from antnav.firmware_mock.faults import FaultSpec, FaultSpecError, parse_faults
+from antnav.firmware_mock.sensors import CanLineSensorConfig
+from antnav.firmware_mock.server import MockHandle, serve_mock
+from antnav.localization.boundary_map import BoundaryMap
 
 #: Truth goes out on Zenoh at most this often (wall seconds), however fast robot time runs.
 ZENOH_TRUTH_INTERVAL = 0.05
@@ -79,8 +79,8 @@ class CanSpec(click.ParamType):
 
 def _zenoh_truth_publisher(robot_id: str, zenoh_config: Path | None):
     """Open a Zenoh bus and a throttled truth listener publishing ``antnav/<robot-id>/truth``."""
-    from hil.state import pose_dict
-    from hil.zenoh_bus import BusError, free_tcp_endpoint, open_bus
+    from antnav.hil.state import pose_dict
+    from antnav.hil.zenoh_bus import BusError, free_tcp_endpoint, open_bus
 
     try:
         # Its own loopback port: the default endpoint belongs to the loop (`antnav run`).

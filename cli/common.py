@@ -7,7 +7,7 @@ from typing import Any
 
 import click
 
-from localization.boundary_map import BoundaryMap, MapError, load_map
+from antnav.localization.boundary_map import BoundaryMap, MapError, load_map
 
 
 class MapType(click.ParamType):

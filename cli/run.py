@@ -12,14 +12,21 @@ from typing import Any, TextIO
 
 import click
 
-from driver.interface import Robot
-from hil.cli.common import POSITIVE, json_option, map_option, robot_id_option, seed_option, zenoh_config_option
-from hil.loop import Loop, LoopConfig, LoopResult, RemoteControl, Terminated, raise_on_sigterm
-from hil.recorder import Recorder, RecorderError
-from hil.runtime import DEFAULT_FLOOR_SPEC, DEFAULT_METHOD, SettingsError, build_localizer, load_settings, run_info
-from hil.state import TickRecord
-from hil.zenoh_bus import BusError, open_bus
-from localization.boundary_map import BoundaryMap
+from antnav.cli.common import POSITIVE, json_option, map_option, robot_id_option, seed_option, zenoh_config_option
+from antnav.driver.interface import Robot
+from antnav.hil.loop import Loop, LoopConfig, LoopResult, RemoteControl, Terminated, raise_on_sigterm
+from antnav.hil.recorder import Recorder, RecorderError
+from antnav.hil.runtime import (
+    DEFAULT_FLOOR_SPEC,
+    DEFAULT_METHOD,
+    SettingsError,
+    build_localizer,
+    load_settings,
+    run_info,
+)
+from antnav.hil.state import TickRecord
+from antnav.hil.zenoh_bus import BusError, open_bus
+from antnav.localization.boundary_map import BoundaryMap
 
 #: The live status line is redrawn at most this often (wall seconds).
 STATUS_PERIOD = 0.1
@@ -35,7 +42,7 @@ class StatusLine:
         self._phase = ""
 
     def __call__(self, record: TickRecord) -> None:
-        from hil.cli.view import status_text
+        from antnav.cli.view import status_text
 
         now = time.monotonic()
         if self.tty and now - self._last_draw >= STATUS_PERIOD:
@@ -144,7 +151,7 @@ def result_json(result: LoopResult) -> dict[str, Any]:
 
 
 def result_text(result: LoopResult) -> str:
-    from hil.cli.view import status_text
+    from antnav.cli.view import status_text
 
     if result.last is None:
         return f"ended ({result.reason}) before the first tick"
@@ -218,7 +225,7 @@ def command(
     """Localize a Create 2 on MAP; exit 0 once localized (1 on --timeout with localized: false)."""
 
     def body() -> int:
-        from driver.create2 import Create2
+        from antnav.driver.create2 import Create2
 
         settings = load_settings(config_file)
         floor_spec = sensor or settings.floor_spec or DEFAULT_FLOOR_SPEC

@@ -17,10 +17,10 @@ matplotlib.use("Agg")  # before pyplot is imported: no display needed
 import matplotlib.pyplot as plt
 import numpy as np
 
-from hil.bench import LocalizationResult
-from hil.plotting import RunArtists
-from localization.boundary_map import BoundaryMap
-from localization.geometry import compose
+from antnav.evaluation.bench import LocalizationResult
+from antnav.evaluation.plotting import RunArtists
+from antnav.localization.boundary_map import BoundaryMap
+from antnav.localization.geometry import compose
 
 
 def _save(fig: Any, path: Path) -> Path:

@@ -12,10 +12,10 @@ from typing import Any
 import click
 import numpy as np
 
-from hil.cli.common import json_option, zenoh_config_option
-from hil.state import particles_from_message, pose_array
-from hil.zenoh_bus import DEFAULT_ENDPOINT, Bus, BusError, make_config
-from localization.boundary_map import BoundaryMap, MapError, map_from_geojson
+from antnav.cli.common import json_option, zenoh_config_option
+from antnav.hil.state import particles_from_message, pose_array
+from antnav.hil.zenoh_bus import DEFAULT_ENDPOINT, Bus, BusError, make_config
+from antnav.localization.boundary_map import BoundaryMap, MapError, map_from_geojson
 
 #: How many poses of the estimated and true paths the window keeps (10 minutes at 20 Hz).
 PATH_LENGTH = 12_000
@@ -141,7 +141,7 @@ def _print_once(feed: Feed, robot_id: str, endpoint: str, wait: float, as_json: 
 def _window(feed: Feed, robot_id: str, endpoint: str, wait: float) -> int:
     import matplotlib.pyplot as plt
 
-    from hil.plotting import RunArtists
+    from antnav.evaluation.plotting import RunArtists
 
     boundary = None
     deadline = time.monotonic() + wait
