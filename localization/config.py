@@ -25,7 +25,9 @@ from typing import Any
 
 from antnav.localization.dominant_points import DominantPointConfig
 from antnav.localization.land_navigation import LandNavigationConfig
+from antnav.localization.odometry_calibration import OdometryConfig
 from antnav.localization.particle_filter import ParticleFilterConfig
+from antnav.localization.place_matcher import PlaceMatchConfig
 from antnav.localization.wall_follower import WallFollowerConfig
 
 
@@ -115,10 +117,15 @@ class LocalizerConfig:
     period: float = 0.05
     wall_follower: WallFollowerConfig = field(default_factory=WallFollowerConfig)
     dominant_points: DominantPointConfig = field(default_factory=DominantPointConfig)
+    #: The paper's vertex matcher (method ``paper``).
     land_navigation: LandNavigationConfig = field(default_factory=LandNavigationConfig)
+    #: antnav's land navigation: a posterior over places on the map's rings (methods ``antnav``).
+    places: PlaceMatchConfig = field(default_factory=PlaceMatchConfig)
     particle_filter: ParticleFilterConfig = field(default_factory=ParticleFilterConfig)
     search: SearchConfig = field(default_factory=SearchConfig)
     work: WorkConfig = field(default_factory=WorkConfig)
+    #: The robot's nominal geometry and the odometry self-calibration (``[odometry]`` of a config file).
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
 
 
 #: What each method changes relative to the defaults (the paper's values), and why.
@@ -141,18 +148,21 @@ METHOD_PRESETS: dict[Method, dict[str, Any]] = {
         "wall_follower.lost_timeout": 10.0,
         "wall_follower.contact_steps": 3,
         "dominant_points.start_delay": 5.0,
-        # Land navigation: the paper's metric (mean |dtheta|), gates from the map's self-similarity, and a
-        # rigid fit of the path to the map instead of the lagging vertex estimate.
-        "land_navigation.metric": "absolute",
-        "land_navigation.auto": True,
-        "land_navigation.estimator": "rigid",
-        "land_navigation.hypothesis_ratio": 1.5,
+        "dominant_points.refine_corners": True,
+        # Learn the wheel-base scale and the wheel-radius ratio from the boundary (real robots have both).
+        "odometry.learn": True,
+        # Land navigation: antnav's place matcher (localization.place_matcher) replaces the paper's vertex
+        # matcher whenever the method is not "paper"; its rigid fit replaces the lagging vertex estimate.
         # The rigid fit is good to about 0.08 m / 0.03 rad (p90 0.15 m): seed much tighter than the paper;
         # a wide cloud only gives resampling more room to drift along the straight edges.
         "search.seed_sigma": (0.15, 0.15, 0.08),
         # Roughening keeps the cloud from collapsing along straight edges, where the binary sensor says
         # nothing about the position along the edge but resampling keeps shrinking the cloud.
         "particle_filter.min_position_sigma": 0.01,
+        # Particles carry guesses of the odometry's remaining drift and turn scale error, centred on what land
+        # navigation's fit measured, until the learned calibration takes those errors out.
+        "particle_filter.drift_sigma": 0.01,
+        "particle_filter.scale_sigma": 0.01,
         "search.converge_heading_std": 0.05,
         "search.converge_position_std": 0.15,
         "search.converge_agreement": 0.6,

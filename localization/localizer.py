@@ -33,9 +33,12 @@ from numpy.typing import NDArray
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.config import LocalizerConfig, Method, make_config
 from antnav.localization.dominant_points import DominantPoints
-from antnav.localization.geometry import wrap_angle
-from antnav.localization.land_navigation import Estimator, LandNavigator, Match, MatchStatus
+from antnav.localization.geometry import sensor_points, wrap_angle
+from antnav.localization.land_navigation import LandNavigator, Match, MatchStatus
+from antnav.localization.odometry_calibration import OdometryCalibration
 from antnav.localization.particle_filter import ParticleFilter
+from antnav.localization.place_matcher import Place, PlaceMatch, PlaceMatcher, path_length
+from antnav.localization.turning import Priors
 from antnav.localization.wall_follower import Command, Mode, WallFollower
 from antnav.localization.work import RandomWaypoints, boundary_approach
 
@@ -43,6 +46,13 @@ __all__ = ["LOCALIZED_PHASES", "Command", "Estimate", "Event", "Localizer", "Pha
 
 #: Spacing (m) of the stored odometry sensor trace used by the rigid fit.
 TRACE_SPACING = 0.05
+
+
+def path_length_after(trace: NDArray[np.float64], path: NDArray[np.float64]) -> float:
+    """How far the sensor has come since the path's newest point (0 when the path ends at the trace's end)."""
+    return float(np.hypot(*(trace[-1] - path[-1]))) if len(trace) and len(path) else 0.0
+
+
 #: Check whether the estimate left the field every this many steps (a shapely call; 0.5 s at 20 Hz).
 OUTSIDE_CHECK_STEPS = 10
 
@@ -99,9 +109,14 @@ class Localizer:
         self.wall_follower = WallFollower(cfg.wall_follower, cfg.period)
         self.dominant_points = DominantPoints(cfg.dominant_points)
         self.global_mode = cfg.method == Method.GLOBAL_MCL
-        self.navigator = None if self.global_mode else LandNavigator(boundary, cfg.land_navigation, self.sensor_offset)
+        self.navigator: LandNavigator | PlaceMatcher | None = None
+        if cfg.method == Method.PAPER:
+            self.navigator = LandNavigator(boundary, cfg.land_navigation, self.sensor_offset)
+        elif not self.global_mode:
+            self.navigator = PlaceMatcher(boundary, cfg.places, self.sensor_offset)
         self.filter = ParticleFilter(boundary, self.sensor_offset, cfg.particle_filter, filter_rng)
         self.work_pattern = RandomWaypoints(boundary, cfg.work, work_rng)
+        self.calibration = OdometryCalibration(cfg.odometry, cfg.dominant_points)
         self.phase = Phase.SEARCH_BOUNDARY
         self.time = 0.0
         self.steps = 0
@@ -110,7 +125,8 @@ class Localizer:
         self._episode = 0
         self._contact_time = 0.0
         #: The latest land-navigation comparison (diagnostics), None before the first.
-        self.match: Match | None = None
+        self.match: Match | PlaceMatch | None = None
+        self._matched_at_arc = -math.inf  # trace arc of the latest place comparison
         #: True while the map's symmetry makes the answer ambiguous; ``hypotheses`` holds the candidates.
         self.ambiguous = False
         self.hypotheses: list[NDArray[np.float64]] = []
@@ -134,7 +150,7 @@ class Localizer:
     def step(self, odometry_delta: Any, binary_measurement: bool) -> tuple[Command, Estimate | None]:
         """Advance one period: odometry increment (dx, dy, dtheta) in the previous odometry frame and the
         binary reading (True: sensor over the field). Returns the velocity command and the estimate."""
-        dx, dy, dtheta = (float(v) for v in odometry_delta)
+        dx, dy, dtheta = self.calibration.correct(*(float(v) for v in odometry_delta))
         x, y, th = self._odom
         c, s = math.cos(th), math.sin(th)
         heading = th + dtheta
@@ -181,6 +197,11 @@ class Localizer:
         return self.filter.weights if self.filter_active else None
 
     @property
+    def odometry_calibration(self) -> dict[str, Any]:
+        """The learned odometry calibration: ``wheel_base_scale``, ``wheel_ratio`` (and its update count)."""
+        return self.calibration.as_dict()
+
+    @property
     def odometry_pose(self) -> NDArray[np.float64]:
         """Pose integrated from the odometry increments (odom frame, starts at the origin)."""
         return np.array(self._odom)
@@ -212,6 +233,7 @@ class Localizer:
             "dominant_points": len(self.dominant_points),
             "path_length": self.dominant_points.length if len(self.dominant_points) > 1 else 0.0,
             "divergences": self.divergences,
+            "odometry_calibration": self.calibration.as_dict(),
             "match": None,
             "filter": None,
         }
@@ -229,14 +251,22 @@ class Localizer:
                 "agreement": self.filter.agreement,
                 "ess": self.filter.ess,
             }
-        if self.match is not None:
+        match = self.match
+        if isinstance(match, PlaceMatch):
             state["match"] = {
-                "status": self.match.status.value,
-                "best": self.match.best,
-                "second": self.match.second,
-                "errors": self.match.errors.tolist(),
-                "path_length": self.match.path_length,
-                "candidates": list(self.match.candidates),
+                "status": match.status.value,
+                "path_length": match.path_length,
+                "places": [{"ring": p.ring, "arc": p.arc, "probability": p.probability} for p in match.places],
+                "twin_probability": match.twin_probability,
+            }
+        elif match is not None:
+            state["match"] = {
+                "status": match.status.value,
+                "best": match.best,
+                "second": match.second,
+                "errors": match.errors.tolist(),
+                "path_length": match.path_length,
+                "candidates": list(match.candidates),
             }
         return state
 
@@ -263,13 +293,12 @@ class Localizer:
 
     # -- land navigation ------------------------------------------------------------------------------
     def _observe_boundary(self) -> None:
-        """While following: DPs and the sensor trace from odometry, and a comparison at each new DP."""
+        """While following: DPs and the sensor trace from odometry, and comparisons with the map."""
         wf = self.wall_follower
         if wf.episode != self._episode:  # a new contact: the path since a lost boundary is worthless
             self._episode = wf.episode
             self._contact_time = self.time
-            self.dominant_points.reset()
-            self._trace.clear()
+            self._forget_path()
             self._event("contact")
         if wf.mode != Mode.FOLLOW or self.time - self._contact_time < self.config.dominant_points.start_delay:
             return
@@ -278,16 +307,37 @@ class Localizer:
         c, s = math.cos(th), math.sin(th)
         sx, sy = x + c * ox - s * oy, y + s * ox + c * oy
         self._record_trace(sx, sy)
-        if not self.dominant_points.add((sx, sy)):
+        new_dp = self.dominant_points.add((sx, sy))
+        if self.config.odometry.learn:
+            self.calibration.observe_sensor(self.sensor_offset)
+        if new_dp:
+            self._last_corner = self.time
+            self.dominant_points.drop_oldest(self._circumference, all_excess=self.config.method != Method.PAPER)
+        navigator = self.navigator
+        if isinstance(navigator, LandNavigator):  # the paper: compare at each new DP
+            if new_dp and self.phase == Phase.FOLLOW_MATCH:
+                self._vertex_land_navigation(navigator)
             return
-        self._last_corner = self.time
-        self.dominant_points.drop_oldest(self._circumference, all_excess=self.config.method != Method.PAPER)
-        if self.navigator is None:
+        if navigator is None or not self._trace:
             return
+        arc = self._trace[-1][2]
+        if not new_dp and arc - self._matched_at_arc < self.config.places.interval:
+            return
+        self._matched_at_arc = arc
+        path = self.dominant_points.points
+        if self.dominant_points.tail_error <= self.config.places.straight_tail * self.config.dominant_points.e_max:
+            path = np.vstack([path, [[sx, sy]]])
         if self.phase == Phase.FOLLOW_MATCH:
-            self._land_navigation()
+            self._place_land_navigation(navigator, path)
         elif self.filter_active and self.config.search.cross_check:
-            self._cross_check()
+            self._cross_check(navigator, path)
+
+    def _forget_path(self) -> None:
+        """Drop the DP chain and the trace: they no longer describe the boundary the robot is on."""
+        self.dominant_points.reset()
+        self.calibration.forget_path()
+        self._trace.clear()
+        self._matched_at_arc = -math.inf
 
     def _record_trace(self, sx: float, sy: float) -> None:
         if self._trace:
@@ -302,31 +352,66 @@ class Localizer:
         else:
             self._trace.append((sx, sy, 0.0))
 
-    def _land_navigation(self) -> None:
-        assert self.navigator is not None
-        dps = self.dominant_points.points
-        match = self.navigator.match(dps)
+    def _vertex_land_navigation(self, navigator: LandNavigator) -> None:
+        """The paper: the newest DP on the best vertex, when the gates pass."""
+        match = navigator.match(self.dominant_points.points)
+        self.match = match
+        if match.status not in (MatchStatus.MATCHED, MatchStatus.AMBIGUOUS):
+            return
+        poses = [navigator.estimate(j) for j in match.candidates]
+        if match.status == MatchStatus.AMBIGUOUS:
+            self._note_ambiguous(poses, f"vertices {list(match.candidates)} look the same")
+            return
+        self.ambiguous = False
+        self.hypotheses = poses
+        if self._first_estimate_pending():
+            self._event("first_estimate", pose=poses[0], detail=f"vertex {match.best}")
+        self._seed(poses, confirmed=True, detail=f"vertices {list(match.candidates)}")
+
+    def _place_poses(
+        self, navigator: PlaceMatcher, path: NDArray[np.float64], match: PlaceMatch
+    ) -> list[NDArray[np.float64]]:
+        odom = np.array(self._odom)
+        trace = self.trace
+        return [navigator.estimate(path, place, odom, trace)[0] for place in match.places]
+
+    def _place_land_navigation(self, navigator: PlaceMatcher, path: NDArray[np.float64]) -> None:
+        """antnav: seed the filter once the posterior over places is sure (or holds a few hypotheses)."""
+        match = navigator.match(path)
         self.match = match
         if match.status not in (MatchStatus.MATCHED, MatchStatus.MULTIPLE, MatchStatus.AMBIGUOUS):
             return
-        trace = self.trace if self.config.land_navigation.estimator == Estimator.RIGID else None
-        odom = np.array(self._odom)
-        poses = [self.navigator.estimate(dps, j, odom, trace)[0] for j in match.candidates]
+        poses = self._place_poses(navigator, path, match)
+        detail = ", ".join(f"ring {p.ring} at {p.arc:.1f} m ({p.probability:.3f})" for p in match.places)
         if match.status == MatchStatus.AMBIGUOUS:
-            if not self.ambiguous:
-                self._event("ambiguous", detail=f"vertices {list(match.candidates)} look the same")
-            self.ambiguous = True
-            self.hypotheses = poses
+            self._note_ambiguous(poses, f"places look the same: {detail}")
             return
         self.ambiguous = False
         self.hypotheses = poses
         if self._first_estimate_pending() and match.status == MatchStatus.MATCHED:
-            self._event("first_estimate", pose=poses[0], detail=f"vertex {match.best}")
-        self._seed(poses, confirmed=match.status == MatchStatus.MATCHED, detail=f"vertices {list(match.candidates)}")
+            self._event("first_estimate", pose=poses[0], detail=detail)
+        self._seed(poses, confirmed=match.status == MatchStatus.MATCHED, detail=detail, places=match.places)
 
-    def _seed(self, poses: list[NDArray[np.float64]], confirmed: bool, detail: str) -> None:
-        sigma = np.asarray(self.config.search.seed_sigma, dtype=float)
-        self.filter.seed_gaussian(np.array(poses), sigma)
+    def _note_ambiguous(self, poses: list[NDArray[np.float64]], detail: str) -> None:
+        if not self.ambiguous:
+            self._event("ambiguous", detail=detail)
+        self.ambiguous = True
+        self.hypotheses = poses
+
+    def _seed(
+        self, poses: list[NDArray[np.float64]], confirmed: bool, detail: str, places: tuple[Place, ...] = ()
+    ) -> None:
+        """Seed the filter around the poses. With ``places`` (one per pose), their posterior spread along the
+        boundary widens the seed (a smooth curve pins the position along it down less than a corner) and
+        their fitted drift and turn scale centre the particles' guesses of the remaining odometry error."""
+        base = np.asarray(self.config.search.seed_sigma, dtype=float)
+        sigma = np.tile(base, (len(poses), 1))
+        drift = scale = np.zeros(len(poses))
+        if places:
+            sigma[:, :2] = np.maximum(sigma[:, :2], np.array([p.spread for p in places])[:, None])
+            drift = -np.array([p.drift for p in places])  # a backward-arc drift a' is a forward drift -a'
+            scale = np.array([p.scale for p in places])
+        self.filter.seed_gaussian(np.array(poses), sigma, drift=drift, scale=scale)
         self._confirmed = confirmed
         self.filter_active = True
         self._seeded_at = self.time
@@ -334,27 +419,50 @@ class Localizer:
         self._converged_for = 0.0
         self._set_phase(Phase.SYSTEMATIC_SEARCH, "seeded", detail=detail)
 
-    def _cross_check(self) -> None:
-        """Land navigation keeps watching the filter: a unique match elsewhere overrules it."""
-        assert self.navigator is not None
-        dps = self.dominant_points.points
-        match = self.navigator.match(dps)
+    def _cross_check(self, navigator: PlaceMatcher, path: NDArray[np.float64]) -> None:
+        """Land navigation keeps watching the filter: when it is sure the robot is somewhere the filter's
+        estimate is not, the filter is wrong and is seeded there again."""
+        match = navigator.match(path)
         self.match = match
         if match.status != MatchStatus.MATCHED:
             return
-        trace = self.trace if self.config.land_navigation.estimator == Estimator.RIGID else None
-        pose = self.navigator.estimate(dps, match.best, np.array(self._odom), trace)[0]
-        if self._first_estimate_pending():
-            self._event("first_estimate", pose=pose, detail=f"vertex {match.best}")
+        best = match.places[0]
+        detail = f"ring {best.ring} at {best.arc:.1f} m ({best.probability:.3f})"
         mean = self.filter.estimate()[0]
-        cfg = self.config.search
-        far = math.dist(pose[:2], mean[:2]) > cfg.cross_check_distance
-        if far or abs(float(wrap_angle(pose[2] - mean[2]))) > cfg.cross_check_heading:
+        ring, arc = navigator.place_of(sensor_points(mean, self.sensor_offset))
+        support = navigator.mass_near(match, ring, arc - path_length_after(self.trace, path))
+        if support < 1.0 - self.config.places.decide_probability:
+            pose = self._place_poses(navigator, path, match)[0]
+            if self._first_estimate_pending():
+                self._event("first_estimate", pose=pose, detail=detail)
             self.divergences += 1
-            self._event("diverged", pose=mean, detail=f"land navigation says vertex {match.best}")
-            self._seed([pose], confirmed=True, detail=f"vertices [{match.best}] (cross-check)")
-        else:
-            self._confirmed = True
+            self._event("diverged", pose=mean, detail=f"land navigation says {detail}")
+            self._seed([pose], confirmed=True, detail=f"{detail} (cross-check)", places=(best,))
+            return
+        if self._first_estimate_pending():
+            self._event("first_estimate", pose=mean, detail=detail)
+        self._confirmed = True
+        if self.phase == Phase.LOCALIZED and self.config.odometry.learn:
+            self._learn_calibration(navigator, ring, arc)
+
+    def _learn_calibration(self, navigator: PlaceMatcher, ring_index: int, arc: float) -> None:
+        """The raw odometry path's drift and turn scale at a confirmed place, fitted with free distortions.
+
+        The fit is taken at its best offset within place_radius of the place: a tenth of a metre off at a
+        corner and the fit would explain the misalignment with a wrong turn scale.
+        """
+        ring = navigator.rings[ring_index]
+        straight = self.config.places.straight_tail * self.config.dominant_points.e_max
+        raw, behind = self.calibration.raw_points(straight)
+        if path_length(raw) < min(self.config.odometry.min_path, ring.circumference):
+            return
+        free = Priors(drift_sigma=1.0, scale_sigma=1.0, temperature=self.config.places.temperature)
+        fit = navigator.fit(raw, ring, free)
+        near = ring.cells_near(arc - behind, self.config.places.place_radius)
+        best = near[int(np.argmin(fit.cost[near]))]
+        change = self.calibration.update(float(fit.scale[best]), float(fit.drift[best]))
+        if change is not None:  # the odometry the filter gets is corrected more now: its guesses less
+            self.filter.shift_odometry_error(*change)
 
     # -- the filter's supervision ---------------------------------------------------------------------
     def _supervise_filter(self) -> None:
@@ -430,6 +538,9 @@ class Localizer:
             self.phase = Phase.SYSTEMATIC_SEARCH if self.wall_follower.mode == Mode.FOLLOW else Phase.SEARCH_BOUNDARY
         else:
             self.filter_active = False
+            # The readings contradict the filter: the robot was moved, or slipped, or the seed was wrong. The
+            # path since the contact may hold the move, and a chain that fits nowhere blocks matching for a lap.
+            self._forget_path()
             if self.phase in (Phase.WORK, Phase.RETURN_TO_BOUNDARY):
                 self.wall_follower.search()
             self.phase = Phase.FOLLOW_MATCH if self.wall_follower.mode == Mode.FOLLOW else Phase.SEARCH_BOUNDARY

@@ -65,6 +65,16 @@ class ParticleFilterConfig:
     #: bias. A jitter well below the target accuracy (0.1 m, 0.04 rad) keeps the cloud alive. 0 disables.
     min_position_sigma: float = 0.003
     min_heading_sigma: float = 0.002
+    #: Each particle carries its own guess of the odometry's remaining systematic error: a heading drift
+    #: (rad per metre driven) and a turn scale error, drawn at seeding with these spreads around the given
+    #: means (0: off, the paper). A robot whose odometry drifts 0.04 rad/m (a 1 % wheel-radius ratio) outruns
+    #: any zero-mean motion noise between two boundary contacts; particles whose drift is right keep
+    #: predicting the readings and survive resampling, so the filter tracks the bias it does not know yet.
+    drift_sigma: float = 0.0
+    scale_sigma: float = 0.0
+    #: Jitter of the per-particle drift (rad/m) and scale after resampling, so that they keep exploring.
+    drift_roughening: float = 0.0005
+    scale_roughening: float = 0.0005
 
     def __post_init__(self) -> None:
         if self.n_particles < 1:
@@ -81,6 +91,13 @@ class ParticleFilterConfig:
             raise ValueError(f"agreement_smoothing must lie in [0, 1), got {self.agreement_smoothing}")
         if not (self.min_position_sigma >= 0.0 and self.min_heading_sigma >= 0.0):
             raise ValueError("min_position_sigma and min_heading_sigma must be non-negative (0 disables roughening)")
+        odometry = (self.drift_sigma, self.scale_sigma, self.drift_roughening, self.scale_roughening)
+        if not all(0.0 <= v < 0.5 for v in odometry):
+            raise ValueError("drift_sigma, scale_sigma and their roughening must lie in [0, 0.5)")
+
+    @property
+    def tracks_odometry_error(self) -> bool:
+        return self.drift_sigma > 0.0 or self.scale_sigma > 0.0
 
     @property
     def scaled_alphas(self) -> tuple[float, float, float, float]:
@@ -233,6 +250,9 @@ class ParticleFilter:
         self._alphas = self.config.scaled_alphas
         self._particles: NDArray[np.float64] = np.zeros((0, 3))
         self._weights: NDArray[np.float64] = np.zeros(0)
+        #: Per-particle odometry error guesses (see ParticleFilterConfig.drift_sigma); zeros when off.
+        self._drift: NDArray[np.float64] = np.zeros(0)
+        self._scale: NDArray[np.float64] = np.zeros(0)
         #: (mean pose, covariance, heading std) of the current particles and weights, computed on demand.
         self._stats: tuple[NDArray[np.float64], NDArray[np.float64], float] | None = None
         #: Smoothed predictive probability of the received readings (see ``agreement``).
@@ -288,12 +308,15 @@ class ParticleFilter:
         sigma: ArrayLike,
         mixture_weights: ArrayLike | None = None,
         n: int | None = None,
+        drift: ArrayLike = 0.0,
+        scale: ArrayLike = 0.0,
     ) -> None:
         """Particles ~ N(mean, diag(sigma^2)) around one pose (3,) or a mixture of K poses (K, 3).
 
         ``sigma`` is (3,) (std of x, y, theta; shared) or (K, 3). The K hypotheses share the particles in
         proportion to ``mixture_weights`` (default equal), allocated systematically so that a hypothesis
-        of weight w gets floor or ceil of n*w particles. Weights start uniform.
+        of weight w gets floor or ceil of n*w particles. Weights start uniform. ``drift`` and ``scale``
+        (scalars or one per hypothesis) centre the per-particle odometry error guesses, when enabled.
         """
         mu = np.atleast_2d(np.asarray(means, dtype=float))
         if mu.ndim != 2 or mu.shape[1] != 3 or not np.isfinite(mu).all():
@@ -310,7 +333,8 @@ class ParticleFilter:
         component = np.sort(low_variance_resample(mix, self.rng, count))
         poses = mu[component] + sig[component] * self.rng.standard_normal((count, 3))
         poses[:, 2] = wrap_angle(poses[:, 2])
-        self._reset(poses)
+        centre = (np.broadcast_to(np.asarray(drift, float), (k,)), np.broadcast_to(np.asarray(scale, float), (k,)))
+        self._reset(poses, centre[0][component], centre[1][component])
 
     def seed_uniform(self, n: int | None = None) -> None:
         """Global localization: positions uniform over the field (inside the outer ring, outside every
@@ -344,8 +368,17 @@ class ParticleFilter:
         if not len(self._weights):
             raise RuntimeError("the particle filter has no particles yet; call seed_gaussian or seed_uniform first")
 
-    def _reset(self, poses: NDArray[np.float64]) -> None:
-        self._set_state(poses, np.full(len(poses), 1.0 / len(poses)))
+    def _reset(self, poses: NDArray[np.float64], drift: ArrayLike = 0.0, scale: ArrayLike = 0.0) -> None:
+        n = len(poses)
+        cfg = self.config
+        if cfg.tracks_odometry_error:
+            self._drift = np.broadcast_to(np.asarray(drift, float), (n,)) + cfg.drift_sigma * self.rng.standard_normal(
+                n
+            )
+            self._scale = np.broadcast_to(np.asarray(scale, float), (n,)) + cfg.scale_sigma * self.rng.standard_normal(
+                n
+            )
+        self._set_state(poses, np.full(n, 1.0 / n))
         self._agreement = self.config.w_hat
         self.updates_since_seed = 0
         self.resample_count = 0
@@ -357,7 +390,12 @@ class ParticleFilter:
         (zero increment) changes nothing."""
         if not np.any(delta):
             return
-        self._set_state(sample_odometry_motion(self._particles, delta, self._alphas, self.rng), self._weights)
+        moved = sample_odometry_motion(self._particles, delta, self._alphas, self.rng)
+        if self.config.tracks_odometry_error:
+            dx, _, dtheta = (float(v) for v in np.asarray(delta, dtype=float).reshape(3))
+            # each particle's own correction of the heading increment: (dtheta - drift dx) / (1 + scale)
+            moved[:, 2] = wrap_angle(moved[:, 2] + (dtheta - self._drift * dx) / (1.0 + self._scale) - dtheta)
+        self._set_state(moved, self._weights)
 
     def sensor_inside(self) -> NDArray[np.bool_]:
         """For each particle: would its sensor point be over the field (holes and boundary are outside)?"""
@@ -387,7 +425,11 @@ class ParticleFilter:
         """Low-variance resampling to uniform weights, followed by the roughening jitter."""
         cfg = self.config
         n = len(self._weights)
-        poses = self._particles[low_variance_resample(self._weights, self.rng)]
+        chosen = low_variance_resample(self._weights, self.rng)
+        poses = self._particles[chosen]
+        if cfg.tracks_odometry_error:
+            self._drift = self._drift[chosen] + cfg.drift_roughening * self.rng.standard_normal(n)
+            self._scale = self._scale[chosen] + cfg.scale_roughening * self.rng.standard_normal(n)
         if cfg.min_position_sigma > 0.0 or cfg.min_heading_sigma > 0.0:
             jitter = np.array([cfg.min_position_sigma, cfg.min_position_sigma, cfg.min_heading_sigma])
             poses = poses + self.rng.standard_normal((n, 3)) * jitter
@@ -452,6 +494,18 @@ class ParticleFilter:
         hypothesis predicts "inside", so the value discriminates only while the robot is on the boundary.
         """
         return self._agreement
+
+    def odometry_error(self) -> tuple[float, float]:
+        """Weighted mean of the particles' odometry drift (rad/m) and turn scale error guesses."""
+        if not self.config.tracks_odometry_error or not len(self._weights):
+            return 0.0, 0.0
+        return float(self._weights @ self._drift), float(self._weights @ self._scale)
+
+    def shift_odometry_error(self, drift: float, scale: float) -> None:
+        """The odometry fed in was re-calibrated by this much: every particle's guess moves the other way."""
+        if self.config.tracks_odometry_error and len(self._weights):
+            self._drift = self._drift - drift
+            self._scale = (1.0 + self._scale) / (1.0 + scale) - 1.0
 
     def predicted_inside_fraction(self) -> float:
         """Weighted fraction of particles whose sensor point is over the field (diagnostic)."""

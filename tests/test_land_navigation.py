@@ -1,30 +1,28 @@
-"""Land navigation: orientation functions, correlation errors, the decision rule, pose estimators."""
+"""The paper's land navigation: orientation functions, correlation errors, its decision rule, the vertex pose."""
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import numpy as np
 import pytest
 
 from antnav.localization.boundary_map import load_map, map_from_geojson
-from antnav.localization.geometry import rotation, wrap_angle
+from antnav.localization.geometry import rotation
 from antnav.localization.land_navigation import (
-    Estimator,
+    MAX_VERTICES,
     LandNavigationConfig,
     LandNavigator,
     MapShape,
     MatchStatus,
     Metric,
     orientation_function,
-    rigid_fit,
     vertex_pose,
 )
 
 HALF_PI = math.pi / 2
 OFFSET = (0.3, 0.0)
-ANTNAV = LandNavigationConfig(metric=Metric.ABSOLUTE, auto=True, estimator=Estimator.RIGID)
+PAPER = LandNavigationConfig(metric=Metric.ABSOLUTE, u_min=0.4, c_min=0.3)
 
 
 def polygon(ring):
@@ -62,7 +60,7 @@ def test_correlation_minimum_at_the_right_vertex():
     field = load_map("paper-map-1")
     v = field.vertices
     path = to_odom(np.vstack([v[4:], v[:4]]))
-    navigator = LandNavigator(field, ANTNAV, OFFSET)
+    navigator = LandNavigator(field, PAPER, OFFSET)
     match = navigator.match(path)
     assert match.best == 3 and match.errors[3] == pytest.approx(0.0, abs=1e-12)
     assert match.errors[np.arange(6) != 3].min() > 0.3
@@ -79,21 +77,8 @@ def test_paper_gate_waits_for_u_min_of_the_circumference():
     assert long.status == MatchStatus.MATCHED and long.best == 1
 
 
-def test_auto_gate_accepts_once_the_path_tells_the_vertex_from_its_look_alikes():
-    """4 m of path: too short to compare. One convex corner looks like any other: not yet. Passing the
-    concave one settles it."""
-    field = load_map("paper-map-1")
-    v = field.vertices
-    navigator = LandNavigator(field, ANTNAV, OFFSET)
-    assert navigator.match(to_odom([[8.0, 0.0], v[1], [10.0, 2.0]])).status == MatchStatus.TOO_SHORT
-    assert navigator.match(to_odom([[10.0, 2.0], v[2], v[3], [6.0, 6.0]])).status == MatchStatus.NO_MATCH
-    settled = navigator.match(to_odom([v[1], v[2], v[3], v[4]]))
-    assert settled.status == MatchStatus.MATCHED and settled.best == 4
-
-
-@pytest.mark.parametrize("config", [LandNavigationConfig(), ANTNAV], ids=["paper", "antnav"])
-def test_a_rectangle_is_ambiguous(config):
-    navigator = LandNavigator(RECTANGLE, config, OFFSET)
+def test_a_rectangle_is_ambiguous():
+    navigator = LandNavigator(RECTANGLE, LandNavigationConfig(), OFFSET)
     assert navigator.symmetric
     v = RECTANGLE.vertices
     match = navigator.match(to_odom(np.vstack([v[3:], v, v[:1]])))  # more than a lap, ends at vertex 0
@@ -101,20 +86,14 @@ def test_a_rectangle_is_ambiguous(config):
     assert set(match.candidates) == {0, 2}
 
 
-def test_an_l_shape_is_not_symmetric_and_derives_its_own_c_min():
-    navigator = LandNavigator(load_map("paper-map-1"), ANTNAV, OFFSET)
-    assert not navigator.symmetric
-    assert 0.1 < navigator.c_min < 1.0
+def test_an_l_shape_is_not_symmetric():
+    assert not LandNavigator(load_map("paper-map-1"), PAPER, OFFSET).symmetric
 
 
-def test_multiple_hypotheses_when_two_vertices_fit_equally_well():
-    """2 m east, a left turn, 4 m north: vertices 2 and 3 both end a 4 m edge after a left turn."""
-    field = load_map("paper-map-1")
-    path = to_odom([[8.0, 0.0], [10.0, 0.0], [10.0, 4.0]])
-    config = LandNavigationConfig(metric=Metric.ABSOLUTE, auto=True, hypothesis_ratio=1.5)
-    match = LandNavigator(field, config, OFFSET).match(path)
-    assert match.status == MatchStatus.MULTIPLE and match.candidates == (2, 3)
-    assert LandNavigator(field, ANTNAV, OFFSET).match(path).status == MatchStatus.NO_MATCH  # hypotheses off
+def test_maps_with_too_many_vertices_are_refused_with_a_way_out():
+    circle = polygon([[10 * math.cos(a), 10 * math.sin(a)] for a in np.linspace(0, 2 * math.pi, MAX_VERTICES + 2)[:-1]])
+    with pytest.raises(ValueError, match="use the antnav method"):
+        LandNavigator(circle, PAPER, OFFSET)
 
 
 def test_vertex_pose_hand_computed():
@@ -124,27 +103,6 @@ def test_vertex_pose_hand_computed():
     np.testing.assert_allclose(pose, [10.0, 3.7, HALF_PI], atol=1e-12)
 
 
-def test_rigid_fit_recovers_the_odometry_to_map_transform():
-    field = load_map("paper-map-2")
-    shape = MapShape(field)
-    v = field.vertices
-    # The DP chain and a dense trace along the boundary from vertex 9 round to vertex 4, in the odometry
-    # frame; every DP after the first sits 0.15 m past its corner along the outgoing edge, like real ones.
-    chain = np.vstack([v[9:], v[:5]])
-    outgoing = np.roll(v, -1, axis=0) - v
-    outgoing /= np.linalg.norm(outgoing, axis=1)[:, None]
-    lagged = chain.copy()
-    lagged[1:] += 0.15 * outgoing[[*range(10, 16), *range(5)]]
-    trace = np.vstack([np.linspace(a, b, 40, endpoint=False) for a, b in itertools.pairwise(chain)])
-    angle, shift = -0.4, np.array([1.5, 2.5])
-    odom = lambda p: (np.asarray(p) - shift) @ rotation(-angle).T  # noqa: E731 - map = R odom + shift
-    fit_angle, fit_shift, residual = rigid_fit(shape, odom(lagged), 4, ANTNAV, odom(trace))
-    assert wrap_angle(fit_angle - angle) == pytest.approx(0.0, abs=2e-3)
-    np.testing.assert_allclose(fit_shift, shift, atol=0.02)
-    assert residual < 0.02
-    navigator = LandNavigator(field, ANTNAV, OFFSET)
-    true_pose = np.array([5.0, 0.2, 0.3])
-    odom_pose = np.array([*odom(true_pose[:2]), true_pose[2] - angle])
-    estimate, _ = navigator.estimate(odom(lagged), 4, odom_pose, odom(trace))
-    np.testing.assert_allclose(estimate[:2], true_pose[:2], atol=0.03)
-    assert wrap_angle(estimate[2] - true_pose[2]) == pytest.approx(0.0, abs=3e-3)
+def test_the_estimate_is_the_vertex_pose():
+    navigator = LandNavigator(load_map("paper-map-1"), PAPER, OFFSET)
+    np.testing.assert_allclose(navigator.estimate(2), [10.0, 3.7, HALF_PI], atol=1e-12)

@@ -1,0 +1,170 @@
+"""Odometry self-calibration: learn a robot's systematic odometry errors from the boundary it follows.
+
+On a differential-drive robot the two systematic errors that dominate (UMBmark, Borenstein & Feng 1996)
+are the wheel-base error and the left/right wheel-radius ratio. With encoders integrated on the nominal
+geometry, a turn of true angle dtheta reads ``wheel_base_scale * dtheta`` and a straight metre drifts
+the heading by ``(wheel_ratio - 1) / wheel_base`` radians. Both leave a clear trace in the boundary's
+shape: the map's corners have known angles, its straight edges are straight. Each time the localizer
+knows where it is on the boundary, the place matcher fits the odometry path onto the map there with
+(almost) free drift and turn scale (:func:`antnav.localization.turning.fit_at`), and those residual
+errors update the calibration, which corrects every later odometry increment before the localizer uses
+it. A calibration saved by one run (``antnav run --save-calibration``) is where the next one starts.
+
+The fits use the path as the *uncorrected* odometry saw it (its own dominant-point chain, kept next to
+the localizer's): fitting the corrected path would measure only what the latest correction missed, and
+the same residual, taken in at every update along a path built before the update, would be applied
+again and again.
+
+The mean wheel radius (a distance scale) is not learned: it does not bend the path, and the particle
+filter's motion noise absorbs a percent of it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from antnav.localization.dominant_points import DominantPointConfig, DominantPoints
+
+
+@dataclass(frozen=True)
+class OdometryConfig:
+    """The robot's nominal geometry, where the calibration starts and how it learns."""
+
+    #: Nominal wheel base (m) the encoder increments were integrated with (Create 2: 0.235).
+    wheel_base: float = 0.235
+    #: Starting calibration: true wheel base / nominal, and left / right wheel radius.
+    wheel_base_scale: float = 1.0
+    wheel_ratio: float = 1.0
+    #: Learn the calibration online from the boundary (the ``antnav`` method).
+    learn: bool = False
+    #: Fit only paths at least this long (m, or the whole circumference if shorter): a short path holds
+    #: too few corners to tell a turn-scale error from noise.
+    min_path: float = 20.0
+    #: Fraction of each new estimate taken in (successive fits share most of their path).
+    gain: float = 0.2
+    #: A fit asking for more than this relative error (either quantity) is not a calibration but a wrong
+    #: place or a slip; it is ignored.
+    max_step: float = 0.05
+    #: The calibration stays within these bounds of nominal (a Create 2 with 20 % error is broken).
+    max_error: float = 0.15
+
+    def __post_init__(self) -> None:
+        if not self.wheel_base > 0.0:
+            raise ValueError(f"wheel_base must be positive, got {self.wheel_base}")
+        for name in ("wheel_base_scale", "wheel_ratio"):
+            value = getattr(self, name)
+            if not abs(value - 1.0) <= self.max_error:
+                raise ValueError(f"{name} {value} is more than {self.max_error:.0%} from 1; is this the right robot?")
+        if not 0.0 < self.gain <= 1.0:
+            raise ValueError(f"gain must lie in (0, 1], got {self.gain}")
+        if not (self.min_path > 0.0 and self.max_step > 0.0):
+            raise ValueError("min_path and max_step must be positive")
+
+
+class OdometryCalibration:
+    """The current estimate, the correction it applies to odometry increments, and the raw path it learns from.
+
+    Internally: ``turn_scale`` k (odometry turns k times the truth) and ``drift`` kappa (rad of heading
+    per metre of straight travel); a corrected increment turns (dtheta - kappa * dx) / k.
+    """
+
+    def __init__(self, config: OdometryConfig, dominant_points: DominantPointConfig) -> None:
+        self.config = config
+        self.turn_scale = config.wheel_base_scale
+        self.drift = ratio_to_drift(config.wheel_ratio, config.wheel_base)
+        #: Number of fits taken in so far.
+        self.updates = 0
+        self._raw_pose = [0.0, 0.0, 0.0]
+        self.raw_path = DominantPoints(dominant_points)
+        self._raw_sensor = (0.0, 0.0)
+
+    @property
+    def wheel_base_scale(self) -> float:
+        return self.turn_scale
+
+    @property
+    def wheel_ratio(self) -> float:
+        return drift_to_ratio(self.drift, self.config.wheel_base)
+
+    def correct(self, dx: float, dy: float, dtheta: float) -> tuple[float, float, float]:
+        """An odometry increment (previous robot frame) with the calibration applied; the raw one is
+        integrated too (when learning), for the raw path."""
+        if self.config.learn:
+            x, y, th = self._raw_pose
+            c, s = math.cos(th), math.sin(th)
+            self._raw_pose = [x + c * dx - s * dy, y + s * dx + c * dy, th + dtheta]
+        if self.turn_scale == 1.0 and self.drift == 0.0:
+            return dx, dy, dtheta
+        return dx, dy, (dtheta - self.drift * dx) / self.turn_scale
+
+    def observe_sensor(self, offset: tuple[float, float]) -> None:
+        """The sensor point of the raw odometry pose joins the raw path (called while following)."""
+        x, y, th = self._raw_pose
+        c, s = math.cos(th), math.sin(th)
+        self._raw_sensor = (x + c * offset[0] - s * offset[1], y + s * offset[0] + c * offset[1])
+        self.raw_path.add(self._raw_sensor)
+
+    def forget_path(self) -> None:
+        self.raw_path.reset()
+
+    def raw_points(self, straight_tail: float) -> tuple[NDArray[np.float64], float]:
+        """The raw path for a fit, and how far (m) its end lies behind the current sensor point.
+
+        The current point ends the path while the points since the newest dominant point lie on a line
+        (errorLineFit below ``straight_tail`` m^2), as for matching.
+        """
+        points = self.raw_path.points
+        if self.raw_path.tail_error <= straight_tail:
+            return np.vstack([points, [self._raw_sensor]]), 0.0
+        return points, float(np.hypot(points[-1, 0] - self._raw_sensor[0], points[-1, 1] - self._raw_sensor[1]))
+
+    def update(self, scale_error: float, backward_drift: float) -> tuple[float, float] | None:
+        """Take in a fit of the raw odometry path: its turns were (1 + scale_error) times the map's and its
+        heading drifted by ``backward_drift`` rad per metre of backward arc.
+
+        Returns how the correction of *corrected* increments changed (drift in rad/m of the corrected
+        odometry, relative turn scale), or None when the fit was ignored.
+        """
+        cfg = self.config
+        if not (math.isfinite(scale_error) and math.isfinite(backward_drift)):
+            return None
+        turn_scale = 1.0 + scale_error
+        drift = -backward_drift  # the raw heading gains kappa per forward metre: -kappa per backward metre
+        limit = cfg.max_error
+        limit_drift = ratio_to_drift(1.0 + limit, cfg.wheel_base)
+        if abs(turn_scale - 1.0) > limit or abs(drift) > limit_drift:
+            return None
+        if self.updates and (
+            abs(turn_scale - self.turn_scale) > cfg.max_step or abs(drift - self.drift) * cfg.wheel_base > cfg.max_step
+        ):
+            return None  # far from what the boundary said so far: a slip or a wrong place, not the robot
+        old_scale, old_drift = self.turn_scale, self.drift
+        self.turn_scale += cfg.gain * (turn_scale - self.turn_scale)
+        self.drift += cfg.gain * (drift - self.drift)
+        self.updates += 1
+        return (self.drift - old_drift) / old_scale, self.turn_scale / old_scale - 1.0
+
+    def as_dict(self) -> dict[str, Any]:
+        """The fields of ``odometry_calibration`` in state messages, run JSON and logs."""
+        return {"wheel_base_scale": self.wheel_base_scale, "wheel_ratio": self.wheel_ratio, "updates": self.updates}
+
+
+def ratio_to_drift(ratio: float, wheel_base: float) -> float:
+    """Heading drift (rad/m) of odometry on a robot whose left/right wheel radius ratio is ``ratio``.
+
+    Both wheels turning alike, the left one covers (1 + e/2) and the right one (1 - e/2) of the nominal
+    distance with e = 2 (ratio - 1) / (ratio + 1): the truth turns right by e / wheel_base per metre
+    while the odometry goes straight, so the odometry heading gains e / wheel_base per metre on the truth.
+    """
+    return 2.0 * (ratio - 1.0) / (ratio + 1.0) / wheel_base
+
+
+def drift_to_ratio(drift: float, wheel_base: float) -> float:
+    """The inverse of :func:`ratio_to_drift`."""
+    e = drift * wheel_base
+    return (2.0 + e) / (2.0 - e)

@@ -1,0 +1,486 @@
+"""antnav's land navigation: where on the map's rings is the robot, as a probability over places.
+
+The robot's path (dominant points plus its current sensor point, in the odometry frame) is compared with
+every ring of the map (the outer boundary and each hole: a robot whose first contact is a flower bed
+follows the bed) at every offset, with :mod:`antnav.localization.turning`. Each offset's cost becomes a
+likelihood through the noise model's temperature, and the posterior over *places* (ring, arc position)
+decides: a place is *matched* once the posterior mass within ``place_radius`` of it passes
+``decide_probability``. There are no thresholds in fractions of the circumference: the decision comes as
+soon as the boundary seen so far is unique, on a map of corners and on a smooth pond alike.
+
+Places the map cannot tell apart (a rectangle's four corners, any offset of a circle) are found once,
+from the rings' own turning functions compared with themselves (*twins*). Mass spread over twins is an
+*ambiguous* answer, reported as such instead of guessed.
+
+The pose of a matched place comes from a rigid fit of the path, first undistorted with the fit's own
+drift and turn scale, onto the ring around that place: arc-length correspondences, then closest-point
+iterations on the raw sensor trace (which wiggles evenly about the boundary).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from antnav.localization.boundary_map import BoundaryMap
+from antnav.localization.geometry import rotation, wrap_angle
+from antnav.localization.land_navigation import MatchStatus
+from antnav.localization.turning import (
+    PathCells,
+    Priors,
+    Ring,
+    RingFit,
+    fit_ring,
+    make_ring,
+    path_cells,
+    self_match_cost,
+)
+
+
+@dataclass(frozen=True)
+class PlaceMatchConfig:
+    """Parameters of antnav's land navigation (see the module docstring)."""
+
+    #: Cell length of the turning functions (m): the grid of offsets and the resolution of a place.
+    cell: float = 0.1
+    #: Gaussian smoothing (m) of both turning functions, so corners a little off along the path cost little.
+    blur: float = 0.25
+    #: Path arc-length stretches tried (the path's arc is (1 + stretch) times the map's: dominant points
+    #: cut corners, a wheel-radius error misjudges distance); the posterior sums over them.
+    stretches: tuple[float, ...] = (-0.045, -0.03, -0.015, 0.0, 0.015)
+    #: Compare only paths at least this long (m): a metre or two fits anywhere.
+    min_length: float = 4.0
+    #: Compare again after this much more path (m), and at every new dominant point.
+    interval: float = 0.5
+    #: The current sensor point ends the compared path only while the points since the newest dominant
+    #: point still lie on a line (their errorLineFit below this fraction of e_max); while the robot turns
+    #: a corner that has no DP yet, the chord to the current point would cut the corner.
+    straight_tail: float = 0.25
+    #: Prior of the odometry's heading drift (rad/m): a 1 % wheel-radius ratio on a Create 2 is 0.043.
+    drift_sigma: float = 0.05
+    #: Prior of the odometry's turn scale error (the wheel-base error, a few percent).
+    scale_sigma: float = 0.03
+    #: Noise model of the match: cost (rad^2 m) per unit of log likelihood. Calibrated on simulated runs
+    #: (``antnav bench matcher``) so that a place declared at ``decide_probability`` is right that often.
+    temperature: float = 0.05
+    #: Posterior mass within this arc distance (m) of the best place counts for that place, and so does the
+    #: rest of its hill up to max_spread (along a smooth curve the posterior spreads along the track).
+    place_radius: float = 1.0
+    max_spread: float = 5.0
+    #: Declare a place once its mass passes this.
+    decide_probability: float = 0.999
+    #: Several places that together pass ``decide_probability`` become hypotheses, at most this many,
+    #: each with at least ``hypothesis_probability`` of the mass.
+    max_hypotheses: int = 3
+    hypothesis_probability: float = 0.02
+    #: Two places whose whole laps differ by less than this (rad^2 m) are twins (symmetry).
+    twin_tolerance: float = 0.05
+    #: Rigid fit: a path point s metres back weighs exp(-s / path_decay); the sensor trace refines it with
+    #: weights exp(-s / trace_decay); trace points farther than trace_outlier from the ring are ignored.
+    path_decay: float = 20.0
+    trace_decay: float = 5.0
+    trace_outlier: float = 0.5
+    fit_iterations: int = 8
+    fit_spacing: float = 0.2
+
+    def __post_init__(self) -> None:
+        positive = (
+            "max_spread",
+            "cell",
+            "min_length",
+            "interval",
+            "temperature",
+            "place_radius",
+            "path_decay",
+            "trace_decay",
+            "fit_spacing",
+        )
+        for name in positive:
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if not 0.5 < self.decide_probability < 1.0:
+            raise ValueError(f"decide_probability must lie in (0.5, 1), got {self.decide_probability}")
+        if self.drift_sigma < 0.0 or self.scale_sigma < 0.0:
+            raise ValueError("drift_sigma and scale_sigma must not be negative")
+        if self.max_hypotheses < 1 or self.fit_iterations < 1:
+            raise ValueError("max_hypotheses and fit_iterations must be at least 1")
+
+    @property
+    def priors(self) -> Priors:
+        return Priors(self.drift_sigma, self.scale_sigma, self.temperature)
+
+
+@dataclass(frozen=True)
+class Place:
+    """A position on one ring of the map: ``ring`` 0 is the outer boundary, 1.. the holes."""
+
+    ring: int
+    arc: float  # forward arc from the ring's first vertex (m)
+    probability: float
+    drift: float  # fitted odometry heading drift there (rad/m of backward arc)
+    scale: float  # fitted turn scale error there
+    cost: float  # fit cost (rad^2 m)
+    spread: float = 0.0  # standard deviation (m) of the posterior along the ring around the place
+
+
+@dataclass(frozen=True)
+class PlaceMatch:
+    """The outcome of one comparison: status, the places (best first) and what was compared."""
+
+    status: MatchStatus
+    places: tuple[Place, ...] = ()
+    path_length: float = 0.0
+    #: Posterior mass of the best place's twins besides itself (ambiguity).
+    twin_probability: float = 0.0
+    #: The posterior per ring cell (sums to 1 over all rings); empty when not compared.
+    probability: tuple[NDArray[np.float64], ...] = field(default=(), repr=False, compare=False)
+
+    @property
+    def best(self) -> Place | None:
+        return self.places[0] if self.places else None
+
+
+@dataclass(frozen=True)
+class Twin:
+    """Ring ``other`` at arc s + ``shift`` looks like ring ``ring`` at arc s, all the way round."""
+
+    ring: int
+    other: int
+    shift: float
+
+
+def _cyclic_distance(a: NDArray[np.float64], b: float, period: float) -> NDArray[np.float64]:
+    d = np.mod(a - b, period)
+    return np.minimum(d, period - d)
+
+
+def find_twins(rings: list[Ring], tolerance: float, exclude: float) -> list[Twin]:
+    """Pairs of places that no path can tell apart: whole laps that coincide after a shift.
+
+    A ring is its own twin at shift 0; other shifts closer than ``exclude`` (m) to 0 are the same place.
+    Only local minima of the lap cost count, so a smooth near-circle yields its symmetric offsets, not
+    every cell next to them.
+    """
+    twins: list[Twin] = []
+    for a in rings:
+        for b in rings:
+            cost = self_match_cost(a, b)  # cost[k] small: ring a at arc s + k h looks like ring b at arc s
+            minima = (cost <= np.roll(cost, 1)) & (cost <= np.roll(cost, -1)) & (cost < tolerance)
+            for k in np.flatnonzero(minima):
+                shift = float(k * a.step)
+                if a.index == b.index and min(shift, a.circumference - shift) < exclude:
+                    continue
+                twins.append(Twin(b.index, a.index, shift))
+    return twins
+
+
+class PlaceMatcher:
+    """Compares robot paths with one map; holds what can be precomputed from the map alone."""
+
+    def __init__(self, boundary: BoundaryMap, config: PlaceMatchConfig, sensor_offset: tuple[float, float]) -> None:
+        self.boundary = boundary
+        self.config = config
+        self.sensor_offset = sensor_offset
+        rings_vertices = [boundary.vertices, *boundary.holes]
+        self.rings = [
+            make_ring(v, i, 1 if i == 0 else -1, config.cell, config.blur) for i, v in enumerate(rings_vertices)
+        ]
+        self.twins = find_twins(self.rings, config.twin_tolerance, config.place_radius)
+        self.circumference = sum(r.circumference for r in self.rings)
+
+    @property
+    def symmetric(self) -> bool:
+        """True when some places can never be told apart (rotational symmetry, congruent beds)."""
+        return bool(self.twins)
+
+    def path_cells(self, points: NDArray[np.float64], ring: Ring, stretch: float = 0.0) -> PathCells:
+        """The path on ``ring``'s cells (at most as long as all the rings together), smoothed like the rings."""
+        return path_cells(points, ring.step, self.circumference, self.config.blur, stretch)
+
+    def fit(self, points: NDArray[np.float64], ring: Ring, priors: Priors) -> RingFit:
+        """The path fitted on ``ring`` at every offset, summed over the stretches: the evidence of an offset is
+        the sum over stretches (uniform prior), its drift, scale and cost those of its best stretch."""
+        fits = [fit_ring(self.path_cells(points, ring, s), ring, priors) for s in self.config.stretches]
+        evidence = np.stack([f.log_evidence for f in fits])
+        best = np.argmax(evidence, axis=0)
+        cells = np.arange(ring.cells)
+        top = evidence[best, cells]
+        log_evidence = top + np.log(np.exp(evidence - top).sum(axis=0) / len(fits))
+
+        def pick(name: str) -> NDArray[np.float64]:
+            return np.stack([getattr(f, name) for f in fits])[best, cells]
+
+        return RingFit(ring, pick("cost"), log_evidence, pick("drift"), pick("scale"))
+
+    def posterior(
+        self, points: NDArray[np.float64], priors: Priors | None = None
+    ) -> tuple[list[RingFit], list[NDArray[np.float64]]]:
+        """The fits of the path on every ring and the posterior probability of each ring cell (sums to 1)."""
+        priors = priors or self.config.priors
+        fits = [self.fit(points, ring, priors) for ring in self.rings]
+        top = max(float(f.log_evidence.max()) for f in fits)
+        weights = [np.exp(f.log_evidence - top) for f in fits]
+        total = sum(float(w.sum()) for w in weights)
+        return fits, [w / total for w in weights]
+
+    def match(self, points: NDArray[np.float64]) -> PlaceMatch:
+        """Where the newest point of the path (oldest first, odometry frame) lies on the map."""
+        cfg = self.config
+        length = path_length(points)
+        if length < cfg.min_length:
+            return PlaceMatch(MatchStatus.TOO_SHORT, path_length=length)
+        fits, probability = self.posterior(points)
+        places = self._modes(fits, probability)
+        best = places[0]
+        twin_mass = self._twin_mass(best, probability)
+        status, kept = MatchStatus.NO_MATCH, places
+        held = [p for p in places if p.probability >= cfg.hypothesis_probability]
+        if best.probability >= cfg.decide_probability:
+            status, kept = MatchStatus.MATCHED, [best]
+        elif best.probability + twin_mass >= cfg.decide_probability:
+            status = MatchStatus.AMBIGUOUS
+        elif 2 <= len(held) <= cfg.max_hypotheses and sum(p.probability for p in held) >= cfg.decide_probability:
+            status, kept = MatchStatus.MULTIPLE, held
+        return PlaceMatch(status, tuple(kept), length, twin_mass, tuple(probability))
+
+    def place_of(self, point: NDArray[np.float64]) -> tuple[int, float]:
+        """The ring and forward arc of the ring grid point nearest to ``point`` (map frame)."""
+        best = (0, 0.0, math.inf)
+        for ring in self.rings:
+            d2 = ((ring.points - point) ** 2).sum(axis=1)
+            k = int(np.argmin(d2))
+            if d2[k] < best[2]:
+                best = (ring.index, k * ring.step, float(d2[k]))
+        return best[0], best[1]
+
+    def mass_near(self, match: PlaceMatch, ring: int, arc: float) -> float:
+        """Posterior mass of ``match`` within place_radius of forward ``arc`` on ``ring``."""
+        return self._mass_near(self.rings[ring], match.probability[ring], arc) if match.probability else 0.0
+
+    def _mass_near(self, ring: Ring, probability: NDArray[np.float64], arc: float) -> float:
+        arcs = np.arange(ring.cells) * ring.step
+        return float(probability[_cyclic_distance(arcs, arc, ring.circumference) <= self.config.place_radius].sum())
+
+    def _modes(self, fits: list[RingFit], probability: list[NDArray[np.float64]]) -> list[Place]:
+        """The best places, best first (up to max_hypotheses + 1), each with the mass of its hill."""
+        cfg = self.config
+        remaining = [p.copy() for p in probability]
+        places: list[Place] = []
+        for _ in range(cfg.max_hypotheses + 1):
+            ring_index = int(np.argmax([r.max() for r in remaining]))
+            cell = int(np.argmax(remaining[ring_index]))
+            if remaining[ring_index][cell] <= 0.0 and places:
+                break
+            ring, fit = self.rings[ring_index], fits[ring_index]
+            hill = self._hill(ring, remaining[ring_index], cell)
+            mass = remaining[ring_index][hill]
+            offsets = (hill - cell + ring.cells // 2) % ring.cells - ring.cells // 2
+            spread = float(np.sqrt(mass @ (offsets * ring.step) ** 2 / mass.sum())) if mass.sum() > 0 else 0.0
+            remaining[ring_index][hill] = 0.0
+            places.append(
+                Place(
+                    ring_index,
+                    _refine_arc(fit, cell),
+                    float(mass.sum()),
+                    float(fit.drift[cell]),
+                    float(fit.scale[cell]),
+                    float(fit.cost[cell]),
+                    spread,
+                )
+            )
+        return places
+
+    def _hill(self, ring: Ring, probability: NDArray[np.float64], peak: int) -> NDArray[np.intp]:
+        """The cells of the posterior's hill around ``peak``: within place_radius, and on along the ring while
+        the posterior keeps falling (a smooth curve spreads a place along the track), at most max_spread."""
+        cfg = self.config
+        n = ring.cells
+        tail = probability[peak] * 1e-3
+        reach = min(n // 2, round(cfg.max_spread / ring.step))
+        radius = round(cfg.place_radius / ring.step)
+        sides = []
+        for direction in (1, -1):
+            k = 0
+            while k < reach:
+                here, there = probability[(peak + direction * k) % n], probability[(peak + direction * (k + 1)) % n]
+                if k >= radius and there > here and there > tail:
+                    break
+                k += 1
+            sides.append(k)
+        return np.unique((peak + np.arange(-sides[1], sides[0] + 1)) % n)
+
+    def _twin_mass(self, best: Place, probability: list[NDArray[np.float64]]) -> float:
+        """Posterior mass at the places that look exactly like ``best``."""
+        mass = 0.0
+        for twin in self.twins:
+            if twin.ring == best.ring:
+                other = self.rings[twin.other]
+                mass += self._mass_near(other, probability[twin.other], best.arc + twin.shift)
+        return mass
+
+    # -- the pose of a place -------------------------------------------------------------------------------
+    def estimate(
+        self,
+        points: NDArray[np.float64],
+        place: Place,
+        odom_pose: NDArray[np.float64],
+        trace: NDArray[np.float64] | None = None,
+    ) -> tuple[NDArray[np.float64], float]:
+        """The current robot pose in the map if the path's newest point is at ``place``, and the fit's RMS
+        residual (m). ``points`` and ``trace`` are the path and the raw sensor trace (odometry frame,
+        oldest first); both end at the current sensor point."""
+        cfg = self.config
+        ring = self.rings[place.ring]
+        path = undistort(points, place.drift, place.scale)
+        length = min(path_length(path), ring.circumference)
+        s = np.arange(0.0, length, cfg.fit_spacing)
+        source = _points_back(path, s)
+        weights = np.exp(-s / cfg.path_decay)
+        lead = 0.0  # how far the trace (to the current sensor point) runs on past the path's end
+        if trace is not None and len(trace):
+            lead = float(np.hypot(*(trace[-1] - points[-1])))
+        target_ring = ring.window(place.arc - length - 2.0, place.arc + lead + 2.0)
+        angle, translation = weighted_rigid_transform(source, ring.point_at(place.arc - s), weights)
+        angle, translation, residual = closest_point_fit(
+            target_ring, source, weights, angle, translation, cfg.fit_iterations
+        )
+        if trace is not None and len(trace) >= 3:
+            straight = undistort(trace, place.drift, place.scale)
+            arc = _arc_back(straight)
+            wanted = np.arange(0.0, min(length, float(arc[0])), cfg.fit_spacing)
+            pick = np.unique(len(arc) - 1 - np.searchsorted(arc[::-1], wanted, side="left"))
+            angle, translation, residual = closest_point_fit(
+                target_ring,
+                straight[pick],
+                np.exp(-arc[pick] / cfg.trace_decay),
+                angle,
+                translation,
+                cfg.fit_iterations,
+                cfg.trace_outlier,
+            )
+        return map_pose(angle, translation, odom_pose), residual
+
+
+def _refine_arc(fit: RingFit, cell: int) -> float:
+    """Sub-cell position of a cost minimum (a parabola through the cell and its neighbours)."""
+    ring = fit.ring
+    n = ring.cells
+    left, mid, right = fit.cost[(cell - 1) % n], fit.cost[cell], fit.cost[(cell + 1) % n]
+    curvature = left - 2.0 * mid + right
+    shift = 0.5 * (left - right) / curvature if curvature > 1e-12 else 0.0
+    return float((cell + max(-0.5, min(0.5, shift))) * ring.step % ring.circumference)
+
+
+def path_length(points: NDArray[np.float64]) -> float:
+    return float(np.hypot(*np.diff(points, axis=0).T).sum()) if len(points) > 1 else 0.0
+
+
+def _arc_back(points: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Arc length of each polyline point measured back from the newest (last) point."""
+    seg = np.hypot(*np.diff(points, axis=0).T)
+    return np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])
+
+
+def _points_back(points: NDArray[np.float64], s: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Points of a polyline (oldest first) at arc lengths s measured back from its newest point."""
+    rev = points[::-1]
+    knots = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(rev, axis=0).T))])
+    return np.stack([np.interp(s, knots, rev[:, 0]), np.interp(s, knots, rev[:, 1])], axis=-1)
+
+
+def undistort(points: NDArray[np.float64], drift: float, scale: float) -> NDArray[np.float64]:
+    """The polyline (oldest first) with the fitted odometry distortion taken out, newest point and heading kept.
+
+    Relative to its newest segment, a segment u metres back turned by (1 + scale) times the truth plus
+    ``drift`` * u; the inverse is applied to every segment and the polyline rebuilt backwards.
+    """
+    p = np.asarray(points, dtype=float)
+    if len(p) < 2 or (drift == 0.0 and scale == 0.0):
+        return p
+    segments = np.diff(p, axis=0)[::-1]  # newest first
+    lengths = np.hypot(segments[:, 0], segments[:, 1])
+    heading = np.arctan2(segments[:, 1], segments[:, 0])
+    relative = np.concatenate([[0.0], np.cumsum(wrap_angle(np.diff(heading)))])
+    u = np.cumsum(lengths) - 0.5 * lengths
+    corrected = heading[0] + (relative - drift * u) / (1.0 + scale)
+    steps = np.stack([np.cos(corrected), np.sin(corrected)], axis=1) * lengths[:, None]
+    rebuilt = p[-1] - np.concatenate([[[0.0, 0.0]], np.cumsum(steps, axis=0)])
+    return rebuilt[::-1]
+
+
+# -- rigid fits ---------------------------------------------------------------------------------------------
+
+#: A closest-point iteration that moves the fit by less than this (rad or m) ends the refinement.
+FIT_TOLERANCE = 1e-4
+
+
+def weighted_rigid_transform(
+    source: NDArray[np.float64], target: NDArray[np.float64], weights: NDArray[np.float64]
+) -> tuple[float, NDArray[np.float64]]:
+    """Rotation angle and translation minimising sum w |R source + t - target|^2 (2-D Kabsch)."""
+    w = weights / weights.sum()
+    mu_s = w @ source
+    mu_t = w @ target
+    a = source - mu_s
+    b = target - mu_t
+    cross = float(w @ (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))
+    dot = float(w @ (a * b).sum(axis=1))
+    angle = float(np.arctan2(cross, dot))
+    return angle, mu_t - rotation(angle) @ mu_s
+
+
+def closest_points_on_polyline(polyline: NDArray[np.float64], points: NDArray[np.float64]) -> NDArray[np.float64]:
+    """For each point (M, 2) the closest point on an open polyline (K, 2), vectorised over both.
+
+    Works on (M, K-1) arrays of x and y separately: a few microseconds per operation instead of the
+    (M, K, 2) temporaries of the obvious formulation (this runs in every closest-point iteration).
+    """
+    start = polyline[:-1]
+    edge = np.diff(polyline, axis=0)
+    inv_len2 = 1.0 / np.maximum((edge * edge).sum(axis=1), 1e-18)
+    dx = points[:, 0, None] - start[None, :, 0]
+    dy = points[:, 1, None] - start[None, :, 1]
+    t = np.clip((dx * edge[:, 0] + dy * edge[:, 1]) * inv_len2, 0.0, 1.0)
+    rx = dx - t * edge[:, 0]
+    ry = dy - t * edge[:, 1]
+    k = np.argmin(rx * rx + ry * ry, axis=1)
+    tk = t[np.arange(len(points)), k]
+    return start[k] + tk[:, None] * edge[k]
+
+
+def closest_point_fit(
+    polyline: NDArray[np.float64],
+    source: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    angle: float,
+    translation: NDArray[np.float64],
+    iterations: int,
+    outlier: float = np.inf,
+) -> tuple[float, NDArray[np.float64], float]:
+    """Iterate rigid fits of ``source`` to its closest points on ``polyline``; returns the weighted RMS residual.
+
+    Stops early once an iteration moves the fit by less than FIT_TOLERANCE (radians or metres).
+    """
+    for _ in range(iterations):
+        moved = source @ rotation(angle).T + translation
+        target = closest_points_on_polyline(polyline, moved)
+        w = weights * (np.hypot(*(moved - target).T) < outlier)
+        if w.sum() <= 0.0:
+            break
+        new_angle, new_translation = weighted_rigid_transform(source, target, w)
+        step = max(abs(new_angle - angle), float(np.abs(new_translation - translation).max()))
+        angle, translation = new_angle, new_translation
+        if step < FIT_TOLERANCE:
+            break
+    moved = source @ rotation(angle).T + translation
+    d2 = ((moved - closest_points_on_polyline(polyline, moved)) ** 2).sum(axis=1)
+    return angle, translation, float(np.sqrt(weights @ d2 / weights.sum()))
+
+
+def map_pose(angle: float, translation: NDArray[np.float64], odom_pose: NDArray[np.float64]) -> NDArray[np.float64]:
+    """An odometry-frame pose expressed in the map frame through the transform (angle, translation)."""
+    xy = rotation(angle) @ np.asarray(odom_pose[:2], dtype=float) + translation
+    return np.array([xy[0], xy[1], wrap_angle(odom_pose[2] + angle)])
