@@ -3,11 +3,17 @@
 Everything downstream relies on the invariants established here: the outer ring is counter-clockwise
 (so the wall follower, which keeps the boundary on the robot's right, travels along it in vertex order),
 has no repeated closing vertex, no duplicate or collinear vertices, and at least three corners.
+
+Whatever a file holds, loading it gives a map or a :class:`MapError` naming the problem and the fix:
+only regular files up to :data:`MAX_MAP_BYTES` are read (a device or a pipe could be endless), and a map
+of more than :data:`MAX_VERTICES` vertices is refused. Maps in longitude/latitude degrees are projected
+to metres or refused (see :mod:`antnav.localization.lonlat`).
 """
 
 from __future__ import annotations
 
 import json
+import stat
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -19,10 +25,30 @@ from numpy.typing import ArrayLike, NDArray
 from shapely.geometry import Polygon
 from shapely.validation import explain_validity
 
+from antnav.localization.lonlat import (
+    CRS_CHOICES,
+    CrsError,
+    declared_crs,
+    degrees_hint,
+    looks_like_degrees,
+    project_rings,
+)
+
 #: Angle (radians) below which a vertex counts as collinear with its neighbours and is dropped.
 COLLINEAR_TOLERANCE = 1e-9
 #: Distance (metres) below which two consecutive vertices count as the same vertex.
 DUPLICATE_TOLERANCE = 1e-9
+#: Most vertices (outer ring and holes together) a map may have. Loading and validating 100,000 takes
+#: about a second; the land navigation's shape matcher is what has to keep up with the map beyond that.
+MAX_VERTICES = 100_000
+#: Largest map file read (bytes): 100,000 vertices take about 4 MB of compact GeoJSON, 15 MB indented.
+MAX_MAP_BYTES = 32 * 2**20
+#: Largest coordinate (m) from the map frame's origin: 100,000 km is no place on Earth in any projected
+#: CRS (a UTM northing is at most 10,000 km), so such numbers are garbage, not a field.
+MAX_COORDINATE = 1e8
+#: Property values of ``units`` that declare a map in metres or in degrees.
+METRE_UNITS = frozenset({"m", "metre", "metres", "meter", "meters"})
+DEGREE_UNITS = frozenset({"deg", "degree", "degrees"})
 
 
 class MapError(ValueError):
@@ -41,6 +67,9 @@ class BoundaryMap:
     vertices: NDArray[np.float64]
     holes: tuple[NDArray[np.float64], ...] = ()
     geojson: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    #: How the file's coordinates were turned into metres (None: they were metres), kept with the map
+    #: and written into its GeoJSON so that a log records where the field is on Earth.
+    projection: dict[str, Any] | None = field(default=None, compare=False)
     polygon: Polygon = field(init=False, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -77,7 +106,8 @@ class BoundaryMap:
         the mock's simulation thread and the localizer must not share one polygon: doing so occasionally
         gave wrong ``contains`` answers, which made a run irreproducible by replay.
         """
-        return BoundaryMap(self.name, self.vertices.copy(), tuple(h.copy() for h in self.holes), self.geojson)
+        holes = tuple(h.copy() for h in self.holes)
+        return BoundaryMap(self.name, self.vertices.copy(), holes, self.geojson, self.projection)
 
     def contains(self, points: ArrayLike) -> NDArray[np.bool_]:
         """Vectorised "is this point inside the field" for points of shape (..., 2).
@@ -97,12 +127,15 @@ class BoundaryMap:
         """The normalised map as a GeoJSON FeatureCollection (what antnav serves and records)."""
         rings = [self.vertices, *self.holes]
         coords = [[[float(x), float(y)] for x, y in np.vstack([r, r[:1]])] for r in rings]
+        properties: dict[str, Any] = {"name": self.name, "units": "m", "frame": "map"}
+        if self.projection is not None:
+            properties["projection"] = self.projection
         return {
             "type": "FeatureCollection",
             "features": [
                 {
                     "type": "Feature",
-                    "properties": {"name": self.name, "units": "m", "frame": "map"},
+                    "properties": properties,
                     "geometry": {"type": "Polygon", "coordinates": coords},
                 }
             ],
@@ -126,18 +159,30 @@ def _first_self_intersection(ring: NDArray[np.float64]) -> tuple[float, float] |
     return float(x), float(y)
 
 
-def _clean_ring(raw: Any, what: str, ccw: bool) -> NDArray[np.float64]:
-    """Validate one ring's numbers, drop closure, duplicates and collinear vertices, fix orientation."""
+def _ring_array(raw: Any, what: str) -> NDArray[np.float64]:
+    """One ring's coordinates as an (n, 2) array of finite numbers (a third coordinate, altitude, is dropped)."""
     try:
         ring = np.asarray(raw, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise MapError(f"{what}: coordinates are not numbers ({exc}); write each vertex as [x, y] in metres") from None
+    except (TypeError, ValueError, OverflowError) as exc:
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise MapError(f"{what}: coordinates are not numbers ({reason}); write each vertex as [x, y]") from None
     if ring.ndim != 2 or ring.shape[0] == 0 or ring.shape[1] < 2:
         raise MapError(f"{what}: expected a list of [x, y] vertices, got an array of shape {ring.shape}")
     ring = ring[:, :2]
     if not np.all(np.isfinite(ring)):
         bad = int(np.argwhere(~np.isfinite(ring))[0, 0])
-        raise MapError(f"{what}: vertex {bad} has a non-finite coordinate {ring[bad].tolist()}; use finite metres")
+        raise MapError(f"{what}: vertex {bad} has a non-finite coordinate {ring[bad].tolist()}; use finite numbers")
+    return ring
+
+
+def _clean_ring(ring: NDArray[np.float64], what: str, ccw: bool) -> NDArray[np.float64]:
+    """Drop closure, duplicate and collinear vertices of a ring in metres, check it is simple, fix orientation."""
+    if np.abs(ring).max() > MAX_COORDINATE:
+        bad = int(np.argwhere(np.abs(ring) > MAX_COORDINATE)[0, 0])
+        raise MapError(
+            f"{what}: vertex {bad} {ring[bad].tolist()} lies more than {MAX_COORDINATE:.0e} m from the origin; "
+            "give the field in metres of a local or projected frame"
+        )
     # Drop consecutive duplicates, then the GeoJSON closing vertex; the first vertex stays first.
     keep = np.ones(len(ring), dtype=bool)
     keep[1:] = np.hypot(*np.diff(ring, axis=0).T) > DUPLICATE_TOLERANCE
@@ -171,14 +216,53 @@ def _clean_ring(raw: Any, what: str, ccw: bool) -> NDArray[np.float64]:
     return ring
 
 
+_FIELD_TYPES = ("Polygon", "MultiPolygon")
+
+
+def _geometry_rings(geom: Any, where: str) -> list[Any]:
+    """The rings of a Polygon or single-polygon MultiPolygon geometry object."""
+    if not isinstance(geom, dict):
+        raise MapError(f"{where} has no geometry object; give it a Polygon geometry")
+    kind = geom.get("type")
+    coords = geom.get("coordinates")
+    if kind == "Polygon":
+        if not isinstance(coords, list) or not coords:
+            raise MapError("the Polygon has no coordinates; give it an outer ring of [x, y] vertices")
+        return coords
+    if kind == "MultiPolygon":
+        if not isinstance(coords, list) or len(coords) != 1:
+            count = len(coords) if isinstance(coords, list) else 0
+            raise MapError(f"the MultiPolygon holds {count} polygons; antnav needs exactly one field")
+        if not isinstance(coords[0], list) or not coords[0]:
+            raise MapError("the MultiPolygon's polygon has no coordinates; give it an outer ring of [x, y] vertices")
+        return coords[0]
+    shown = kind if isinstance(kind, str) else type(kind).__name__
+    raise MapError(f"GeoJSON type {shown!r} is not a field; use a Polygon")
+
+
+def _feature(feature: dict[str, Any], where: str) -> tuple[list[Any], dict[str, Any]]:
+    props = feature.get("properties")
+    if props is None:
+        props = {}
+    if not isinstance(props, dict):
+        raise MapError(f"{where}'s 'properties' is a {type(props).__name__}; it must be an object (or null)")
+    return _geometry_rings(feature.get("geometry"), where), props
+
+
 def _extract_polygon(doc: Any) -> tuple[list[Any], dict[str, Any]]:
     """Find the single polygon in a GeoJSON document; return its rings and the feature properties."""
-    if not isinstance(doc, dict) or "type" not in doc:
+    if not isinstance(doc, dict) or not isinstance(doc.get("type"), str):
         raise MapError("not a GeoJSON object (no 'type'); expected a Polygon, Feature or FeatureCollection")
     kind = doc["type"]
     if kind == "FeatureCollection":
-        feats = [f for f in doc.get("features") or [] if isinstance(f, dict) and f.get("geometry")]
-        polys = [f for f in feats if f["geometry"].get("type") in ("Polygon", "MultiPolygon")]
+        features = doc.get("features")
+        if not isinstance(features, list):
+            raise MapError("the FeatureCollection's 'features' is not a list; make it a list of Feature objects")
+        polys = [
+            f
+            for f in features
+            if isinstance(f, dict) and isinstance(f.get("geometry"), dict) and f["geometry"].get("type") in _FIELD_TYPES
+        ]
         if not polys:
             raise MapError("the FeatureCollection holds no Polygon feature; add one Polygon for the field")
         if len(polys) > 1:
@@ -186,49 +270,88 @@ def _extract_polygon(doc: Any) -> tuple[list[Any], dict[str, Any]]:
                 f"the FeatureCollection holds {len(polys)} polygons; antnav needs exactly one field "
                 "(put flower beds and trees in as holes of that polygon)"
             )
-        rings, _ = _extract_polygon(polys[0]["geometry"])
-        return rings, dict(polys[0].get("properties") or {})
+        return _feature(polys[0], "the Polygon feature")
     if kind == "Feature":
-        geom = doc.get("geometry")
-        if not geom:
-            raise MapError("the Feature has no geometry; give it a Polygon geometry")
-        rings, _ = _extract_polygon(geom)
-        return rings, dict(doc.get("properties") or {})
-    if kind == "Polygon":
-        rings = doc.get("coordinates")
-        if not isinstance(rings, list) or not rings:
-            raise MapError("the Polygon has no coordinates; give it an outer ring of [x, y] vertices")
-        return rings, {}
-    if kind == "MultiPolygon":
-        polys = doc.get("coordinates") or []
-        if len(polys) != 1:
-            raise MapError(f"the MultiPolygon holds {len(polys)} polygons; antnav needs exactly one field")
-        return polys[0], {}
-    raise MapError(f"GeoJSON type {kind!r} is not a field; use a Polygon (metres, map frame)")
+        return _feature(doc, "the Feature")
+    return _geometry_rings(doc, "the document"), {}
 
 
-def map_from_geojson(doc: Any, name: str = "map") -> BoundaryMap:
-    """Build and validate a :class:`BoundaryMap` from a parsed GeoJSON document."""
-    rings, props = _extract_polygon(doc)
-    name = str(props.get("name") or name)
-    outer = _clean_ring(rings[0], f"map {name!r}: outer ring", ccw=True)
-    holes = tuple(_clean_ring(r, f"map {name!r}: hole {i + 1}", ccw=False) for i, r in enumerate(rings[1:]))
+def _in_metres(
+    doc: Any, rings: list[NDArray[np.float64]], props: dict[str, Any], crs: str, what: str
+) -> tuple[list[NDArray[np.float64]], dict[str, Any] | None]:
+    """The rings in metres and the projection applied (None: none), following ``crs`` (see lonlat)."""
+    if crs not in CRS_CHOICES:
+        raise MapError(f"unknown map CRS {crs!r}; choose one of {', '.join(CRS_CHOICES)}")
+    units = props.get("units")
+    units = units.strip().lower() if isinstance(units, str) else None
+    declared = declared_crs(doc)
+    if declared == "web-mercator" and crs != "metres":
+        raise MapError(
+            f"{what} is in Web Mercator (EPSG:3857), whose units are not ground metres; export it in WGS84 "
+            "longitude/latitude (EPSG:4326) or in the UTM zone of the field"
+        )
+    if crs == "auto":
+        if declared == "wgs84" or units in DEGREE_UNITS:
+            crs = "wgs84"
+        elif units not in METRE_UNITS and looks_like_degrees(rings):
+            raise MapError(
+                f"{what} looks like longitude/latitude degrees (all coordinates within +-180/+-90, "
+                f"{degrees_hint(rings)}): pass --map-crs wgs84 to project it to metres, or --map-crs metres "
+                '(or the property "units": "m") if it really is in metres'
+            )
+    if crs == "wgs84":
+        try:
+            return project_rings(rings, what)
+        except CrsError as exc:
+            raise MapError(str(exc)) from None
+    recorded = props.get("projection")  # a map projected earlier, read back from a log or a viewer
+    return rings, recorded if isinstance(recorded, dict) else None
+
+
+def map_from_geojson(doc: Any, name: str = "map", crs: str = "auto") -> BoundaryMap:
+    """Build and validate a :class:`BoundaryMap` from a parsed GeoJSON document.
+
+    ``crs`` says how to read the coordinates: ``auto`` (metres, or degrees when the document declares a
+    geographic CRS; degrees it does not declare are refused), ``wgs84`` (longitude/latitude degrees,
+    projected to metres) or ``metres``.
+    """
+    raw_rings, props = _extract_polygon(doc)
+    if isinstance(props.get("name"), str) and props["name"]:
+        name = props["name"]
+    what = f"map {name!r}"
+    if not all(isinstance(r, list) for r in raw_rings):
+        raise MapError(f"{what}: every ring must be a list of [x, y] vertices")
+    vertices = sum(len(r) for r in raw_rings)
+    if vertices > MAX_VERTICES:
+        raise MapError(
+            f"{what} has {vertices} vertices; antnav handles at most {MAX_VERTICES}: simplify the boundary "
+            "(e.g. shapely's simplify or QGIS's Simplify with a tolerance of a few centimetres)"
+        )
+    whats = [f"{what}: outer ring", *(f"{what}: hole {i}" for i in range(1, len(raw_rings)))]
+    rings = [_ring_array(r, w) for r, w in zip(raw_rings, whats, strict=True)]
+    rings, projection = _in_metres(doc, rings, props, crs, what)
+    outer = _clean_ring(rings[0], whats[0], ccw=True)
+    holes = tuple(_clean_ring(r, w, ccw=False) for r, w in zip(rings[1:], whats[1:], strict=True))
     poly = Polygon(outer, list(holes))
     if not poly.is_valid:
         reason = explain_validity(poly)
         raise MapError(
-            f"map {name!r} is not a simple polygon ({reason}); edges must not cross and holes must lie "
+            f"{what} is not a simple polygon ({reason}); edges must not cross and holes must lie "
             "inside the field without touching each other"
         )
-    return BoundaryMap(name=name, vertices=outer, holes=holes, geojson=doc)
+    return BoundaryMap(name=name, vertices=outer, holes=holes, geojson=doc, projection=projection)
 
 
-def map_from_text(text: str, name: str = "map") -> BoundaryMap:
+def map_from_text(text: str, name: str = "map", crs: str = "auto") -> BoundaryMap:
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise MapError(f"map {name!r} is not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
-    return map_from_geojson(doc, name=name)
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        raise MapError(f"map {name!r} is not usable JSON ({str(exc).splitlines()[0]})") from None
+    except RecursionError:
+        raise MapError(f"map {name!r} nests its JSON too deeply to be GeoJSON") from None
+    return map_from_geojson(doc, name=name, crs=crs)
 
 
 def shipped_maps() -> dict[str, str]:
@@ -242,24 +365,47 @@ def shipped_maps() -> dict[str, str]:
     return out
 
 
-def load_map(spec: str | Path) -> BoundaryMap:
-    """Load a shipped map by name (``paper-map-1``) or any GeoJSON file by path."""
+def _read_map_file(path: Path, spec: str) -> str:
+    """The text of a map file: a regular file of at most :data:`MAX_MAP_BYTES`, read without blocking."""
+    try:
+        info = path.stat()
+    except OSError as exc:
+        raise MapError(f"cannot read map file {spec!r}: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise MapError(f"{spec!r} is a directory; give the path of a GeoJSON file")
+    if not stat.S_ISREG(info.st_mode):
+        raise MapError(f"{spec!r} is not a regular file (a device, pipe or socket); give the path of a GeoJSON file")
+    too_big = MapError(
+        f"map file {spec!r} is larger than {MAX_MAP_BYTES // 2**20} MiB; a field boundary is far smaller "
+        "(is it the right file?)"
+    )
+    if info.st_size > MAX_MAP_BYTES:
+        raise too_big
+    try:
+        with open(path, "rb") as f:
+            data = f.read(MAX_MAP_BYTES + 1)
+    except OSError as exc:
+        raise MapError(f"cannot read map file {spec!r}: {exc.strerror or exc}") from None
+    if len(data) > MAX_MAP_BYTES:
+        raise too_big
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise MapError(f"map file {spec!r} is not UTF-8 text (byte {exc.start}); save the GeoJSON as UTF-8") from None
+
+
+def load_map(spec: str | Path, crs: str = "auto") -> BoundaryMap:
+    """Load a shipped map by name (``paper-map-1``) or any GeoJSON file by path (``crs``: see map_from_geojson)."""
     spec_str = str(spec)
     shipped = shipped_maps()
     if spec_str in shipped:
         text = (resources.files("antnav.localization.maps") / f"{spec_str}.geojson").read_text()
-        return map_from_text(text, name=spec_str)
+        return map_from_text(text, name=spec_str, crs=crs)
     path = Path(spec_str).expanduser()
     if not path.exists():
         names = ", ".join(shipped)
         raise MapError(f"no map named {spec_str!r} and no such file; shipped maps: {names} (or give a GeoJSON path)")
-    if path.is_dir():
-        raise MapError(f"{spec_str!r} is a directory; give the path of a GeoJSON file")
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MapError(f"cannot read map file {spec_str!r}: {exc}") from None
-    return map_from_text(text, name=path.stem)
+    return map_from_text(_read_map_file(path, spec_str), name=path.stem, crs=crs)
 
 
 def polygon_turning_angles(vertices: NDArray[np.float64]) -> NDArray[np.float64]:
