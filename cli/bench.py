@@ -10,7 +10,16 @@ from typing import Any
 
 import click
 
-from antnav.cli.common import json_option, map_option, seed_option
+from antnav.cli.common import (
+    FRACTION,
+    OUTPUT_FOLDER,
+    Group,
+    Number,
+    json_option,
+    map_option,
+    overrides_option,
+    seed_option,
+)
 from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
 from antnav.firmware_mock.sim_robot import PAPER_SENSOR_OFFSET
 from antnav.localization.boundary_map import BoundaryMap
@@ -66,7 +75,7 @@ def _clean(obj: Any) -> Any:
     return _json_default(obj)
 
 
-@click.group("bench")
+@click.group("bench", cls=Group)
 def command() -> None:
     """Simulated benchmarks: localization success, accuracy, time and compute; the wall follower."""
 
@@ -74,7 +83,7 @@ def command() -> None:
 @command.command("localization")
 @map_option
 @click.option("--runs", type=click.IntRange(min=1), default=100, show_default=True, help="Independent runs.")
-@click.option("--noise", type=click.FloatRange(0.0, 1.0), default=0.1, show_default=True, help="Sensor noise factor.")
+@click.option("--noise", type=FRACTION, default=0.1, show_default=True, help="Sensor noise factor.")
 @seed_option
 @click.option(
     "--method",
@@ -87,23 +96,21 @@ def command() -> None:
 @click.option("--particles", type=click.IntRange(min=1), default=None, help="Particle count (e.g. for global-mcl).")
 @click.option(
     "--work",
-    type=click.FloatRange(min=0.0),
+    type=Number(min=0.0),
     default=0.0,
     show_default=True,
     help="After localization, work away from the boundary for this many robot seconds and report how the "
     'error grows and recovers (a "work" object in the JSON).',
 )
-@click.option(
-    "--timeout", type=click.FloatRange(min=1.0), default=1200.0, show_default=True, help="Robot seconds per run."
-)
+@click.option("--timeout", type=Number(min=1.0), default=1200.0, show_default=True, help="Robot seconds per run.")
 @click.option(
     "--plot",
     "plot_dir",
-    type=click.Path(file_okay=False, path_type=Path),
+    type=OUTPUT_FOLDER,
     default=None,
     help="Write PNGs there: error histograms and an example run per method (and the work errors).",
 )
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Localizer parameter override.")
+@overrides_option
 @click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
 @click.option(
     "--cpu-time",
@@ -258,10 +265,8 @@ def _localization_table(summaries: list[dict[str, Any]]) -> str:
     show_default=True,
     help="Which wall follower: the paper's, or with antnav's fixes (global-mcl uses antnav's).",
 )
-@click.option(
-    "--timeout", type=click.FloatRange(min=1.0), default=2400.0, show_default=True, help="Robot seconds per lap."
-)
-@click.option("--plot", "plot_dir", type=click.Path(file_okay=False, path_type=Path), default=None)
+@click.option("--timeout", type=Number(min=1.0), default=2400.0, show_default=True, help="Robot seconds per lap.")
+@click.option("--plot", "plot_dir", type=OUTPUT_FOLDER, default=None, help="Write the figures' PNGs there.")
 @click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
 @json_option
 def wall_follower_command(

@@ -17,11 +17,12 @@ from typing import Any
 import click
 import tomli_w
 
+from antnav.cli.common import OUTPUT_FILE, Number
 from antnav.driver.create2 import Create2
 from antnav.driver.floor_signal import (
     WEAK_MARGIN_SIGMAS,
     Calibration,
-    CliffFloorSignal,
+    CliffFloorSpec,
     calibrate_threshold,
     parse_floor_spec,
 )
@@ -33,17 +34,21 @@ CREEP_SPEED = 0.05
 SAMPLE_WAIT = 1.0
 
 
-def _cliff_sensor(spec: str) -> CliffFloorSignal:
-    if spec.strip().partition(":")[0] != "cliff":  # checked first: parsing a can: spec opens the bus
-        raise click.BadParameter(
-            "only cliff sensors are calibrated (a CAN sensor sends its bit)", param_hint="--sensor"
-        )
-    try:
-        floor = parse_floor_spec(spec)
-    except ValueError as exc:
-        raise click.BadParameter(str(exc), param_hint="--sensor") from None
-    assert isinstance(floor, CliffFloorSignal)
-    return floor
+class CliffSensor(click.ParamType):
+    """``--sensor``: a cliff floor sensor spec (a CAN sensor sends its bit: nothing to calibrate)."""
+
+    name = "SPEC"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> CliffFloorSpec:
+        if isinstance(value, CliffFloorSpec):
+            return value
+        try:
+            spec = parse_floor_spec(str(value))
+        except ValueError as exc:
+            self.fail(str(exc), param, ctx)
+        if not isinstance(spec, CliffFloorSpec):
+            self.fail(f"{value!r}: only cliff sensors are calibrated (a CAN sensor sends its bit)", param, ctx)
+        return spec
 
 
 def _record(robot: Create2, packet_id: int, seconds: float, creep: bool) -> list[int]:
@@ -105,37 +110,40 @@ def _write_config(path: Path, calibration: Calibration, seconds: float) -> None:
 @click.option("--port", required=True, help="Serial port of the robot (/dev/ttyUSB0, a pty, socket://host:port).")
 @click.option(
     "--sensor",
+    type=CliffSensor(),
     default="cliff:right",
     show_default=True,
     help="Cliff sensor to calibrate: cliff:<left|front-left|front-right|right>[:field=bright|dark].",
 )
-@click.option(
-    "--seconds", type=click.FloatRange(min=1.0), default=20.0, show_default=True, help="Recording time (robot s)."
-)
+@click.option("--seconds", type=Number(min=1.0), default=20.0, show_default=True, help="Recording time (robot s).")
 @click.option(
     "--output",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=OUTPUT_FILE,
     default=Path("antnav.toml"),
     show_default=True,
     help="TOML file to write the [floor] spec to (other tables of an existing file are kept).",
 )
 @click.option("--creep", is_flag=True, help=f"Drive straight ahead at {CREEP_SPEED} m/s instead of being pushed.")
-@click.option("--baud", type=int, default=115200, show_default=True, help="Serial rate of the robot.")
-def command(port: str, sensor: str, seconds: float, output: Path, creep: bool, baud: int) -> None:
+@click.option(
+    "--baud",
+    type=click.Choice(["115200", "19200"]),
+    default="115200",
+    show_default=True,
+    help="Serial rate of the robot (the Open Interface's two).",
+)
+def command(port: str, sensor: CliffFloorSpec, seconds: float, output: Path, creep: bool, baud: str) -> None:
     """Propose a cliff-sensor threshold from a recording over field and outside, and save it.
 
     Start with the robot over the field. During the recording push it across the boundary and back a
     few times (do not lift it), or pass --creep with the robot facing the boundary.
     """
-    floor = _cliff_sensor(sensor)
-    field = floor.field if "field=" in sensor else None  # otherwise: the side the robot starts on
-    packet_id = floor.packet_ids[0]
+    packet_id = sensor.packet_ids[0]
     how = f"creeping ahead at {CREEP_SPEED} m/s" if creep else "push the robot across the boundary and back"
-    click.echo(f"recording cliff {floor.sensor} for {seconds:g} s: {how}", err=True)
-    with Create2(port, floor=floor, baud=baud) as robot:
+    click.echo(f"recording cliff {sensor.sensor} for {seconds:g} s: {how}", err=True)
+    with Create2(port, floor=sensor, baud=int(baud)) as robot:
         values = _record(robot, packet_id, seconds, creep)
     try:
-        calibration = calibrate_threshold(values, floor.sensor, field)
+        calibration = calibrate_threshold(values, sensor.sensor, sensor.field)
     except ValueError as exc:
         raise click.ClickException(str(exc)) from None
     _write_config(output, calibration, seconds)

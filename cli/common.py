@@ -1,53 +1,292 @@
-"""Pieces shared by the subcommands: parameter types that turn bad input into one-line errors."""
+"""Pieces shared by the subcommands: parameter types that check input while click parses it.
+
+Every value a command is given is checked here, during parsing, so that a bad one is a one-line usage
+error (exit status 2) before the command has opened a port or commanded a robot: maps, numbers (finite;
+click's FloatRange lets nan and inf through), output paths (writable before a run starts, not after it),
+robot ids (one Zenoh key chunk), Zenoh config files and endpoints, localizer overrides, settings files
+and floor sensor specs.
+"""
 
 from __future__ import annotations
 
+import math
+import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import click
 
 from antnav.localization.boundary_map import BoundaryMap, MapError, load_map
+from antnav.localization.lonlat import CRS_CHOICES
+
+
+class ShowHelp(click.UsageError):
+    """A group called without a subcommand: its help text, as a usage error (exit status 2)."""
+
+
+class Group(click.Group):
+    """A click group that shows its help on no arguments the same way on click 8.1 (which exits 0 and
+    prints to stdout) and 8.2+ (which raises its NoArgsIsHelpError): as :class:`ShowHelp`."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        if not args and self.no_args_is_help and not ctx.resilient_parsing:
+            raise ShowHelp(ctx.get_help(), ctx=ctx)
+        return super().parse_args(ctx, args)
+
+
+#: Where the eager ``--map-crs`` leaves its value for ``--map`` (click converts eager options first).
+_MAP_CRS_KEY = "antnav.map_crs"
 
 
 class MapType(click.ParamType):
-    """``--map``: a shipped map name (``paper-map-1``) or a path to a GeoJSON file."""
+    """``--map``: a shipped map name (``paper-map-1``) or a path to a GeoJSON file, read as ``--map-crs`` says."""
 
     name = "MAP"
 
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> BoundaryMap:
         if isinstance(value, BoundaryMap):
             return value
+        crs = ctx.meta.get(_MAP_CRS_KEY, "auto") if ctx is not None else "auto"
         try:
-            return load_map(value)
+            return load_map(value, crs=crs)
         except MapError as exc:
             self.fail(str(exc), param, ctx)
 
 
 MAP = MapType()
-#: A strictly positive number (speeds, robot-second timeouts).
-POSITIVE = click.FloatRange(min=0, min_open=True)
 
-map_option = click.option(
-    "--map",
-    "boundary",
-    type=MAP,
-    default="paper-map-1",
-    show_default=True,
-    help="Shipped map name (see `antnav maps`) or path to a GeoJSON polygon in metres.",
-)
+
+class Number(click.FloatRange):
+    """A finite number, optionally within a range (nan passes every comparison of click's FloatRange)."""
+
+    name = "number"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> float:
+        number = super().convert(value, param, ctx)
+        if not math.isfinite(number):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return number
+
+
+#: A strictly positive finite number (speeds, robot-second timeouts).
+POSITIVE = Number(min=0, min_open=True)
+#: A probability or fraction.
+FRACTION = Number(min=0.0, max=1.0)
+
+
+def _writable_folder_problem(folder: Path) -> str | None:
+    """Why no file can be created in ``folder`` (None: one can); tried for real, as root passes os.access."""
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            return None
+    except OSError as exc:
+        return f"cannot write in the folder {str(folder)!r} ({exc.strerror or exc})"
+
+
+def output_file_problem(path: Path) -> str | None:
+    """Why ``path`` cannot be written as a new or replaced regular file (None: it can)."""
+    if path.is_dir():
+        return f"{str(path)!r} is a folder; give a file name"
+    if path.exists() or path.is_symlink():
+        if not path.is_file():
+            return f"{str(path)!r} is not a regular file (a device, pipe or dangling link)"
+        try:
+            with open(path, "ab"):  # append mode: opened for writing, content untouched
+                pass
+        except OSError as exc:
+            return f"cannot write {str(path)!r} ({exc.strerror or exc})"
+        return None
+    folder = path.parent
+    if not folder.is_dir():
+        return f"the folder {str(folder)!r} does not exist; create it first"
+    return _writable_folder_problem(folder)
+
+
+class OutputFile(click.ParamType):
+    """A file the command will write: checked before the command starts (not after an hour of run)."""
+
+    name = "FILE"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Path:
+        path = Path(value).expanduser()
+        problem = output_file_problem(path)
+        if problem is not None:
+            self.fail(f"{problem}; choose another path", param, ctx)
+        return path
+
+
+class OutputFolder(click.ParamType):
+    """A folder the command will write files into, created if missing (its nearest parent must be writable)."""
+
+    name = "DIR"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Path:
+        path = Path(value).expanduser()
+        existing = path
+        while not existing.exists() and existing != existing.parent:
+            existing = existing.parent
+        if not existing.is_dir():
+            self.fail(f"{str(existing)!r} is not a folder; choose another path", param, ctx)
+        problem = _writable_folder_problem(existing)
+        if problem is not None:
+            self.fail(f"{problem}; choose another path", param, ctx)
+        return path
+
+
+OUTPUT_FILE = OutputFile()
+OUTPUT_FOLDER = OutputFolder()
+
+
+class RobotId(click.ParamType):
+    """``--robot-id``: one Zenoh key chunk (no '/', wildcards '*' '$', '?', '#', nor empty)."""
+
+    name = "ID"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> str:
+        from antnav.hil.zenoh_bus import BusError, validate_robot_id
+
+        try:
+            return validate_robot_id(str(value))
+        except BusError as exc:
+            self.fail(str(exc), param, ctx)
+
+
+class ZenohConfigFile(click.ParamType):
+    """``--zenoh-config``: a Zenoh config file, parsed now (a bad one must not wait for the robot)."""
+
+    name = "FILE"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Path:
+        from antnav.hil.zenoh_bus import BusError, make_config
+
+        path = Path(value).expanduser()
+        try:
+            make_config(path)
+        except BusError as exc:
+            self.fail(str(exc), param, ctx)
+        return path
+
+
+#: Zenoh locators whose address is host:port.
+_HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+_OTHER_PROTOCOLS = ("unixsock-stream", "unixpipe", "serial", "vsock")
+
+
+class ZenohEndpoint(click.ParamType):
+    """A Zenoh endpoint ``<protocol>/<address>``, e.g. ``tcp/127.0.0.1:7447``."""
+
+    name = "ENDPOINT"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> str:
+        text = str(value)
+        protocol, slash, address = text.partition("/")
+        address = address.split("?")[0].split("#")[0]
+        example = "e.g. tcp/127.0.0.1:7447"
+        if not slash or protocol not in (*_HOST_PORT_PROTOCOLS, *_OTHER_PROTOCOLS) or not address:
+            known = ", ".join((*_HOST_PORT_PROTOCOLS, *_OTHER_PROTOCOLS))
+            self.fail(f"{text!r} is not a Zenoh endpoint <protocol>/<address> ({known}; {example})", param, ctx)
+        if protocol in _HOST_PORT_PROTOCOLS:
+            host, colon, port = address.rpartition(":")
+            if not colon or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+                self.fail(f"{text!r}: the address of a {protocol} endpoint is HOST:PORT ({example})", param, ctx)
+        return text
+
+
+class Override(click.ParamType):
+    """``--set KEY=VALUE``: one localizer parameter, checked against the configuration's keys and bounds."""
+
+    name = "KEY=VALUE"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> str:
+        from antnav.localization.config import ConfigError, LocalizerConfig, apply_overrides
+
+        try:
+            apply_overrides(LocalizerConfig(), [str(value)])
+        except ConfigError as exc:
+            self.fail(str(exc), param, ctx)
+        return str(value)
+
+
+class SettingsFile(click.ParamType):
+    """``--config``: a run settings file (TOML), read and checked now; gives a RunSettings."""
+
+    name = "FILE"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        from antnav.hil.runtime import RunSettings, SettingsError, load_settings
+
+        if isinstance(value, RunSettings):
+            return value
+        try:
+            return load_settings(Path(value).expanduser())
+        except SettingsError as exc:
+            self.fail(str(exc), param, ctx)
+
+
+class FloorSensor(click.ParamType):
+    """``--sensor``: a floor sensor spec, parsed (not opened: a CAN bus stays closed until the run)."""
+
+    name = "SPEC"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        from antnav.driver.floor_signal import CanFloorSpec, CliffFloorSpec, parse_floor_spec
+
+        if isinstance(value, CliffFloorSpec | CanFloorSpec):
+            return value
+        try:
+            return parse_floor_spec(str(value))
+        except ValueError as exc:
+            self.fail(str(exc), param, ctx)
+
+
+def _remember_map_crs(ctx: click.Context, param: click.Parameter, value: str) -> str:
+    ctx.meta[_MAP_CRS_KEY] = value
+    return value
+
+
+def map_option(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``--map`` and the ``--map-crs`` it is read with."""
+    fn = click.option(
+        "--map",
+        "boundary",
+        type=MAP,
+        default="paper-map-1",
+        show_default=True,
+        help="Shipped map name (see `antnav maps`) or path to a GeoJSON polygon in metres (see --map-crs).",
+    )(fn)
+    return click.option(
+        "--map-crs",
+        type=click.Choice(CRS_CHOICES),
+        default="auto",
+        show_default=True,
+        is_eager=True,
+        expose_value=False,
+        callback=_remember_map_crs,
+        help="How to read the map's coordinates: auto (metres, or WGS84 degrees when the file's crs or "
+        "units say so), wgs84 (longitude/latitude degrees, projected to metres about the field's centre), "
+        "metres.",
+    )(fn)
+
+
 seed_option = click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
 json_option = click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
 zenoh_config_option = click.option(
     "--zenoh-config",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=ZenohConfigFile(),
     default=None,
     help="A standard Zenoh config file (router/client mode, TLS, access control) instead of the loopback peer default.",
 )
+overrides_option = click.option(
+    "--set",
+    "overrides",
+    type=Override(),
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Localizer parameter override (dotted key), e.g. --set particle_filter.n_particles=500.",
+)
 
 
-def robot_id_option(default: str) -> Any:
-    """``--robot-id`` of a command that publishes on Zenoh under ``antnav/<robot-id>/``."""
-    return click.option(
-        "--robot-id", default=default, show_default=True, help="Zenoh keys live under antnav/<robot-id>/."
-    )
+def robot_id_option(default: str | None, help: str = "Zenoh keys live under antnav/<robot-id>/.") -> Any:
+    """``--robot-id`` of a command that publishes on (or listens to) Zenoh under ``antnav/<robot-id>/``."""
+    return click.option("--robot-id", type=RobotId(), default=default, show_default=default is not None, help=help)

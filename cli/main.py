@@ -11,6 +11,7 @@ import sys
 
 import click
 
+from antnav.cli.common import Group, ShowHelp
 from antnav.driver.interface import RobotError
 from antnav.localization.boundary_map import MapError, shipped_maps
 
@@ -26,7 +27,7 @@ SUBCOMMANDS: dict[str, str] = {
 }
 
 
-class AntnavGroup(click.Group):
+class AntnavGroup(Group):
     """Loads subcommand modules on demand, so `antnav maps` does not import matplotlib or zenoh."""
 
     def list_commands(self, ctx: click.Context) -> list[str]:
@@ -57,8 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     prog = "antnav"
     try:
         rv = cli.main(args=argv, prog_name=prog, standalone_mode=False)
-    except click.exceptions.NoArgsIsHelpError as exc:
-        click.echo(exc.ctx.get_help() if exc.ctx else "", err=True)
+    except ShowHelp as exc:
+        click.echo(exc.message, err=True)
         return 2
     except click.UsageError as exc:
         cmd = exc.ctx.command_path if exc.ctx else prog

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 from types import FrameType, TracebackType
 
 from antnav.driver.errors import PortClosed, RobotModeError, RobotNotAnswering, StreamTooLarge, WrongBaud
-from antnav.driver.floor_signal import FloorSignal, parse_floor_spec
+from antnav.driver.floor_signal import FloorSignal, FloorSpec, open_floor_signal
 from antnav.driver.interface import RobotError, RobotSample, RobotTimeout, SafetyStop
 from antnav.driver.oi import codec
 from antnav.driver.oi.spec import STREAM_PERIOD, OIMode
@@ -102,7 +102,7 @@ class Create2:
     def __init__(
         self,
         port: str,
-        floor: FloorSignal | str = "cliff:right",
+        floor: FloorSignal | FloorSpec | str = "cliff:right",
         *,
         baud: int = 115200,
         safety: SafetyConfig | None = None,
@@ -112,7 +112,7 @@ class Create2:
         self.baud = baud
         self.safety = safety or SafetyConfig()
         self.model = model
-        self.floor = parse_floor_spec(floor) if isinstance(floor, str) else floor
+        self.floor = open_floor_signal(floor)
         self.sensor_offset = self.floor.offset
         self.packet_ids = tuple(dict.fromkeys((*LOOP_PACKETS, *self.floor.packet_ids)))
         length = codec.stream_frame_length(self.packet_ids)

@@ -9,16 +9,20 @@
 - ``can``: an external line or boundary-wire sensor that sends its bit in a CAN frame (python-can, any
   interface). A sensor that falls silent is an error (:class:`RobotTimeout`), never a silent "outside".
 
-:func:`parse_floor_spec` builds either from a command-line string such as ``cliff:right``,
-``cliff:front-left:threshold=1400:field=bright`` or ``can:channel=can0:id=0x120:bit=0``.
+:func:`parse_floor_spec` turns a command-line string such as ``cliff:right``,
+``cliff:front-left:threshold=1400:field=bright`` or ``can:channel=can0:id=0x120:bit=0`` into a
+:class:`CliffFloorSpec` or :class:`CanFloorSpec`: pure validation, no bus opened, so that a command checks
+its whole input before it touches a robot. ``spec.open()`` (or :func:`open_floor_signal`) builds the signal.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -232,6 +236,50 @@ DEFAULT_HYSTERESIS = 40
 DEFAULT_DEBOUNCE = 2
 
 
+@dataclass(frozen=True)
+class CliffFloorSpec:
+    """What a ``cliff:...`` spec asks for (see :class:`CliffFloorSignal`); validated on construction.
+
+    ``field`` None: not given; the signal takes the field for the bright side, `antnav calibrate` for the
+    side the robot starts on.
+    """
+
+    sensor: str = "right"
+    field: str | None = None
+    threshold: float | None = None
+    hysteresis: float | None = None
+    debounce: int = DEFAULT_DEBOUNCE
+
+    def __post_init__(self) -> None:
+        if self.sensor not in CLIFF_SIGNAL_PACKETS:
+            raise ValueError(f"cliff sensor must be one of {', '.join(CLIFF_SIGNAL_PACKETS)}, got {self.sensor!r}")
+        if self.field is not None and self.field not in FIELDS:
+            raise ValueError(f"field must be bright or dark, got {self.field!r}")
+        if self.threshold is not None and not 0 <= self.threshold <= SIGNAL_MAX:
+            raise ValueError(f"threshold must be within 0-{SIGNAL_MAX}, got {self.threshold}")
+        if self.hysteresis is not None and not 0 <= self.hysteresis <= SIGNAL_MAX:
+            raise ValueError(f"hysteresis must be within 0-{SIGNAL_MAX} counts, got {self.hysteresis}")
+        if self.debounce < 1:
+            raise ValueError(f"debounce must be at least 1 frame, got {self.debounce}")
+
+    @property
+    def offset(self) -> tuple[float, float]:
+        return CLIFF_SENSOR_POSITIONS[self.sensor]
+
+    @property
+    def packet_ids(self) -> tuple[int, ...]:
+        return (CLIFF_SIGNAL_PACKETS[self.sensor],)
+
+    def open(self) -> CliffFloorSignal:
+        return CliffFloorSignal(
+            self.sensor,
+            field=self.field or "bright",
+            threshold=self.threshold,
+            hysteresis=self.hysteresis,
+            debounce=self.debounce,
+        )
+
+
 class CliffFloorSignal:
     """One cliff sensor's signal strength, thresholded with hysteresis and debounce.
 
@@ -251,23 +299,14 @@ class CliffFloorSignal:
         hysteresis: float | None = None,
         debounce: int = DEFAULT_DEBOUNCE,
     ) -> None:
-        if sensor not in CLIFF_SIGNAL_PACKETS:
-            raise ValueError(f"cliff sensor must be one of {', '.join(CLIFF_SIGNAL_PACKETS)}, got {sensor!r}")
-        if field not in FIELDS:
-            raise ValueError(f"field must be bright or dark, got {field!r}")
-        if threshold is not None and not 0 <= threshold <= SIGNAL_MAX:
-            raise ValueError(f"threshold must be within 0-{SIGNAL_MAX}, got {threshold}")
-        if hysteresis is not None and hysteresis < 0:
-            raise ValueError(f"hysteresis must not be negative, got {hysteresis}")
-        if debounce < 1:
-            raise ValueError(f"debounce must be at least 1 frame, got {debounce}")
+        self.spec = CliffFloorSpec(sensor, field, threshold, hysteresis, debounce)  # validates
         self.sensor = sensor
         self.field = field
         self.fixed_threshold = threshold
         self.hysteresis = hysteresis
         self.debounce = debounce
-        self.offset = CLIFF_SENSOR_POSITIONS[sensor]
-        self.packet_ids = (CLIFF_SIGNAL_PACKETS[sensor],)
+        self.offset = self.spec.offset
+        self.packet_ids = self.spec.packet_ids
         self.learner = ThresholdLearner()
         self.state = True  # the robot starts over the field
         self._pending = 0
@@ -328,6 +367,8 @@ DEFAULT_CAN_TIMEOUT = 0.2
 STARTUP_WAIT = 1.0
 #: The paper's sensor position, 0.3 m ahead of the wheel axle (also the mock's line sensor).
 DEFAULT_CAN_OFFSET = (0.3, 0.0)
+#: A sensor farther than this from the wheel axle (m) is not on a robot the size of a Create 2.
+MAX_SENSOR_OFFSET = 2.0
 
 
 class _BitListener:
@@ -361,6 +402,64 @@ class _BitListener:
         pass
 
 
+@dataclass(frozen=True)
+class CanFloorSpec:
+    """What a ``can:...`` spec asks for (see :class:`CanFloorSignal`); validated on construction, no bus opened."""
+
+    channel: str
+    interface: str = "socketcan"
+    can_id: int = DEFAULT_CAN_ID
+    byte: int = 0
+    bit: int = 0
+    timeout: float = DEFAULT_CAN_TIMEOUT
+    inside: int = 1
+    offset: tuple[float, float] = DEFAULT_CAN_OFFSET
+    packet_ids: tuple[int, ...] = dataclass_field(default=(), init=False)
+
+    def __post_init__(self) -> None:
+        if not self.channel:
+            raise ValueError("a CAN floor sensor needs a channel name, e.g. channel=can0")
+        if not 0 <= self.can_id <= 0x1FFFFFFF:
+            raise ValueError(f"CAN id must be 0-0x1FFFFFFF, got {self.can_id:#x}")
+        if not 0 <= self.byte <= 63:
+            raise ValueError(f"CAN byte must be 0-63, got {self.byte}")
+        if not 0 <= self.bit <= 7:
+            raise ValueError(f"CAN bit must be 0-7, got {self.bit}")
+        if not (math.isfinite(self.timeout) and self.timeout > 0):
+            raise ValueError(f"CAN timeout must be a positive number of seconds, got {self.timeout}")
+        if self.inside not in (0, 1):
+            raise ValueError(f"inside must be 0 or 1 (the bit value over the field), got {self.inside}")
+        if len(self.offset) != 2 or not all(math.isfinite(v) and abs(v) <= MAX_SENSOR_OFFSET for v in self.offset):
+            raise ValueError(
+                f"the sensor position x, y must be finite metres within +-{MAX_SENSOR_OFFSET}, got {self.offset}"
+            )
+        known = can_interfaces()
+        if self.interface not in known:
+            raise ValueError(f"unknown python-can interface {self.interface!r}; valid: {', '.join(sorted(known))}")
+        object.__setattr__(self, "offset", (float(self.offset[0]), float(self.offset[1])))
+
+    def open(self, clock: Callable[[], float] = time.monotonic) -> CanFloorSignal:
+        """Open the bus and wait for the sensor's first frame (RobotError/RobotTimeout when it cannot)."""
+        return CanFloorSignal(
+            self.channel,
+            interface=self.interface,
+            can_id=self.can_id,
+            byte=self.byte,
+            bit=self.bit,
+            timeout=self.timeout,
+            inside=self.inside,
+            offset=self.offset,
+            clock=clock,
+        )
+
+
+def can_interfaces() -> frozenset[str]:
+    """The interface names python-can knows (its own and those of installed plugins)."""
+    import can  # python-can is slow to import: only when a CAN sensor is used
+
+    return frozenset(can.interfaces.VALID_INTERFACES)
+
+
 class CanFloorSignal:
     """The bit of an external sensor's CAN frame; stale (no frame within ``timeout`` wall s) is an error.
 
@@ -381,17 +480,8 @@ class CanFloorSignal:
         offset: tuple[float, float] = DEFAULT_CAN_OFFSET,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        if not 0 <= can_id <= 0x1FFFFFFF:
-            raise ValueError(f"CAN id must be 0-0x1FFFFFFF, got {can_id:#x}")
-        if not 0 <= byte <= 63:
-            raise ValueError(f"CAN byte must be 0-63, got {byte}")
-        if not 0 <= bit <= 7:
-            raise ValueError(f"CAN bit must be 0-7, got {bit}")
-        if not timeout > 0:
-            raise ValueError(f"CAN timeout must be positive seconds, got {timeout}")
-        if inside not in (0, 1):
-            raise ValueError(f"inside must be 0 or 1 (the bit value over the field), got {inside}")
-        import can  # python-can is slow to import: only when a CAN sensor is used
+        spec = CanFloorSpec(channel, interface, can_id, byte, bit, timeout, inside, offset)  # validates
+        import can
 
         self.channel, self.interface, self.can_id, self.timeout, self.inside = (
             channel,
@@ -400,7 +490,7 @@ class CanFloorSignal:
             timeout,
             inside,
         )
-        self.offset = (float(offset[0]), float(offset[1]))
+        self.offset = spec.offset
         self.packet_ids: tuple[int, ...] = ()
         self.clock = clock
         self._describe = f"CAN floor sensor (interface {interface}, channel {channel}, id {can_id:#x})"
@@ -455,9 +545,12 @@ _CAN_KEYS = ("channel", "interface", "id", "byte", "bit", "timeout", "inside", "
 
 def _number(key: str, text: str, kind: Callable[[str], Any], spec: str) -> Any:
     try:
-        return kind(text)
+        value = kind(text)
     except ValueError:
         raise ValueError(f"{key}={text!r} in floor sensor {spec!r} is not a number") from None
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"{key}={text!r} in floor sensor {spec!r} is not a finite number")
+    return value
 
 
 def _options(tokens: list[str], valid: tuple[str, ...], what: str, spec: str) -> dict[str, str]:
@@ -474,49 +567,70 @@ def _options(tokens: list[str], valid: tuple[str, ...], what: str, spec: str) ->
     return options
 
 
-def parse_floor_spec(spec: str) -> FloorSignal:
-    """Build a floor signal from ``cliff[:SENSOR][:key=value...]`` or ``can:channel=NAME[:key=value...]``.
+#: What :func:`parse_floor_spec` gives: the floor sensor a spec describes, not yet opened.
+FloorSpec = CliffFloorSpec | CanFloorSpec
+
+
+def parse_floor_spec(spec: str) -> FloorSpec:
+    """The floor sensor described by ``cliff[:SENSOR][:key=value...]`` or ``can:channel=NAME[:key=value...]``.
 
     cliff: SENSOR is left, front-left, front-right or right (default right); keys threshold (0-4095;
     absent = learned online), field (bright|dark, default bright), hysteresis (counts), debounce (frames).
     can: keys channel (required), interface (python-can interface, default socketcan), id (default
     0x120), byte (0), bit (0), timeout (wall seconds, 0.2), inside (bit value over the field, 1), x and y
-    (the sensor's position in base_link, m, default 0.3, 0). Errors are ValueErrors naming the valid keys.
+    (the sensor's position in base_link, m, default 0.3, 0). Errors are one-line ValueErrors naming the
+    valid keys or values. Nothing is opened: ``.open()`` the result to get the :class:`FloorSignal`.
     """
     kind, _, rest = spec.strip().partition(":")
     tokens = [t for t in rest.split(":") if t] if rest else []
-    if kind == "cliff":
-        sensor = "right"
-        if tokens and "=" not in tokens[0]:
-            sensor = tokens.pop(0)
-            if sensor not in CLIFF_SIGNAL_PACKETS:
-                raise ValueError(
-                    f"unknown cliff sensor {sensor!r} in {spec!r} (valid: {', '.join(CLIFF_SIGNAL_PACKETS)})"
-                )
-        opts = _options(tokens, _CLIFF_KEYS, "cliff", spec)
-        field = opts.get("field", "bright")
-        if field not in FIELDS:
-            raise ValueError(f"field={field!r} in {spec!r} must be bright or dark")
-        threshold = _number("threshold", opts["threshold"], float, spec) if "threshold" in opts else None
-        hysteresis = _number("hysteresis", opts["hysteresis"], float, spec) if "hysteresis" in opts else None
-        debounce = _number("debounce", opts.get("debounce", str(DEFAULT_DEBOUNCE)), int, spec)
-        return CliffFloorSignal(sensor, field=field, threshold=threshold, hysteresis=hysteresis, debounce=debounce)
-    if kind == "can":
-        opts = _options(tokens, _CAN_KEYS, "can", spec)
-        if "channel" not in opts:
-            raise ValueError(f"a can floor sensor needs channel=NAME, e.g. can:channel=can0 (got {spec!r})")
-        signal = CanFloorSignal(
-            opts["channel"],
-            interface=opts.get("interface", "socketcan"),
-            can_id=_number("id", opts.get("id", str(DEFAULT_CAN_ID)), lambda t: int(t, 0), spec),
-            byte=_number("byte", opts.get("byte", "0"), int, spec),
-            bit=_number("bit", opts.get("bit", "0"), int, spec),
-            timeout=_number("timeout", opts.get("timeout", str(DEFAULT_CAN_TIMEOUT)), float, spec),
-            inside=_number("inside", opts.get("inside", "1"), int, spec),
-            offset=(
-                _number("x", opts.get("x", str(DEFAULT_CAN_OFFSET[0])), float, spec),
-                _number("y", opts.get("y", str(DEFAULT_CAN_OFFSET[1])), float, spec),
-            ),
-        )
-        return signal
+    try:
+        if kind == "cliff":
+            return _cliff_spec(tokens, spec)
+        if kind == "can":
+            return _can_spec(tokens, spec)
+    except ValueError as exc:
+        message = str(exc)
+        raise ValueError(message if repr(spec) in message else f"{message} (in floor sensor {spec!r})") from None
     raise ValueError(f"unknown floor sensor kind {kind!r} in {spec!r} (valid: cliff, can; e.g. cliff:right)")
+
+
+def _cliff_spec(tokens: list[str], spec: str) -> CliffFloorSpec:
+    sensor = "right"
+    if tokens and "=" not in tokens[0]:
+        sensor = tokens.pop(0)
+        if sensor not in CLIFF_SIGNAL_PACKETS:
+            raise ValueError(f"unknown cliff sensor {sensor!r} in {spec!r} (valid: {', '.join(CLIFF_SIGNAL_PACKETS)})")
+    opts = _options(tokens, _CLIFF_KEYS, "cliff", spec)
+    field = opts.get("field")
+    if field is not None and field not in FIELDS:
+        raise ValueError(f"field={field!r} in {spec!r} must be bright or dark")
+    threshold = _number("threshold", opts["threshold"], float, spec) if "threshold" in opts else None
+    hysteresis = _number("hysteresis", opts["hysteresis"], float, spec) if "hysteresis" in opts else None
+    debounce = _number("debounce", opts.get("debounce", str(DEFAULT_DEBOUNCE)), int, spec)
+    return CliffFloorSpec(sensor, field, threshold, hysteresis, debounce)
+
+
+def _can_spec(tokens: list[str], spec: str) -> CanFloorSpec:
+    opts = _options(tokens, _CAN_KEYS, "can", spec)
+    if "channel" not in opts:
+        raise ValueError(f"a can floor sensor needs channel=NAME, e.g. can:channel=can0 (got {spec!r})")
+    return CanFloorSpec(
+        opts["channel"],
+        interface=opts.get("interface", "socketcan"),
+        can_id=_number("id", opts.get("id", str(DEFAULT_CAN_ID)), lambda t: int(t, 0), spec),
+        byte=_number("byte", opts.get("byte", "0"), int, spec),
+        bit=_number("bit", opts.get("bit", "0"), int, spec),
+        timeout=_number("timeout", opts.get("timeout", str(DEFAULT_CAN_TIMEOUT)), float, spec),
+        inside=_number("inside", opts.get("inside", "1"), int, spec),
+        offset=(
+            _number("x", opts.get("x", str(DEFAULT_CAN_OFFSET[0])), float, spec),
+            _number("y", opts.get("y", str(DEFAULT_CAN_OFFSET[1])), float, spec),
+        ),
+    )
+
+
+def open_floor_signal(floor: FloorSignal | FloorSpec | str) -> FloorSignal:
+    """The floor signal for a spec string, a parsed spec, or an already built signal (returned as is)."""
+    if isinstance(floor, str):
+        floor = parse_floor_spec(floor)
+    return floor.open() if isinstance(floor, CliffFloorSpec | CanFloorSpec) else floor

@@ -9,7 +9,9 @@ code). A *method* is a set of dotted overrides on top of them:
 * ``global-mcl``: the baseline a user would otherwise pick, particles spread over the whole map.
 
 Overrides are ``"section.field=value"`` strings (``antnav replay --set``) or nested/dotted mappings
-(config files); unknown keys and bad values raise :class:`ConfigError` with a one-line explanation.
+(config files); unknown keys and bad values raise :class:`ConfigError` with a one-line explanation. Every
+number set that way is checked against its range in :data:`FIELD_RULES` (one table for all sections, so
+that the checks live in one place; the particle filter's section also checks itself on construction).
 """
 
 from __future__ import annotations
@@ -31,6 +33,111 @@ from antnav.localization.wall_follower import WallFollowerConfig
 
 class ConfigError(ValueError):
     """A parameter that does not exist or has an unusable value; the message says which and why."""
+
+
+@dataclass(frozen=True)
+class Bound:
+    """The values a numeric parameter (or each element of a tuple parameter) may take."""
+
+    low: float = -math.inf
+    high: float = math.inf
+    low_open: bool = False
+    high_open: bool = False
+    #: ``inf`` means something for this parameter ("never", "no limit") and is allowed.
+    infinite: bool = False
+
+    def allows(self, value: float) -> bool:
+        if isinstance(value, float) and math.isnan(value):
+            return False
+        if isinstance(value, float) and math.isinf(value):
+            return self.infinite and value > 0
+        above = value > self.low if self.low_open else value >= self.low
+        below = value < self.high if self.high_open else value <= self.high
+        return above and below
+
+    def describe(self, integer: bool = False) -> str:
+        parts = []
+        if self.low > -math.inf:
+            parts.append(f"{'>' if self.low_open else '>='} {self.low:g}")
+        if self.high < math.inf:
+            parts.append(f"{'<' if self.high_open else '<='} {self.high:g}")
+        kind = "an integer" if integer else "a number" if self.infinite else "a finite number"
+        return f"{kind} {' and '.join(parts)}" + (" (or inf)" if self.infinite else "")
+
+
+POSITIVE = Bound(0.0, low_open=True)
+POSITIVE_OR_INF = Bound(0.0, low_open=True, infinite=True)
+NON_NEGATIVE = Bound(0.0)
+NON_NEGATIVE_OR_INF = Bound(0.0, infinite=True)
+UNIT = Bound(0.0, 1.0)
+#: Exponential smoothing factors: 1 would freeze the average forever.
+SMOOTHING = Bound(0.0, 1.0, high_open=True)
+COUNT = Bound(1.0)
+#: A factor "this many times the best" that is no gate below 1.
+FACTOR = Bound(1.0)
+
+#: The range of every numeric parameter, by dotted key. Sections that validate themselves on construction
+#: (``particle_filter``, see ParticleFilterConfig) are not repeated here; tests/test_config.py checks that
+#: every other numeric parameter has a rule, so a new parameter cannot go unchecked.
+FIELD_RULES: dict[str, Bound] = {
+    "period": POSITIVE,
+    "wall_follower.a_mu": SMOOTHING,
+    "wall_follower.a_v": SMOOTHING,
+    "wall_follower.K": COUNT,
+    "wall_follower.v0": POSITIVE,
+    "wall_follower.omega0": POSITIVE,
+    "wall_follower.contact_threshold": UNIT,
+    "wall_follower.contact_steps": COUNT,
+    "wall_follower.initial_relative_velocity": UNIT,
+    "wall_follower.lost_timeout": POSITIVE_OR_INF,
+    "wall_follower.lost_window": POSITIVE,
+    "wall_follower.lost_level": Bound(0.5, 1.0, low_open=True),
+    "wall_follower.spiral_speed": Bound(0.0, 1.0, low_open=True),
+    "wall_follower.spiral_radius": POSITIVE,
+    "wall_follower.spiral_growth": NON_NEGATIVE,
+    "dominant_points.l_min": POSITIVE,
+    "dominant_points.e_max": POSITIVE,
+    "dominant_points.start_delay": NON_NEGATIVE,
+    "land_navigation.n_samples": Bound(2.0, 100_000.0),
+    "land_navigation.u_min": NON_NEGATIVE,
+    "land_navigation.c_min": NON_NEGATIVE,
+    "land_navigation.margin": NON_NEGATIVE,
+    "land_navigation.min_length_fraction": NON_NEGATIVE,
+    "land_navigation.separation": NON_NEGATIVE,
+    "land_navigation.ratio": FACTOR,
+    "land_navigation.error_floor": NON_NEGATIVE,
+    "land_navigation.c_min_fraction": NON_NEGATIVE,
+    "land_navigation.hypothesis_ratio": NON_NEGATIVE,
+    "land_navigation.max_hypotheses": COUNT,
+    "land_navigation.symmetry_tolerance": NON_NEGATIVE,
+    "land_navigation.dp_decay": POSITIVE,
+    "land_navigation.trace_decay": POSITIVE,
+    "land_navigation.trace_outlier": POSITIVE,
+    "land_navigation.fit_iterations": COUNT,
+    "land_navigation.fit_spacing": POSITIVE,
+    "search.seed_sigma": NON_NEGATIVE,
+    "search.converge_heading_std": POSITIVE_OR_INF,
+    "search.converge_position_std": POSITIVE_OR_INF,
+    "search.converge_agreement": UNIT,
+    "search.converge_hold": NON_NEGATIVE,
+    "search.min_search_time": NON_NEGATIVE,
+    "search.converge_window": POSITIVE_OR_INF,
+    "search.divergence_agreement": UNIT,
+    "search.divergence_grace": NON_NEGATIVE,
+    "search.divergence_outside": NON_NEGATIVE_OR_INF,
+    "search.divergence_position_std": POSITIVE_OR_INF,
+    "search.search_timeout": POSITIVE_OR_INF,
+    "search.cross_check_distance": POSITIVE,
+    "search.cross_check_heading": POSITIVE,
+    "search.first_estimate_position_std": POSITIVE,
+    "work.speed": POSITIVE,
+    "work.max_turn_rate": POSITIVE,
+    "work.margin": NON_NEGATIVE,
+    "work.waypoint_tolerance": POSITIVE,
+    "work.return_position_std": POSITIVE_OR_INF,
+    "work.return_heading_std": POSITIVE_OR_INF,
+    "work.min_boundary_time": NON_NEGATIVE,
+}
 
 
 class Method(StrEnum):
@@ -231,8 +338,9 @@ def apply_overrides(config: Any, overrides: Iterable[str] | Mapping[str, Any]) -
     an iterable of ``"dotted.key=value"`` strings whose values are parsed by the field's type (numbers,
     ``true``/``false``, enum names, comma-separated or JSON lists for tuples).
     """
+    rules = FIELD_RULES if isinstance(config, LocalizerConfig) else {}
     for key, value in _flatten(overrides):
-        config = _set(config, key.split("."), value, key)
+        config = _set(config, key.split("."), value, key, rules)
     return config
 
 
@@ -254,7 +362,7 @@ def _flatten(overrides: Iterable[str] | Mapping[str, Any]) -> list[tuple[str, An
     return pairs
 
 
-def _set(node: Any, path: list[str], value: Any, full_key: str) -> Any:
+def _set(node: Any, path: list[str], value: Any, full_key: str, rules: Mapping[str, Bound]) -> Any:
     names = {f.name for f in dataclasses.fields(node)}
     head = path[0]
     if head not in names:
@@ -266,16 +374,30 @@ def _set(node: Any, path: list[str], value: Any, full_key: str) -> Any:
     if len(path) > 1:
         if not dataclasses.is_dataclass(current):
             raise ConfigError(f"config key {full_key!r}: {head!r} is a value, not a section")
-        new = _set(current, path[1:], value, full_key)
+        new = _set(current, path[1:], value, full_key, rules)
     elif dataclasses.is_dataclass(current):
         keys = ", ".join(f.name for f in dataclasses.fields(current))
         raise ConfigError(f"config key {full_key!r} is a section; set one of its keys: {keys}")
     else:
         new = _coerce(value, hints[head], full_key)
+        _check_bound(new, hints[head], rules.get(full_key), full_key)
     try:
         return dataclasses.replace(node, **{head: new})
     except ValueError as exc:  # a section that validates itself (e.g. the particle filter's)
         raise ConfigError(f"config key {full_key!r}: {exc}") from None
+
+
+def _check_bound(value: Any, kind: Any, bound: Bound | None, key: str) -> None:
+    if bound is None:
+        return
+    numbers = value if isinstance(value, tuple) else (value,)
+    if not all(bound.allows(v) for v in numbers):
+        shown = ", ".join(
+            f"a {len(str(v))}-digit integer" if isinstance(v, int) and abs(v) > 10**15 else f"{v:g}" for v in numbers
+        )
+        integer = kind is int
+        what = "each value" if isinstance(value, tuple) else "it"
+        raise ConfigError(f"config key {key!r}: {shown} is out of range ({what} must be {bound.describe(integer)})")
 
 
 def _coerce(value: Any, kind: Any, key: str) -> Any:
@@ -308,8 +430,10 @@ def _coerce(value: Any, kind: Any, key: str) -> Any:
                 raise ValueError(f"expected one of {', '.join(str(m.value) for m in kind)}") from None
         if typing.get_origin(kind) is tuple:
             return _coerce_tuple(value, typing.get_args(kind), key)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"config key {key!r}: {value!r} is not valid ({exc})") from None
+    except (TypeError, ValueError, OverflowError, RecursionError) as exc:
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        shown = value if not isinstance(value, str) or len(value) <= 40 else value[:40] + "..."
+        raise ConfigError(f"config key {key!r}: {shown!r} is not valid ({reason})") from None
     raise ConfigError(f"config key {key!r} has an unsupported type {kind}")  # pragma: no cover - a code bug
 
 

@@ -39,6 +39,10 @@ PAPER_ODOMETRY_ALPHAS: tuple[float, float, float, float] = (0.0849, 0.0412, 0.03
 MIN_TRANSLATION_FOR_ROT1 = 1e-3
 
 
+#: More particles than this (240 MB of poses, seconds per step) is a typo, not a setting.
+MAX_PARTICLES = 10_000_000
+
+
 @dataclass(frozen=True)
 class ParticleFilterConfig:
     """Parameters of the particle filter; defaults are the paper's values where the paper has one."""
@@ -67,8 +71,8 @@ class ParticleFilterConfig:
     min_heading_sigma: float = 0.002
 
     def __post_init__(self) -> None:
-        if self.n_particles < 1:
-            raise ValueError(f"n_particles must be at least 1, got {self.n_particles}")
+        if not 1 <= self.n_particles <= MAX_PARTICLES:
+            raise ValueError(f"n_particles must be within 1-{MAX_PARTICLES}, got {self.n_particles}")
         if len(self.odometry_alphas) != 4 or any(not a >= 0.0 for a in self.odometry_alphas):
             raise ValueError(f"odometry_alphas must be four non-negative numbers, got {self.odometry_alphas}")
         if not self.alpha_scale >= 0.0:

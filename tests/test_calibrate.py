@@ -8,7 +8,7 @@ import tomllib
 import pytest
 
 from antnav.cli.main import main
-from antnav.driver.floor_signal import CliffFloorSignal, parse_floor_spec
+from antnav.driver.floor_signal import CliffFloorSpec, parse_floor_spec
 from antnav.firmware_mock.oi_robot import OIMode
 from antnav.firmware_mock.server import serve_mock
 from antnav.hil.runtime import load_settings
@@ -45,8 +45,8 @@ def test_creep_across_the_boundary_writes_a_threshold(boundary, tmp_path, capsys
     assert floor["spec"] == f"cliff:right:threshold={threshold}:field=bright"
     settings = load_settings(output)  # what `antnav run --config` reads
     assert settings.floor_spec == floor["spec"]
-    signal = parse_floor_spec(settings.floor_spec)
-    assert isinstance(signal, CliffFloorSignal) and signal.fixed_threshold == threshold
+    spec = parse_floor_spec(settings.floor_spec)
+    assert isinstance(spec, CliffFloorSpec) and spec.threshold == threshold
 
 
 def test_a_recording_of_one_level_is_refused(boundary, tmp_path, capsys):

@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import math
 import threading
 import uuid
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from antnav.driver import floor_signal
 from antnav.driver.floor_signal import (
     CanFloorSignal,
+    CanFloorSpec,
     CliffFloorSignal,
+    CliffFloorSpec,
     FloorSignal,
     calibrate_threshold,
     histogram,
@@ -24,7 +29,9 @@ from antnav.driver.interface import RobotError, RobotTimeout
 
 
 def test_default_spec_is_the_right_cliff_sensor_with_a_learned_threshold():
-    signal = parse_floor_spec("cliff:right")
+    spec = parse_floor_spec("cliff:right")
+    assert spec == CliffFloorSpec("right")
+    signal = spec.open()
     assert isinstance(signal, CliffFloorSignal) and isinstance(signal, FloorSignal)
     assert signal.offset == (0.07, -0.14)
     assert signal.packet_ids == (31,)
@@ -33,10 +40,10 @@ def test_default_spec_is_the_right_cliff_sensor_with_a_learned_threshold():
 
 
 def test_full_cliff_spec():
-    signal = parse_floor_spec("cliff:front-left:threshold=1400:field=bright:hysteresis=60:debounce=3")
+    signal = parse_floor_spec("cliff:front-left:threshold=1400:field=bright:hysteresis=60:debounce=3").open()
     assert (signal.sensor, signal.offset, signal.packet_ids) == ("front-left", (0.15, 0.04), (29,))
     assert (signal.fixed_threshold, signal.field, signal.hysteresis, signal.debounce) == (1400, "bright", 60, 3)
-    dark = parse_floor_spec("cliff:left:field=dark")
+    dark = parse_floor_spec("cliff:left:field=dark").open()
     assert (dark.sensor, dark.field, dark.packet_ids, dark.offset) == ("left", "dark", (28,), (0.07, 0.14))
     assert parse_floor_spec("cliff:threshold=900").sensor == "right"
 
@@ -58,11 +65,70 @@ def test_full_cliff_spec():
         ("can:channel=x:interface=virtual:bit=8", r"CAN bit must be 0-7"),
         ("can:channel=x:interface=virtual:id=zz", r"id='zz'.*not a number"),
         ("can:channel=x:interface=virtual:inside=2", r"inside must be 0 or 1"),
+        ("bogus", r"unknown floor sensor kind 'bogus'"),
+        ("cliff:middle", r"unknown cliff sensor 'middle'"),
+        ("can:", r"needs channel=NAME"),
+        ("can:channel=x:bit=99", r"CAN bit must be 0-7, got 99 \(in floor sensor 'can:channel=x:bit=99'\)"),
+        ("can:channel=x:interface=nosuch", r"unknown python-can interface 'nosuch'; valid: .*socketcan"),
+        ("can:channel=x:timeout=inf", r"timeout='inf'.*not a finite number"),
+        ("can:channel=x:x=nan", r"x='nan'.*not a finite number"),
+        ("can:channel=x:y=5", r"within \+-2.0"),
+        ("cliff:right:hysteresis=nan", r"hysteresis='nan'.*not a finite number"),
+        ("cliff:right:hysteresis=-1", r"hysteresis must be within 0-4095"),
     ],
 )
 def test_bad_specs_name_the_problem_and_the_valid_choices(spec, message):
-    with pytest.raises(ValueError, match=message):
-        parse_floor_spec(spec)
+    with pytest.raises(ValueError, match=message) as info:
+        parse_floor_spec(spec)  # pure: a can: spec opens no bus
+    assert "\n" not in str(info.value)
+
+
+_SPEC_PARTS = st.sampled_from(
+    [
+        "cliff",
+        "can",
+        "left",
+        "right",
+        "front-left",
+        "threshold=",
+        "field=",
+        "dark",
+        "bright",
+        "hysteresis=",
+        "debounce=",
+        "channel=",
+        "interface=",
+        "virtual",
+        "socketcan",
+        "id=",
+        "byte=",
+        "bit=",
+        "timeout=",
+        "inside=",
+        "x=",
+        "y=",
+        "0x120",
+        "1e400",
+        "nan",
+        "-1",
+        "99",
+        "=",
+        ":",
+        "",
+    ]
+)
+
+
+@settings(deadline=None, max_examples=300)
+@given(st.one_of(st.text(max_size=40), st.lists(st.one_of(_SPEC_PARTS, st.text(max_size=4)), max_size=8).map("".join)))
+def test_fuzz_any_spec_gives_a_spec_or_a_one_line_value_error(text):
+    try:
+        spec = parse_floor_spec(text)
+    except ValueError as exc:
+        assert str(exc) and "\n" not in str(exc)
+        return
+    assert isinstance(spec, CliffFloorSpec | CanFloorSpec)
+    assert all(math.isfinite(v) for v in spec.offset)
 
 
 # -- given threshold ------------------------------------------------------------------------------------------
@@ -232,7 +298,7 @@ def _wait_for(signal: CanFloorSignal, expected: bool) -> bool:
 
 def test_can_bit_is_the_floor_signal(channel):
     sender = _Sender(channel, 0x123, bytes([0, 0b1000, 0, 0, 0, 0, 0, 0]))
-    signal = parse_floor_spec(f"can:channel={channel}:interface=virtual:id=0x123:byte=1:bit=3:x=0.2:y=-0.05")
+    signal = parse_floor_spec(f"can:channel={channel}:interface=virtual:id=0x123:byte=1:bit=3:x=0.2:y=-0.05").open()
     try:
         assert isinstance(signal, CanFloorSignal) and isinstance(signal, FloorSignal)
         assert signal.offset == (0.2, -0.05) and signal.packet_ids == ()
@@ -246,7 +312,7 @@ def test_can_bit_is_the_floor_signal(channel):
 
 def test_can_inside_zero_inverts(channel):
     sender = _Sender(channel, 0x120, bytes(8))
-    signal = parse_floor_spec(f"can:channel={channel}:interface=virtual:inside=0")
+    signal = parse_floor_spec(f"can:channel={channel}:interface=virtual:inside=0").open()
     try:
         assert _wait_for(signal, True)
     finally:
@@ -296,9 +362,11 @@ def test_bus_errors_reach_the_driver_instead_of_killing_the_notifier(channel):
         sender.stop()
 
 
-def test_unknown_can_interface_is_a_clear_error(channel):
-    with pytest.raises(RobotError, match=r"cannot open the CAN floor sensor \(interface nosuchbus"):
+def test_unknown_can_interface_is_an_input_error_and_a_missing_bus_a_robot_error(channel):
+    with pytest.raises(ValueError, match=r"unknown python-can interface 'nosuchbus'; valid: .*virtual"):
         CanFloorSignal(channel, interface="nosuchbus")
+    with pytest.raises(RobotError, match=r"cannot open the CAN floor sensor \(interface socketcan, channel nosuch0"):
+        CanFloorSignal("nosuch0", interface="socketcan")
 
 
 # -- calibration ------------------------------------------------------------------------------------------------
