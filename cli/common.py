@@ -240,6 +240,21 @@ class FloorSensor(click.ParamType):
             self.fail(str(exc), param, ctx)
 
 
+class Faults(click.ParamType):
+    """``--faults``: a mock fault spec (see firmware_mock.faults), checked now and kept as written."""
+
+    name = "SPEC"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> str:
+        from antnav.firmware_mock.faults import FaultSpecError, parse_faults
+
+        try:
+            parse_faults(str(value))
+        except FaultSpecError as exc:
+            self.fail(str(exc), param, ctx)
+        return str(value)
+
+
 def _remember_map_crs(ctx: click.Context, param: click.Parameter, value: str) -> str:
     ctx.meta[_MAP_CRS_KEY] = value
     return value

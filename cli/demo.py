@@ -16,8 +16,17 @@ from typing import Any
 import click
 import numpy as np
 
-from antnav.cli.common import POSITIVE, json_option, map_option, robot_id_option, zenoh_config_option
-from antnav.cli.run import RunOptions, execute, result_json, result_text, run_guarded
+from antnav.cli.common import (
+    OUTPUT_FILE,
+    POSITIVE,
+    Faults,
+    json_option,
+    map_option,
+    output_file_problem,
+    robot_id_option,
+    zenoh_config_option,
+)
+from antnav.cli.run import RunOptions, check_options, execute, result_json, result_text, run_guarded
 from antnav.hil.loop import LoopResult
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.geometry import wrap_angle
@@ -41,8 +50,19 @@ RUNS_DIR = Path("antnav-runs")
 
 
 def default_record_path(map_name: str, now: datetime | None = None) -> Path:
+    """The default log path, its folder created, checked writable like an explicit --record."""
     stamp = (now or datetime.now()).strftime("%Y%m%d-%H%M%S")
-    return RUNS_DIR / f"demo-{map_name}-{stamp}.mcap"
+    path = RUNS_DIR / f"demo-{map_name}-{stamp}.mcap"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise click.UsageError(
+            f"cannot create {str(path.parent)!r} for the log ({exc.strerror}); pass --record"
+        ) from None
+    problem = output_file_problem(path)
+    if problem is not None:
+        raise click.UsageError(f"{problem}; pass --record with a writable path")
+    return path
 
 
 class TruthTrack:
@@ -110,10 +130,10 @@ def errors(result: LoopResult, truth_pose: Any) -> dict[str, Any]:
     show_default=True,
     help="Seed of the mock (start pose, noise) and of the localizer.",
 )
-@click.option("--faults", default=None, help="Mock faults, e.g. drop=0.001,flip=0.001,stall=1s@60s.")
+@click.option("--faults", type=Faults(), default=None, help="Mock faults, e.g. drop=0.001,flip=0.001,stall=1s@60s.")
 @click.option(
     "--record",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=OUTPUT_FILE,
     default=None,
     help="MCAP log path (default: antnav-runs/demo-<map>-<time>.mcap).",
 )
@@ -139,28 +159,26 @@ def command(
     as_json: bool,
 ) -> int:
     """Run the mock robot on a pseudo-terminal and localize it through the serial driver."""
+    record_path = record or default_record_path(boundary.name)
+    options = RunOptions(
+        boundary=boundary,
+        robot_id=robot_id,
+        seed=seed,
+        record=record_path,
+        zenoh_config=zenoh_config,
+        until="localized",
+        timeout=timeout,
+    )
+    check_options(options)  # everything is checked before the mock robot starts
 
     def body() -> int:
         from antnav.driver.create2 import Create2
         from antnav.firmware_mock.server import serve_mock
 
-        record_path = record or default_record_path(boundary.name)
-        options = RunOptions(
-            boundary=boundary,
-            robot_id=robot_id,
-            seed=seed,
-            record=record_path,
-            zenoh_config=zenoh_config,
-            until="localized",
-            timeout=timeout,
-        )
         with contextlib.ExitStack() as stack:
-            try:
-                handle = stack.enter_context(
-                    serve_mock(boundary, transport="pty", speed=speed, noise=0.1, seed=seed, faults=faults)
-                )
-            except ValueError as exc:  # a bad --faults spec: the mock's message lists the known keys
-                raise click.BadParameter(str(exc), param_hint="--faults") from None
+            handle = stack.enter_context(
+                serve_mock(boundary, transport="pty", speed=speed, noise=0.1, seed=seed, faults=faults)
+            )
             track = TruthTrack()
             handle.add_truth_listener(track)
             robot = stack.enter_context(Create2(handle.port, floor=DEMO_FLOOR_SPEC))

@@ -16,8 +16,16 @@ from typing import Any
 import click
 import numpy as np
 
-from antnav.cli.common import POSITIVE, map_option, robot_id_option, seed_option, zenoh_config_option
-from antnav.firmware_mock.faults import FaultSpec, FaultSpecError, parse_faults
+from antnav.cli.common import (
+    FRACTION,
+    OUTPUT_FILE,
+    POSITIVE,
+    Faults,
+    map_option,
+    robot_id_option,
+    seed_option,
+    zenoh_config_option,
+)
 from antnav.firmware_mock.sensors import CanLineSensorConfig
 from antnav.firmware_mock.server import MockHandle, serve_mock
 from antnav.localization.boundary_map import BoundaryMap
@@ -41,18 +49,6 @@ class StartPose(click.ParamType):
         return pose
 
 
-class Faults(click.ParamType):
-    name = "SPEC"
-
-    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> FaultSpec:
-        if isinstance(value, FaultSpec):
-            return value
-        try:
-            return parse_faults(value)
-        except FaultSpecError as exc:
-            self.fail(str(exc), param, ctx)
-
-
 class TcpAddress(click.ParamType):
     name = "127.0.0.1:PORT"
 
@@ -71,9 +67,14 @@ class CanSpec(click.ParamType):
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> CanLineSensorConfig:
         if isinstance(value, CanLineSensorConfig):
             return value
+        from antnav.driver.floor_signal import can_interfaces
+
         interface, _, channel = str(value).partition(":")
         if not interface or not channel:
             self.fail(f"{value!r} is not INTERFACE:CHANNEL, e.g. virtual:antnav or socketcan:vcan0", param, ctx)
+        known = can_interfaces()
+        if interface not in known:
+            self.fail(f"unknown python-can interface {interface!r}; valid: {', '.join(sorted(known))}", param, ctx)
         return CanLineSensorConfig(interface=interface, channel=channel)
 
 
@@ -128,7 +129,7 @@ def _serve_until_signalled(mock: MockHandle) -> None:
 )
 @click.option(
     "--noise",
-    type=click.FloatRange(0.0, 1.0),
+    type=FRACTION,
     default=0.1,
     show_default=True,
     help="Fraction of floor readings replaced by a coin flip (the paper's noise factor).",
@@ -138,7 +139,7 @@ def _serve_until_signalled(mock: MockHandle) -> None:
 @click.option("--faults", type=Faults(), default=None, help="Faults, e.g. drop=0.01,flip=0.001,stall=2s@60s.")
 @click.option(
     "--truth-file",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=OUTPUT_FILE,
     default=None,
     help="Write the true pose as JSON lines every 50 ms of robot time (robot_time, x, y, theta, wall_time).",
 )
@@ -156,7 +157,7 @@ def command(
     noise: float,
     seed: int,
     start: tuple[float, float, float] | None,
-    faults: FaultSpec | None,
+    faults: str | None,
     truth_file: Path | None,
     can_config: CanLineSensorConfig | None,
     use_zenoh: bool,

@@ -9,13 +9,13 @@ from typing import Any
 
 import click
 
-from antnav.cli.common import json_option, zenoh_config_option
+from antnav.cli.common import OUTPUT_FILE, Number, json_option, overrides_option, robot_id_option, zenoh_config_option
 from antnav.hil.loop import PARTICLE_PERIOD
 from antnav.hil.recorder import LogFormatError, RunLog, read_run
 from antnav.hil.replay import ReplayedTick, ReplayResult, replay
-from antnav.hil.runtime import SettingsError
+from antnav.hil.runtime import SettingsError, recipe_from_run_info
 from antnav.hil.state import particles_message, pose_array, pose_dict
-from antnav.hil.zenoh_bus import Bus, BusError, open_bus
+from antnav.hil.zenoh_bus import Bus, BusError, open_bus, validate_robot_id
 
 
 class Publisher:
@@ -81,21 +81,15 @@ def plot_run(path: Path, result: ReplayResult, log: RunLog, particles: Any) -> N
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option(
     "--rate",
-    type=click.FloatRange(min=0),
+    type=Number(min=0),
     default=1.0,
     show_default=True,
     help="With --publish: playback speed in multiples of robot time (0 = as fast as possible).",
 )
 @click.option("--publish", is_flag=True, help="Stream the replay to Zenoh so `antnav view` shows it.")
-@click.option(
-    "--set",
-    "overrides",
-    multiple=True,
-    metavar="KEY=VALUE",
-    help="Try another localizer parameter (dotted key), e.g. --set particle_filter.n_particles=500.",
-)
-@click.option("--plot", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Draw the run to a PNG.")
-@click.option("--robot-id", default=None, help="Publish under antnav/<robot-id>/ (default: the recorded robot id).")
+@overrides_option
+@click.option("--plot", type=OUTPUT_FILE, default=None, help="Draw the run to a PNG (its folder must exist).")
+@robot_id_option(None, help="Publish under antnav/<robot-id>/ (default: the recorded robot id).")
 @zenoh_config_option
 @json_option
 def command(
@@ -113,6 +107,11 @@ def command(
         log = read_run(file)
     except LogFormatError as exc:
         raise click.BadParameter(str(exc), param_hint="FILE") from None
+    try:
+        recipe_from_run_info(log.metadata, overrides)  # a damaged log is refused before anything starts
+        publish_id = validate_robot_id(robot_id or str(log.metadata.get("robot_id", "robot")))
+    except (SettingsError, BusError) as exc:
+        raise click.BadParameter(f"{str(file)!r}: {exc}", param_hint="FILE") from None
     if log.truncated:
         click.echo(f"warning: {file} is truncated ({log.truncation_reason}); replaying up to the cut", err=True)
     last_particles: dict[str, Any] = {}
@@ -122,7 +121,7 @@ def command(
 
     try:
         if publish:
-            with open_bus(robot_id or str(log.metadata.get("robot_id", "robot")), zenoh_config) as bus:
+            with open_bus(publish_id, zenoh_config) as bus:
                 publisher = Publisher(bus, log, rate)
 
                 def both(tick: ReplayedTick, localizer: Any) -> None:

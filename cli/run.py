@@ -12,21 +12,34 @@ from typing import Any, TextIO
 
 import click
 
-from antnav.cli.common import POSITIVE, json_option, map_option, robot_id_option, seed_option, zenoh_config_option
+from antnav.cli.common import (
+    OUTPUT_FILE,
+    POSITIVE,
+    FloorSensor,
+    SettingsFile,
+    json_option,
+    map_option,
+    overrides_option,
+    robot_id_option,
+    seed_option,
+    zenoh_config_option,
+)
+from antnav.driver.floor_signal import FloorSpec, parse_floor_spec
 from antnav.driver.interface import Robot
 from antnav.hil.loop import Loop, LoopConfig, LoopResult, RemoteControl, Terminated, raise_on_sigterm
 from antnav.hil.recorder import Recorder, RecorderError
 from antnav.hil.runtime import (
     DEFAULT_FLOOR_SPEC,
     DEFAULT_METHOD,
+    RunSettings,
     SettingsError,
     build_localizer,
-    load_settings,
     run_info,
 )
 from antnav.hil.state import TickRecord
 from antnav.hil.zenoh_bus import BusError, open_bus
 from antnav.localization.boundary_map import BoundaryMap
+from antnav.localization.config import ConfigError, Method, make_config
 
 #: The live status line is redrawn at most this often (wall seconds).
 STATUS_PERIOD = 0.1
@@ -75,6 +88,15 @@ class RunOptions:
     timeout: float | None = None
     allow_remote_control: bool = False
     status: bool = True
+
+
+def check_options(options: RunOptions) -> None:
+    """Build the run's localizer configuration now, before any port is opened: a bad method, override or
+    combination of them is a usage error (exit 2), not a failure after the robot was put in Full mode."""
+    try:
+        make_config(options.method, list(options.overrides), map_name=options.boundary.name)
+    except ConfigError as exc:
+        raise click.UsageError(str(exc)) from None
 
 
 def execute(
@@ -173,6 +195,7 @@ def run_guarded(body: Callable[[], int]) -> int:
 def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
     return click.option(
         "--sensor",
+        type=FloorSensor(),
         default=None,
         help=f"Binary floor sensor: cliff:<left|front-left|front-right|right>[:threshold=N][:field=bright|dark] "
         f"or can:... (default: the config file's [floor] spec, else {DEFAULT_FLOOR_SPEC}).",
@@ -187,18 +210,23 @@ def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
 @sensor_option
 @click.option(
     "--config",
-    "config_file",
-    type=click.Path(dir_okay=False, path_type=Path),
+    "settings",
+    type=SettingsFile(),
     default=None,
     help="TOML settings: [floor] spec = ... (from `antnav calibrate`), [localizer] overrides.",
 )
-@click.option("--record", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write an MCAP log.")
+@click.option("--record", type=OUTPUT_FILE, default=None, help="Write an MCAP log (its folder must exist).")
 @robot_id_option("robot")
 @zenoh_config_option
 @click.option("--until", type=click.Choice(["localized", "forever"]), default="localized", show_default=True)
 @click.option("--timeout", type=POSITIVE, default=None, help="Robot seconds.")
-@click.option("--method", default=None, help="Localizer method: antnav, paper or global-mcl (default antnav).")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Localizer parameter override.")
+@click.option(
+    "--method",
+    type=click.Choice([m.value for m in Method]),
+    default=None,
+    help="Localizer method (default: the config file's, else antnav).",
+)
+@overrides_option
 @seed_option
 @click.option(
     "--allow-remote-control",
@@ -209,8 +237,8 @@ def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
 def command(
     port: str,
     boundary: BoundaryMap,
-    sensor: str | None,
-    config_file: Path | None,
+    sensor: FloorSpec | None,
+    settings: RunSettings | None,
     record: Path | None,
     robot_id: str,
     zenoh_config: Path | None,
@@ -223,26 +251,27 @@ def command(
     as_json: bool,
 ) -> int:
     """Localize a Create 2 on MAP; exit 0 once localized (1 on --timeout with localized: false)."""
+    settings = settings or RunSettings()
+    floor = sensor or parse_floor_spec(settings.floor_spec or DEFAULT_FLOOR_SPEC)  # the file's was checked
+    options = RunOptions(
+        boundary=boundary,
+        robot_id=robot_id,
+        method=method or settings.method or DEFAULT_METHOD,
+        overrides=(*settings.overrides, *overrides),
+        seed=seed,
+        record=record,
+        zenoh_config=zenoh_config,
+        until=until,
+        timeout=timeout,
+        allow_remote_control=allow_remote_control,
+    )
+    check_options(options)  # everything is checked before the port is opened
 
     def body() -> int:
         from antnav.driver.create2 import Create2
 
-        settings = load_settings(config_file)
-        floor_spec = sensor or settings.floor_spec or DEFAULT_FLOOR_SPEC
-        options = RunOptions(
-            boundary=boundary,
-            robot_id=robot_id,
-            method=method or settings.method or DEFAULT_METHOD,
-            overrides=(*settings.overrides, *overrides),
-            seed=seed,
-            record=record,
-            zenoh_config=zenoh_config,
-            until=until,
-            timeout=timeout,
-            allow_remote_control=allow_remote_control,
-        )
-        with Create2(port, floor=floor_spec) as robot:
-            result = execute(robot, options, backend="create2", extra_info={"port": port, "floor": floor_spec})
+        with Create2(port, floor=floor) as robot:
+            result = execute(robot, options, backend="create2", extra_info={"port": port, "floor": str(floor)})
         click.echo(json.dumps(result_json(result)) if as_json else result_text(result))
         return 0 if result.localized else 1
 

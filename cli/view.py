@@ -12,7 +12,7 @@ from typing import Any
 import click
 import numpy as np
 
-from antnav.cli.common import json_option, zenoh_config_option
+from antnav.cli.common import Number, ZenohEndpoint, json_option, robot_id_option, zenoh_config_option
 from antnav.hil.state import particles_from_message, pose_array
 from antnav.hil.zenoh_bus import DEFAULT_ENDPOINT, Bus, BusError, make_config
 from antnav.localization.boundary_map import BoundaryMap, MapError, map_from_geojson
@@ -102,17 +102,20 @@ def status_text(state: dict[str, Any]) -> str:
 
 
 @click.command("view")
-@click.option("--robot-id", default="robot", show_default=True, help="Which robot to watch (antnav/<robot-id>/...).")
+@robot_id_option("robot", help="Which robot to watch (antnav/<robot-id>/...).")
 @click.option(
     "--connect",
     "endpoint",
+    type=ZenohEndpoint(),
     default=DEFAULT_ENDPOINT,
     show_default=True,
     help="Zenoh endpoint of the robot's loop (what `antnav run` listens on).",
 )
 @zenoh_config_option
 @click.option("--once", is_flag=True, help="Print the latest state and exit (no window).")
-@click.option("--wait", type=float, default=10.0, show_default=True, help="Seconds to wait for a first state.")
+@click.option(
+    "--wait", type=Number(min=0.0), default=10.0, show_default=True, help="Seconds to wait for a first state."
+)
 @json_option
 def command(robot_id: str, endpoint: str, zenoh_config: Path | None, once: bool, wait: float, as_json: bool) -> int:
     """Live window of a running loop: map, particles, estimate, path and (from a mock) truth."""

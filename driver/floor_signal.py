@@ -262,6 +262,19 @@ class CliffFloorSpec:
         if self.debounce < 1:
             raise ValueError(f"debounce must be at least 1 frame, got {self.debounce}")
 
+    def __str__(self) -> str:
+        """The spec in :func:`parse_floor_spec`'s syntax (what a log records)."""
+        text = f"cliff:{self.sensor}"
+        if self.threshold is not None:
+            text += f":threshold={self.threshold:.10g}"
+        if self.field is not None:
+            text += f":field={self.field}"
+        if self.hysteresis is not None:
+            text += f":hysteresis={self.hysteresis:.10g}"
+        if self.debounce != DEFAULT_DEBOUNCE:
+            text += f":debounce={self.debounce}"
+        return text
+
     @property
     def offset(self) -> tuple[float, float]:
         return CLIFF_SENSOR_POSITIONS[self.sensor]
@@ -437,6 +450,14 @@ class CanFloorSpec:
         if self.interface not in known:
             raise ValueError(f"unknown python-can interface {self.interface!r}; valid: {', '.join(sorted(known))}")
         object.__setattr__(self, "offset", (float(self.offset[0]), float(self.offset[1])))
+
+    def __str__(self) -> str:
+        """The spec in :func:`parse_floor_spec`'s syntax (what a log records)."""
+        return (
+            f"can:channel={self.channel}:interface={self.interface}:id={self.can_id:#x}:byte={self.byte}:"
+            f"bit={self.bit}:timeout={self.timeout:.10g}:inside={self.inside}:x={self.offset[0]:.10g}:"
+            f"y={self.offset[1]:.10g}"
+        )
 
     def open(self, clock: Callable[[], float] = time.monotonic) -> CanFloorSignal:
         """Open the bus and wait for the sensor's first frame (RobotError/RobotTimeout when it cannot)."""

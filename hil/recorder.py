@@ -329,30 +329,44 @@ def read_run(path: str | Path) -> RunLog:
         complete = False
         reason = ""
         profile = None
+        metadata_error = ""
         try:
             for record in _records(f):
                 if isinstance(record, Header):
                     profile = record.profile
                 elif isinstance(record, Metadata) and record.name == METADATA_NAME and metadata is None:
-                    metadata = {k: json.loads(v) for k, v in record.metadata.items()}
+                    metadata, metadata_error = _decode_metadata(record.metadata)
                 elif isinstance(record, Schema):
                     schema_names[record.id] = record.name
                 elif isinstance(record, Channel):
                     channels[record.id] = record
                 elif isinstance(record, Message):
                     channel = channels[record.channel_id]
-                    messages.setdefault(channel.topic, []).append((record.log_time, json.loads(record.data)))
+                    message = json.loads(record.data)
+                    if not isinstance(message, dict):
+                        raise ValueError(f"a message on {channel.topic} is not a JSON object")
+                    messages.setdefault(channel.topic, []).append((record.log_time, message))
                 elif isinstance(record, DataEnd | Footer):
                     complete = True
                     break
         except Exception as exc:  # the stream reader's error type on a cut record varies
             reason = f"{type(exc).__name__}: {exc}".splitlines()[0]
+    if metadata_error:
+        raise LogFormatError(f"{str(path)!r}: its antnav metadata is damaged ({metadata_error}); it cannot be replayed")
     if profile != PROFILE or metadata is None:
         raise LogFormatError(f"{str(path)!r} is an MCAP file but not an antnav log (no antnav metadata)")
     if not complete and not reason:
         reason = "the file ends before the MCAP footer"
     topics = {ch.topic: schema_names.get(ch.schema_id, "") for ch in channels.values()}
     return RunLog(path, metadata, messages, topics, truncated=not complete, truncation_reason=reason)
+
+
+def _decode_metadata(raw: dict[str, str]) -> tuple[dict[str, Any] | None, str]:
+    """The metadata record's JSON values, or None and why they cannot be decoded."""
+    try:
+        return {k: json.loads(v) for k, v in raw.items()}, ""
+    except (ValueError, RecursionError) as exc:
+        return None, f"{type(exc).__name__}: {exc}".splitlines()[0]
 
 
 def _records(f: Any) -> Iterator[Any]:

@@ -7,6 +7,7 @@ GeoJSON go into the log's metadata, and :func:`localizer_from_run_info` turns th
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass
 from importlib import metadata as importlib_metadata
@@ -15,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from antnav.localization.boundary_map import BoundaryMap, map_from_geojson
+from antnav.inputs import InputFileError, read_text_file
+from antnav.localization.boundary_map import BoundaryMap, MapError, map_from_geojson
 
 DEFAULT_FLOOR_SPEC = "cliff:right"
 DEFAULT_METHOD = "antnav"
@@ -50,31 +52,57 @@ def _flatten(table: dict[str, Any], prefix: str = "") -> list[str]:
     return out
 
 
+#: Largest settings file read (bytes): `antnav calibrate` writes a few hundred.
+MAX_SETTINGS_BYTES = 2**20
+
+
 def load_settings(path: str | Path | None) -> RunSettings:
-    """Read a run settings file (as written by `antnav calibrate`); None gives the defaults."""
+    """Read and check a run settings file (as written by `antnav calibrate`); None gives the defaults.
+
+    Everything in it is checked here, before a command opens a port: the floor sensor spec is parsed, the
+    method and the ``[localizer]`` overrides are applied to a default configuration. A SettingsError
+    names the file and the problem.
+    """
+    from antnav.driver.floor_signal import parse_floor_spec
+    from antnav.localization.config import ConfigError, LocalizerConfig, Method, apply_overrides
+
     if path is None:
         return RunSettings()
-    path = Path(path)
+    where = f"config file {str(path)!r}"
     try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SettingsError(f"config file {str(path)!r} not found: pass the file `antnav calibrate` wrote") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SettingsError(f"cannot read config file {str(path)!r}: {exc}") from None
+        text = read_text_file(path, MAX_SETTINGS_BYTES, "config file", "the TOML file `antnav calibrate` wrote")
+        doc = tomllib.loads(text)
+    except InputFileError as exc:
+        raise SettingsError(str(exc)) from None
     except tomllib.TOMLDecodeError as exc:
-        raise SettingsError(f"config file {str(path)!r} is not valid TOML: {exc}") from None
+        raise SettingsError(f"{where} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise SettingsError(f"{where} nests its tables too deeply to be a settings file") from None
     unknown = sorted(set(doc) - {"floor", "localizer"})
     if unknown:
-        raise SettingsError(f"config file {str(path)!r}: unknown section(s) {unknown}; known: [floor], [localizer]")
+        raise SettingsError(f"{where}: unknown section(s) {unknown}; known: [floor], [localizer]")
     floor = doc.get("floor", {})
-    localizer = dict(doc.get("localizer", {}))
-    if not isinstance(floor, dict) or not isinstance(localizer, dict):
-        raise SettingsError(f"config file {str(path)!r}: [floor] and [localizer] must be tables")
+    localizer = dict(doc.get("localizer", {})) if isinstance(doc.get("localizer", {}), dict) else None
+    if not isinstance(floor, dict) or localizer is None:
+        raise SettingsError(f"{where}: [floor] and [localizer] must be tables")
     spec = floor.get("spec")
     if spec is not None and not isinstance(spec, str):
-        raise SettingsError(f'config file {str(path)!r}: [floor] spec must be a string like "cliff:right"')
+        raise SettingsError(f'{where}: [floor] spec must be a string like "cliff:right"')
+    if spec is not None:
+        try:
+            parse_floor_spec(spec)
+        except ValueError as exc:
+            raise SettingsError(f"{where}: [floor] spec: {exc}") from None
     method = localizer.pop("method", None)
-    return RunSettings(floor_spec=spec, method=method, overrides=tuple(_flatten(localizer)))
+    if method is not None and method not in [m.value for m in Method]:
+        choices = ", ".join(m.value for m in Method)
+        raise SettingsError(f"{where}: [localizer] method {method!r} is unknown; choose one of {choices}")
+    overrides = tuple(_flatten(localizer))
+    try:
+        apply_overrides(LocalizerConfig(), overrides)
+    except ConfigError as exc:
+        raise SettingsError(f"{where}: [localizer] {exc}") from None
+    return RunSettings(floor_spec=spec, method=method, overrides=overrides)
 
 
 def package_version() -> str:
@@ -142,6 +170,51 @@ def run_info(
     }
 
 
+@dataclass(frozen=True)
+class RunRecipe:
+    """What rebuilds a recorded run's localizer: the map, the resolved configuration, the seed, the offset."""
+
+    boundary: BoundaryMap
+    config: Any  # LocalizerConfig
+    seed: int
+    sensor_offset: tuple[float, float]
+
+
+def recipe_from_run_info(info: Any, extra_overrides: tuple[str, ...] | list[str] = ()) -> RunRecipe:
+    """Check a log's metadata and turn it into a :class:`RunRecipe` (cheap: no localizer is built).
+
+    A missing or damaged field is a SettingsError naming it, so a damaged log is refused before a replay
+    starts publishing or plotting.
+    """
+    from antnav.localization.config import apply_overrides, config_from_dict
+
+    if not isinstance(info, dict):
+        raise SettingsError("the log's metadata is not a JSON object: it was not written by `antnav run`")
+    missing = [key for key in ("map_geojson", "params", "seed", "sensor_offset") if key not in info]
+    if missing:
+        raise SettingsError(f"the log's metadata lacks {missing[0]!r}: it was not written by `antnav run`")
+    try:
+        boundary = map_from_geojson(info["map_geojson"], name=str(info.get("map_name", "map")))
+    except MapError as exc:
+        raise SettingsError(f"the log's map is damaged: {exc}") from None
+    seed, offset = info["seed"], info["sensor_offset"]
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise SettingsError(f"the log's seed {seed!r} is damaged: expected a non-negative integer")
+    if not (
+        isinstance(offset, list)
+        and len(offset) == 2
+        and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in offset)
+    ):
+        raise SettingsError(f"the log's sensor_offset {offset!r} is damaged: expected two finite numbers")
+    if not isinstance(info["params"], dict):
+        raise SettingsError("the log's params are damaged: expected a JSON object of localizer parameters")
+    try:
+        config = apply_overrides(config_from_dict(info["params"]), list(extra_overrides))
+    except ValueError as exc:
+        raise SettingsError(f"the log's params do not rebuild a localizer: {_one_line(exc)}") from None
+    return RunRecipe(boundary, config, seed, (float(offset[0]), float(offset[1])))
+
+
 def localizer_from_run_info(
     info: dict[str, Any], extra_overrides: tuple[str, ...] | list[str] = ()
 ) -> tuple[Any, BoundaryMap, dict[str, Any]]:
@@ -150,16 +223,6 @@ def localizer_from_run_info(
     The recorded parameter values are used, not the method's current defaults, so a log replays the same
     even after a new version retuned a preset. Returns the localizer, the map and the parameters used.
     """
-    from antnav.localization.config import apply_overrides, config_from_dict
-
-    try:
-        boundary = map_from_geojson(info["map_geojson"], name=str(info.get("map_name", "map")))
-        params, seed, offset = info["params"], int(info["seed"]), info["sensor_offset"]
-    except KeyError as exc:
-        raise SettingsError(f"the log's metadata lacks {exc.args[0]!r}: it was not written by `antnav run`") from None
-    try:
-        config = apply_overrides(config_from_dict(params), list(extra_overrides))
-    except ValueError as exc:
-        raise SettingsError(_one_line(exc)) from None
-    localizer, used = _localizer(boundary, config, seed, offset)
-    return localizer, boundary, used
+    recipe = recipe_from_run_info(info, extra_overrides)
+    localizer, used = _localizer(recipe.boundary, recipe.config, recipe.seed, recipe.sensor_offset)
+    return localizer, recipe.boundary, used

@@ -13,7 +13,6 @@ to metres or refused (see :mod:`antnav.localization.lonlat`).
 from __future__ import annotations
 
 import json
-import stat
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -25,6 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from shapely.geometry import Polygon
 from shapely.validation import explain_validity
 
+from antnav.inputs import InputFileError, read_text_file
 from antnav.localization.lonlat import (
     CRS_CHOICES,
     CrsError,
@@ -365,35 +365,6 @@ def shipped_maps() -> dict[str, str]:
     return out
 
 
-def _read_map_file(path: Path, spec: str) -> str:
-    """The text of a map file: a regular file of at most :data:`MAX_MAP_BYTES`, read without blocking."""
-    try:
-        info = path.stat()
-    except OSError as exc:
-        raise MapError(f"cannot read map file {spec!r}: {exc.strerror or exc}") from None
-    if stat.S_ISDIR(info.st_mode):
-        raise MapError(f"{spec!r} is a directory; give the path of a GeoJSON file")
-    if not stat.S_ISREG(info.st_mode):
-        raise MapError(f"{spec!r} is not a regular file (a device, pipe or socket); give the path of a GeoJSON file")
-    too_big = MapError(
-        f"map file {spec!r} is larger than {MAX_MAP_BYTES // 2**20} MiB; a field boundary is far smaller "
-        "(is it the right file?)"
-    )
-    if info.st_size > MAX_MAP_BYTES:
-        raise too_big
-    try:
-        with open(path, "rb") as f:
-            data = f.read(MAX_MAP_BYTES + 1)
-    except OSError as exc:
-        raise MapError(f"cannot read map file {spec!r}: {exc.strerror or exc}") from None
-    if len(data) > MAX_MAP_BYTES:
-        raise too_big
-    try:
-        return data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise MapError(f"map file {spec!r} is not UTF-8 text (byte {exc.start}); save the GeoJSON as UTF-8") from None
-
-
 def load_map(spec: str | Path, crs: str = "auto") -> BoundaryMap:
     """Load a shipped map by name (``paper-map-1``) or any GeoJSON file by path (``crs``: see map_from_geojson)."""
     spec_str = str(spec)
@@ -405,7 +376,11 @@ def load_map(spec: str | Path, crs: str = "auto") -> BoundaryMap:
     if not path.exists():
         names = ", ".join(shipped)
         raise MapError(f"no map named {spec_str!r} and no such file; shipped maps: {names} (or give a GeoJSON path)")
-    return map_from_text(_read_map_file(path, spec_str), name=path.stem, crs=crs)
+    try:
+        text = read_text_file(path, MAX_MAP_BYTES, "map file", "a GeoJSON file")
+    except InputFileError as exc:
+        raise MapError(str(exc)) from None
+    return map_from_text(text, name=path.stem, crs=crs)
 
 
 def polygon_turning_angles(vertices: NDArray[np.float64]) -> NDArray[np.float64]:

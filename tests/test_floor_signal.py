@@ -129,6 +129,7 @@ def test_fuzz_any_spec_gives_a_spec_or_a_one_line_value_error(text):
         return
     assert isinstance(spec, CliffFloorSpec | CanFloorSpec)
     assert all(math.isfinite(v) for v in spec.offset)
+    assert parse_floor_spec(str(spec)) == spec  # what a log records reads back as the same sensor
 
 
 # -- given threshold ------------------------------------------------------------------------------------------

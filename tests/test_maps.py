@@ -169,7 +169,7 @@ def test_devices_pipes_and_huge_files_are_not_read(tmp_path):
     huge = tmp_path / "huge.geojson"
     with open(huge, "wb") as f:
         f.truncate(MAX_MAP_BYTES + 1)  # sparse: no disk used
-    with pytest.raises(MapError, match="larger than 32 MiB"):
+    with pytest.raises(MapError, match="larger than 33,554,432 bytes"):
         load_map(huge)
     with pytest.raises(MapError, match="is a directory"):
         load_map(tmp_path)

@@ -66,7 +66,7 @@ def test_other_parameters_change_the_estimates(recorded, capsys):
 
 
 def test_an_unknown_parameter_is_a_one_line_error(recorded, capsys):
-    assert main(["replay", str(recorded), "--set", "no_such.key=1"]) == 1
+    assert main(["replay", str(recorded), "--set", "no_such.key=1"]) == 2  # a usage error
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no_such" in err[0]
 

@@ -66,7 +66,7 @@ def test_once_with_nobody_publishing_is_a_one_line_error(capsys):
 
 
 def test_bad_robot_id_is_a_one_line_error(capsys):
-    assert main(["view", "--robot-id", "a/b", "--once", "--wait", "0.1"]) == 1
+    assert main(["view", "--robot-id", "a/b", "--once", "--wait", "0.1"]) == 2  # a usage error
     assert "robot id" in capsys.readouterr().err
 
 
