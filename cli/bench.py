@@ -51,7 +51,9 @@ def _methods(value: str) -> list[str]:
     valid = [m.value for m in Method]
     bad = [m for m in names if m not in valid]
     if not names or bad:
-        raise click.BadParameter(f"{','.join(bad) or value!r}: choose from {', '.join(valid)} (comma list allowed)")
+        raise click.BadParameter(
+            f"{','.join(bad) or value!r}: choose from {', '.join(valid)} (comma list allowed)", param_hint="--method"
+        )
     return names
 
 

@@ -10,6 +10,7 @@ and floor sensor specs.
 from __future__ import annotations
 
 import math
+import re
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -81,25 +82,25 @@ def _writable_folder_problem(folder: Path) -> str | None:
         with tempfile.TemporaryFile(dir=folder):
             return None
     except OSError as exc:
-        return f"cannot write in the folder {str(folder)!r} ({exc.strerror or exc})"
+        return f"cannot write in the folder {str(folder)!r} ({exc.strerror or exc}); choose another path"
 
 
 def output_file_problem(path: Path) -> str | None:
     """Why ``path`` cannot be written as a new or replaced regular file (None: it can)."""
     if path.is_dir():
-        return f"{str(path)!r} is a folder; give a file name"
+        return f"{str(path)!r} is a folder; give a file name in it"
     if path.exists() or path.is_symlink():
         if not path.is_file():
-            return f"{str(path)!r} is not a regular file (a device, pipe or dangling link)"
+            return f"{str(path)!r} is not a regular file (a device, pipe or dangling link); give a file path"
         try:
             with open(path, "ab"):  # append mode: opened for writing, content untouched
                 pass
         except OSError as exc:
-            return f"cannot write {str(path)!r} ({exc.strerror or exc})"
+            return f"cannot write {str(path)!r} ({exc.strerror or exc}); choose another path"
         return None
     folder = path.parent
     if not folder.is_dir():
-        return f"the folder {str(folder)!r} does not exist; create it first"
+        return f"the folder {str(folder)!r} does not exist; create it first or choose another path"
     return _writable_folder_problem(folder)
 
 
@@ -112,7 +113,7 @@ class OutputFile(click.ParamType):
         path = Path(value).expanduser()
         problem = output_file_problem(path)
         if problem is not None:
-            self.fail(f"{problem}; choose another path", param, ctx)
+            self.fail(problem, param, ctx)
         return path
 
 
@@ -130,7 +131,7 @@ class OutputFolder(click.ParamType):
             self.fail(f"{str(existing)!r} is not a folder; choose another path", param, ctx)
         problem = _writable_folder_problem(existing)
         if problem is not None:
-            self.fail(f"{problem}; choose another path", param, ctx)
+            self.fail(problem, param, ctx)
         return path
 
 
@@ -163,8 +164,8 @@ class ZenohConfigFile(click.ParamType):
         path = Path(value).expanduser()
         try:
             make_config(path)
-        except BusError as exc:
-            self.fail(str(exc), param, ctx)
+        except BusError as exc:  # zenoh's messages name the Rust source file of the check: not for users
+            self.fail(re.sub(r" at \S+\.rs:\d+\.?", "", str(exc)), param, ctx)
         return path
 
 

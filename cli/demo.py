@@ -61,7 +61,7 @@ def default_record_path(map_name: str, now: datetime | None = None) -> Path:
         ) from None
     problem = output_file_problem(path)
     if problem is not None:
-        raise click.UsageError(f"{problem}; pass --record with a writable path")
+        raise click.UsageError(f"{problem} (or pass --record)")
     return path
 
 

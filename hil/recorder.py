@@ -317,7 +317,8 @@ def read_run(path: str | Path) -> RunLog:
     """
     path = Path(path)
     if not path.is_file():
-        raise LogFormatError(f"{str(path)!r} not found: pass the path of an MCAP log written by antnav")
+        what = "is not a regular file" if path.exists() else "not found"
+        raise LogFormatError(f"{str(path)!r} {what}: pass the path of an MCAP log written by antnav")
     with open(path, "rb") as f:
         if f.read(8) != b"\x89MCAP0\r\n":
             raise LogFormatError(f"{str(path)!r} is not an MCAP file (wrong magic bytes)")
