@@ -17,6 +17,7 @@ Generator, so a given seed and byte sequence always gives the same faults.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 
@@ -63,6 +64,8 @@ def _seconds(text: str, item: str) -> float:
     if not match:
         raise _fail(item, f"{text!r} is not a time like 60s, 1.5 or 500ms")
     value = float(match.group(1))
+    if not math.isfinite(value):
+        raise _fail(item, f"{text!r} is not a finite time")
     return value / 1000.0 if match.group(2) == "ms" else value
 
 

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
 import socket
 import time
 
 import numpy as np
 import pytest
 import serial
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from antnav.firmware_mock.faults import KNOWN_KEYS, FaultInjector, FaultSpec, FaultSpecError, parse_faults
 from antnav.firmware_mock.server import build_session, serve_mock
@@ -72,6 +75,32 @@ def test_bad_specs_are_one_line_errors(bad):
     with pytest.raises(FaultSpecError) as info:
         parse_faults(bad)
     assert "known keys" in str(info.value) and "\n" not in str(info.value)
+
+
+_FAULT_PARTS = st.sampled_from(
+    [*KNOWN_KEYS, "=", "@", ",", "s", "ms", "0.5", "1", "-1", "2", "nan", "inf", "1e400", "9" * 400, ".", " ", ""]
+)
+
+
+@settings(deadline=None, max_examples=300)
+@given(
+    st.one_of(st.text(max_size=30), st.lists(st.one_of(_FAULT_PARTS, st.text(max_size=3)), max_size=10).map("".join))
+)
+def test_fuzz_fault_specs_give_a_spec_or_a_one_line_fault_spec_error(text):
+    try:
+        spec = parse_faults(text)
+    except FaultSpecError as exc:
+        assert "\n" not in str(exc) and "known keys" in str(exc)
+        return
+    assert all(0.0 <= p <= 1.0 for p in (spec.drop, spec.flip, spec.garbage))
+    times = [
+        *spec.disconnects,
+        *spec.mode_drops,
+        *spec.wheel_drops,
+        *(v for pair in spec.stalls + spec.bumps for v in pair),
+    ]
+    assert all(math.isfinite(t) and t >= 0.0 for t in times)
+    assert all(duration > 0.0 for _, duration in spec.stalls + spec.bumps)
 
 
 # -- byte faults ----------------------------------------------------------------------------------------
