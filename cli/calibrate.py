@@ -17,7 +17,7 @@ from typing import Any
 import click
 import tomli_w
 
-from antnav.cli.common import OUTPUT_FILE, Number
+from antnav.cli.common import OUTPUT_FILE, Checked, Number
 from antnav.driver.create2 import Create2
 from antnav.driver.floor_signal import (
     WEAK_MARGIN_SIGMAS,
@@ -34,21 +34,12 @@ CREEP_SPEED = 0.05
 SAMPLE_WAIT = 1.0
 
 
-class CliffSensor(click.ParamType):
-    """``--sensor``: a cliff floor sensor spec (a CAN sensor sends its bit: nothing to calibrate)."""
-
-    name = "SPEC"
-
-    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> CliffFloorSpec:
-        if isinstance(value, CliffFloorSpec):
-            return value
-        try:
-            spec = parse_floor_spec(str(value))
-        except ValueError as exc:
-            self.fail(str(exc), param, ctx)
-        if not isinstance(spec, CliffFloorSpec):
-            self.fail(f"{value!r}: only cliff sensors are calibrated (a CAN sensor sends its bit)", param, ctx)
-        return spec
+def _cliff_sensor(text: str) -> CliffFloorSpec:
+    """A cliff floor sensor spec (a CAN sensor sends its bit: nothing to calibrate)."""
+    spec = parse_floor_spec(text)
+    if not isinstance(spec, CliffFloorSpec):
+        raise ValueError(f"{text!r}: only cliff sensors are calibrated (a CAN sensor sends its bit)")
+    return spec
 
 
 def _record(robot: Create2, packet_id: int, seconds: float, creep: bool) -> list[int]:
@@ -110,7 +101,7 @@ def _write_config(path: Path, calibration: Calibration, seconds: float) -> None:
 @click.option("--port", required=True, help="Serial port of the robot (/dev/ttyUSB0, a pty, socket://host:port).")
 @click.option(
     "--sensor",
-    type=CliffSensor(),
+    type=Checked("SPEC", _cliff_sensor),
     default="cliff:right",
     show_default=True,
     help="Cliff sensor to calibrate: cliff:<left|front-left|front-right|right>[:field=bright|dark].",

@@ -139,36 +139,6 @@ OUTPUT_FILE = OutputFile()
 OUTPUT_FOLDER = OutputFolder()
 
 
-class RobotId(click.ParamType):
-    """``--robot-id``: one Zenoh key chunk (no '/', wildcards '*' '$', '?', '#', nor empty)."""
-
-    name = "ID"
-
-    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> str:
-        from antnav.hil.zenoh_bus import BusError, validate_robot_id
-
-        try:
-            return validate_robot_id(str(value))
-        except BusError as exc:
-            self.fail(str(exc), param, ctx)
-
-
-class ZenohConfigFile(click.ParamType):
-    """``--zenoh-config``: a Zenoh config file, parsed now (a bad one must not wait for the robot)."""
-
-    name = "FILE"
-
-    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Path:
-        from antnav.hil.zenoh_bus import BusError, make_config
-
-        path = Path(value).expanduser()
-        try:
-            make_config(path)
-        except BusError as exc:  # zenoh's messages name the Rust source file of the check: not for users
-            self.fail(re.sub(r" at \S+\.rs:\d+\.?", "", str(exc)), param, ctx)
-        return path
-
-
 #: Zenoh locators whose address is host:port.
 _HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
 _OTHER_PROTOCOLS = ("unixsock-stream", "unixpipe", "serial", "vsock")
@@ -194,66 +164,84 @@ class ZenohEndpoint(click.ParamType):
         return text
 
 
-class Override(click.ParamType):
-    """``--set KEY=VALUE``: one localizer parameter, checked against the configuration's keys and bounds."""
+class Checked(click.ParamType):
+    """A value checked (and maybe parsed) by ``parse``; its ValueError becomes the one-line usage error.
 
-    name = "KEY=VALUE"
+    ``parse`` imports what it needs when called, so that `antnav maps` does not load zenoh or python-can.
+    A value that is not a string is a default already in its final form and is passed through.
+    """
 
-    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> str:
-        from antnav.localization.config import ConfigError, LocalizerConfig, apply_overrides
-
-        try:
-            apply_overrides(LocalizerConfig(), [str(value)])
-        except ConfigError as exc:
-            self.fail(str(exc), param, ctx)
-        return str(value)
-
-
-class SettingsFile(click.ParamType):
-    """``--config``: a run settings file (TOML), read and checked now; gives a RunSettings."""
-
-    name = "FILE"
+    def __init__(self, name: str, parse: Callable[[str], Any]) -> None:
+        self.name = name
+        self.parse = parse
 
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
-        from antnav.hil.runtime import RunSettings, SettingsError, load_settings
-
-        if isinstance(value, RunSettings):
+        if not isinstance(value, str):
             return value
         try:
-            return load_settings(Path(value).expanduser())
-        except SettingsError as exc:
-            self.fail(str(exc), param, ctx)
-
-
-class FloorSensor(click.ParamType):
-    """``--sensor``: a floor sensor spec, parsed (not opened: a CAN bus stays closed until the run)."""
-
-    name = "SPEC"
-
-    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
-        from antnav.driver.floor_signal import CanFloorSpec, CliffFloorSpec, parse_floor_spec
-
-        if isinstance(value, CliffFloorSpec | CanFloorSpec):
-            return value
-        try:
-            return parse_floor_spec(str(value))
+            return self.parse(value)
         except ValueError as exc:
             self.fail(str(exc), param, ctx)
 
 
-class Faults(click.ParamType):
-    """``--faults``: a mock fault spec (see firmware_mock.faults), checked now and kept as written."""
+def _robot_id(text: str) -> str:
+    """One Zenoh key chunk: no '/', wildcards '*' '$', '?', '#', nor empty."""
+    from antnav.hil.zenoh_bus import BusError, validate_robot_id
 
-    name = "SPEC"
+    try:
+        return validate_robot_id(text)
+    except BusError as exc:
+        raise ValueError(str(exc)) from None
 
-    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> str:
-        from antnav.firmware_mock.faults import FaultSpecError, parse_faults
 
-        try:
-            parse_faults(str(value))
-        except FaultSpecError as exc:
-            self.fail(str(exc), param, ctx)
-        return str(value)
+def _zenoh_config_file(text: str) -> Path:
+    """A Zenoh config file, parsed now (a bad one must not wait for the robot)."""
+    from antnav.hil.zenoh_bus import BusError, make_config
+
+    path = Path(text).expanduser()
+    try:
+        make_config(path)
+    except BusError as exc:  # zenoh's messages name the Rust source file of the check: not for users
+        raise ValueError(re.sub(r" at \S+\.rs:\d+\.?", "", str(exc))) from None
+    return path
+
+
+def _override(text: str) -> str:
+    """One localizer parameter ``KEY=VALUE``, checked against the configuration's keys and ranges."""
+    from antnav.localization.config import LocalizerConfig, apply_overrides
+
+    apply_overrides(LocalizerConfig(), [text])  # ConfigError is a ValueError
+    return text
+
+
+def _settings_file(text: str) -> Any:
+    """A run settings file (TOML), read and checked now: a RunSettings."""
+    from antnav.hil.runtime import load_settings
+
+    return load_settings(Path(text).expanduser())  # SettingsError is a ValueError
+
+
+def _floor_sensor(text: str) -> Any:
+    """A floor sensor spec, parsed (not opened: a CAN bus stays closed until the run)."""
+    from antnav.driver.floor_signal import parse_floor_spec
+
+    return parse_floor_spec(text)
+
+
+def _faults(text: str) -> str:
+    """A mock fault spec (see firmware_mock.faults), checked now and kept as written (for the log)."""
+    from antnav.firmware_mock.faults import parse_faults
+
+    parse_faults(text)  # FaultSpecError is a ValueError
+    return text
+
+
+ROBOT_ID = Checked("ID", _robot_id)
+ZENOH_CONFIG_FILE = Checked("FILE", _zenoh_config_file)
+OVERRIDE = Checked("KEY=VALUE", _override)
+SETTINGS_FILE = Checked("FILE", _settings_file)
+FLOOR_SENSOR = Checked("SPEC", _floor_sensor)
+FAULTS = Checked("SPEC", _faults)
 
 
 def _remember_map_crs(ctx: click.Context, param: click.Parameter, value: str) -> str:
@@ -289,14 +277,14 @@ seed_option = click.option("--seed", type=int, default=0, show_default=True, hel
 json_option = click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
 zenoh_config_option = click.option(
     "--zenoh-config",
-    type=ZenohConfigFile(),
+    type=ZENOH_CONFIG_FILE,
     default=None,
     help="A standard Zenoh config file (router/client mode, TLS, access control) instead of the loopback peer default.",
 )
 overrides_option = click.option(
     "--set",
     "overrides",
-    type=Override(),
+    type=OVERRIDE,
     multiple=True,
     metavar="KEY=VALUE",
     help="Localizer parameter override (dotted key), e.g. --set particle_filter.n_particles=500.",
@@ -305,4 +293,4 @@ overrides_option = click.option(
 
 def robot_id_option(default: str | None, help: str = "Zenoh keys live under antnav/<robot-id>/.") -> Any:
     """``--robot-id`` of a command that publishes on (or listens to) Zenoh under ``antnav/<robot-id>/``."""
-    return click.option("--robot-id", type=RobotId(), default=default, show_default=default is not None, help=help)
+    return click.option("--robot-id", type=ROBOT_ID, default=default, show_default=default is not None, help=help)

@@ -17,9 +17,9 @@ import click
 import numpy as np
 
 from antnav.cli.common import (
+    FAULTS,
     OUTPUT_FILE,
     POSITIVE,
-    Faults,
     json_option,
     map_option,
     output_file_problem,
@@ -130,7 +130,7 @@ def errors(result: LoopResult, truth_pose: Any) -> dict[str, Any]:
     show_default=True,
     help="Seed of the mock (start pose, noise) and of the localizer.",
 )
-@click.option("--faults", type=Faults(), default=None, help="Mock faults, e.g. drop=0.001,flip=0.001,stall=1s@60s.")
+@click.option("--faults", type=FAULTS, default=None, help="Mock faults, e.g. drop=0.001,flip=0.001,stall=1s@60s.")
 @click.option(
     "--record",
     type=OUTPUT_FILE,

@@ -17,10 +17,10 @@ import click
 import numpy as np
 
 from antnav.cli.common import (
+    FAULTS,
     FRACTION,
     OUTPUT_FILE,
     POSITIVE,
-    Faults,
     map_option,
     robot_id_option,
     seed_option,
@@ -136,7 +136,7 @@ def _serve_until_signalled(mock: MockHandle) -> None:
 )
 @seed_option
 @click.option("--start", type=StartPose(), default=None, help="Start pose x,y,theta (default: random from --seed).")
-@click.option("--faults", type=Faults(), default=None, help="Faults, e.g. drop=0.01,flip=0.001,stall=2s@60s.")
+@click.option("--faults", type=FAULTS, default=None, help="Faults, e.g. drop=0.01,flip=0.001,stall=2s@60s.")
 @click.option(
     "--truth-file",
     type=OUTPUT_FILE,

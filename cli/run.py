@@ -13,10 +13,10 @@ from typing import Any, TextIO
 import click
 
 from antnav.cli.common import (
+    FLOOR_SENSOR,
     OUTPUT_FILE,
     POSITIVE,
-    FloorSensor,
-    SettingsFile,
+    SETTINGS_FILE,
     json_option,
     map_option,
     overrides_option,
@@ -195,7 +195,7 @@ def run_guarded(body: Callable[[], int]) -> int:
 def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
     return click.option(
         "--sensor",
-        type=FloorSensor(),
+        type=FLOOR_SENSOR,
         default=None,
         help=f"Binary floor sensor: cliff:<left|front-left|front-right|right>[:threshold=N][:field=bright|dark] "
         f"or can:... (default: the config file's [floor] spec, else {DEFAULT_FLOOR_SPEC}).",
@@ -211,7 +211,7 @@ def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
 @click.option(
     "--config",
     "settings",
-    type=SettingsFile(),
+    type=SETTINGS_FILE,
     default=None,
     help="TOML settings: [floor] spec = ... (from `antnav calibrate`), [localizer] overrides.",
 )
