@@ -24,6 +24,7 @@ from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
 from antnav.firmware_mock.sim_robot import PAPER_SENSOR_OFFSET
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.config import ConfigError, Method, make_config
+from antnav.localization.particle_filter import MAX_PARTICLES
 
 
 class FloatList(click.ParamType):
@@ -95,7 +96,9 @@ def command() -> None:
     help="paper, antnav or global-mcl; a comma list runs them side by side (with --json: a JSON list "
     "holding one object per method, in the order given; a single method prints one object).",
 )
-@click.option("--particles", type=click.IntRange(min=1), default=None, help="Particle count (e.g. for global-mcl).")
+@click.option(
+    "--particles", type=click.IntRange(1, MAX_PARTICLES), default=None, help="Particle count (e.g. for global-mcl)."
+)
 @click.option(
     "--work",
     type=Number(min=0.0),

@@ -273,7 +273,9 @@ def map_option(fn: Callable[..., Any]) -> Callable[..., Any]:
     )(fn)
 
 
-seed_option = click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
+#: Seeds of numpy's generators: non-negative integers.
+SEED = click.IntRange(min=0)
+seed_option = click.option("--seed", type=SEED, default=0, show_default=True, help="Random seed.")
 json_option = click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
 zenoh_config_option = click.option(
     "--zenoh-config",

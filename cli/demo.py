@@ -20,6 +20,7 @@ from antnav.cli.common import (
     FAULTS,
     OUTPUT_FILE,
     POSITIVE,
+    SEED,
     json_option,
     map_option,
     output_file_problem,
@@ -125,7 +126,7 @@ def errors(result: LoopResult, truth_pose: Any) -> dict[str, Any]:
 )
 @click.option(
     "--seed",
-    type=int,
+    type=SEED,
     default=DEFAULT_SEED,
     show_default=True,
     help="Seed of the mock (start pose, noise) and of the localizer.",

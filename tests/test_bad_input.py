@@ -135,6 +135,9 @@ CASES: list[tuple[list[str], str]] = [
     ([*RUN, "--timeout", "nan"], "'nan' is not a finite number"),
     ([*RUN, "--timeout", "inf"], "'inf' is not a finite number"),
     ([*RUN, "--timeout", "0"], "--timeout"),
+    ([*RUN, "--seed", "-1"], "--seed"),
+    (["demo", "--seed", "-1"], "--seed"),
+    (["bench", "localization", "--particles", "100000000"], "--particles"),
     # the other robot commands
     (["calibrate", "--port", "PTY", "--sensor", "can:channel=x"], "only cliff sensors are calibrated"),
     (["calibrate", "--port", "PTY", "--sensor", "cliff:middle"], "unknown cliff sensor 'middle'"),
