@@ -11,7 +11,7 @@ from antnav.localization.boundary_map import BoundaryMap, MapError, load_map
 
 
 class MapType(click.ParamType):
-    """``--map``: a shipped map name (``paper-map-1``) or a path to a GeoJSON file."""
+    """``--map``: a shipped map name (``paper-map-1``), a family member (``family:garden-3``) or a GeoJSON path."""
 
     name = "MAP"
 
@@ -34,7 +34,8 @@ map_option = click.option(
     type=MAP,
     default="paper-map-1",
     show_default=True,
-    help="Shipped map name (see `antnav maps`) or path to a GeoJSON polygon in metres.",
+    help="Shipped map name (see `antnav maps`), family:KIND-SEED (see `antnav maps --family`) or path to a "
+    "GeoJSON polygon in metres.",
 )
 seed_option = click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
 json_option = click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")

@@ -7,7 +7,9 @@ ends in one line on stderr and a non-zero exit status, never a traceback: usage 
 from __future__ import annotations
 
 import importlib
+import json
 import sys
+from pathlib import Path
 
 import click
 
@@ -46,10 +48,53 @@ def cli() -> None:
 
 
 @cli.command("maps")
-def maps_command() -> None:
-    """List the maps that ship with antnav (use them with --map NAME)."""
-    for name, description in shipped_maps().items():
-        click.echo(f"{name}\t{description}")
+@click.option(
+    "--family",
+    "list_family",
+    is_flag=True,
+    help="List the generated map family instead (use a member with --map family:NAME).",
+)
+@click.option("--kinds", default=None, metavar="LIST", help="Family kinds, comma-separated [all].")
+@click.option(
+    "--per-kind",
+    type=click.IntRange(min=1),
+    default=3,
+    show_default=True,
+    help="Family members (seeds 0..N-1) per kind.",
+)
+@click.option(
+    "--export",
+    "export_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Write the family members as GeoJSON files NAME.geojson into this directory.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON list of the maps and their facts.")
+def maps_command(list_family: bool, kinds: str | None, per_kind: int, export_dir: Path | None, as_json: bool) -> None:
+    """List the maps that ship with antnav (use them with --map NAME), or the generated map family."""
+    if not (list_family or export_dir or kinds):
+        if as_json:
+            click.echo(json.dumps([{"name": k, "description": v} for k, v in shipped_maps().items()]))
+            return
+        for name, description in shipped_maps().items():
+            click.echo(f"{name}\t{description}")
+        return
+    from antnav.evaluation.map_family import family, kinds_from_text
+
+    members = family(kinds_from_text(kinds), per_kind)
+    if export_dir is not None:
+        export_dir.mkdir(parents=True, exist_ok=True)
+        for m in members:
+            path = export_dir / f"{m.name}.geojson"
+            path.write_text(json.dumps(m.geojson(), indent=1))
+            click.echo(f"wrote {path}", err=True)
+        if not list_family:
+            return
+    if as_json:
+        click.echo(json.dumps([m.metadata() for m in members]))
+        return
+    for m in members:
+        click.echo(f"{m.name}\t{m.summary()}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -242,9 +242,18 @@ def shipped_maps() -> dict[str, str]:
     return out
 
 
+#: ``family:garden-3`` names a map of the generated family (antnav.evaluation.map_family).
+FAMILY_PREFIX = "family:"
+
+
 def load_map(spec: str | Path) -> BoundaryMap:
-    """Load a shipped map by name (``paper-map-1``) or any GeoJSON file by path."""
+    """Load a shipped map by name (``paper-map-1``), a family member (``family:garden-3``) or a GeoJSON file."""
     spec_str = str(spec)
+    if spec_str.startswith(FAMILY_PREFIX):
+        # Imported here: the family generator is an evaluation tool, not part of the localizer.
+        from antnav.evaluation.map_family import family_map
+
+        return family_map(spec_str)
     shipped = shipped_maps()
     if spec_str in shipped:
         text = (resources.files("antnav.localization.maps") / f"{spec_str}.geojson").read_text()
@@ -252,7 +261,10 @@ def load_map(spec: str | Path) -> BoundaryMap:
     path = Path(spec_str).expanduser()
     if not path.exists():
         names = ", ".join(shipped)
-        raise MapError(f"no map named {spec_str!r} and no such file; shipped maps: {names} (or give a GeoJSON path)")
+        raise MapError(
+            f"no map named {spec_str!r} and no such file; shipped maps: {names} (or give a GeoJSON path, "
+            "or family:KIND-SEED from antnav maps --family)"
+        )
     if path.is_dir():
         raise MapError(f"{spec_str!r} is a directory; give the path of a GeoJSON file")
     try:
