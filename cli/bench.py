@@ -10,7 +10,7 @@ from typing import Any
 
 import click
 
-from antnav.cli.common import json_option, map_option, seed_option
+from antnav.cli.common import family_kinds_option, json_option, map_option, seed_option
 from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
 from antnav.firmware_mock.sim_robot import PAPER_SENSOR_OFFSET
 from antnav.localization.boundary_map import BoundaryMap
@@ -44,6 +44,14 @@ def _methods(value: str) -> list[str]:
     if not names or bad:
         raise click.BadParameter(f"{','.join(bad) or value!r}: choose from {', '.join(valid)} (comma list allowed)")
     return names
+
+
+def _check_overrides(method: str, overrides: tuple[str, ...], map_name: str) -> None:
+    """--set values the localizer would refuse, as a usage error before any run starts."""
+    try:
+        make_config(method, list(overrides), map_name=map_name)
+    except ConfigError as exc:
+        raise click.BadParameter(str(exc), param_hint="--set") from None
 
 
 def _progress(total: int, what: str) -> Any:
@@ -150,10 +158,7 @@ def localization_command(
 
     methods = _methods(method_list)
     for method in methods:
-        try:
-            make_config(method, list(overrides), map_name=boundary.name)
-        except ConfigError as exc:
-            raise click.BadParameter(str(exc), param_hint="--set") from None
+        _check_overrides(method, overrides, boundary.name)
     geojson = json.dumps(boundary.to_geojson())
     offset = PAPER_SENSOR_OFFSET if sensor == "paper" else CLIFF_SENSOR_POSITIONS[sensor]
     specs = [
@@ -307,3 +312,69 @@ def wall_follower_command(
             f"{r['noise']:>5.2f} {r['a_mu']:>5.2f} {r['a_v']:>5.2f} {r['laps_completed']:>2}/{r['runs']:<2}"
             f" {r['mse']:>9.4f} {r['v_mean']:>7.3f} {r['lap_time']:>7.0f}"
         )
+
+
+@command.command("family")
+@family_kinds_option
+@click.option(
+    "--per-kind", type=click.IntRange(min=1), default=2, show_default=True, help="Members (seeds 0..N-1) per kind."
+)
+@click.option("--runs", type=click.IntRange(min=1), default=10, show_default=True, help="Runs per map.")
+@click.option("--noise", type=click.FloatRange(0.0, 1.0), default=0.1, show_default=True, help="Sensor noise factor.")
+@seed_option
+@click.option("--method", type=click.Choice([m.value for m in Method]), default="antnav", show_default=True)
+@click.option(
+    "--timeout", type=click.FloatRange(min=1.0), default=1200.0, show_default=True, help="Robot seconds per run."
+)
+@click.option(
+    "--max-vertices",
+    type=click.IntRange(min=3),
+    default=None,
+    help="Skip members whose outer ring has more vertices (reported as skipped) [run all].",
+)
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Localizer parameter override.")
+@click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
+@json_option
+def family_command(
+    kinds: list[str],
+    per_kind: int,
+    runs: int,
+    noise: float,
+    seed: int,
+    method: str,
+    timeout: float,
+    max_vertices: int | None,
+    overrides: tuple[str, ...],
+    processes: int | None,
+    as_json: bool,
+) -> None:
+    """The localization bench on every member of the map family (see `antnav maps --family`), one row per map.
+
+    Run i on every map uses the seeds of (--seed, i), as in `antnav bench localization`. A map the localizer
+    cannot start on (out of memory, refused) is reported with status "error" and the reason.
+    """
+    from antnav.evaluation.family_bench import family_table, family_totals, run_family
+    from antnav.evaluation.map_family import family
+
+    members = family(kinds, per_kind)
+    _check_overrides(method, overrides, members[0].name)
+    todo = sum(runs for m in members if max_vertices is None or len(m.boundary.vertices) <= max_vertices)
+    with _progress(todo, "bench family") as bar:
+        rows = run_family(
+            members,
+            runs,
+            method=method,
+            noise=noise,
+            seed=seed,
+            max_vertices=max_vertices,
+            processes=processes,
+            progress=bar.update,
+            timeout=timeout,
+            overrides=overrides,
+        )
+    totals = family_totals(rows)
+    if as_json:
+        doc = {"method": method, "runs": runs, "noise": noise, "seed": seed, "timeout": timeout}
+        click.echo(json.dumps(_clean({**doc, "maps": rows, "totals": totals})))
+    else:
+        click.echo(family_table(rows, totals, runs))

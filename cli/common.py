@@ -52,3 +52,22 @@ def robot_id_option(default: str) -> Any:
     return click.option(
         "--robot-id", default=default, show_default=True, help="Zenoh keys live under antnav/<robot-id>/."
     )
+
+
+def _family_kinds(ctx: click.Context, param: click.Parameter, value: str | None) -> list[str]:
+    from antnav.evaluation.map_family import kinds_from_text
+
+    try:
+        return kinds_from_text(value)
+    except MapError as exc:
+        raise click.BadParameter(str(exc), ctx, param) from None
+
+
+#: ``--kinds``: family kinds (antnav.evaluation.map_family), comma-separated; all when not given.
+family_kinds_option = click.option(
+    "--kinds",
+    default=None,
+    metavar="LIST",
+    callback=_family_kinds,
+    help="Family kinds, comma-separated (see `antnav maps --family`) [all].",
+)

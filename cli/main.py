@@ -13,6 +13,7 @@ from pathlib import Path
 
 import click
 
+from antnav.cli.common import family_kinds_option
 from antnav.driver.interface import RobotError
 from antnav.localization.boundary_map import MapError, shipped_maps
 
@@ -54,7 +55,7 @@ def cli() -> None:
     is_flag=True,
     help="List the generated map family instead (use a member with --map family:NAME).",
 )
-@click.option("--kinds", default=None, metavar="LIST", help="Family kinds, comma-separated [all].")
+@family_kinds_option
 @click.option(
     "--per-kind",
     type=click.IntRange(min=1),
@@ -70,18 +71,18 @@ def cli() -> None:
     help="Write the family members as GeoJSON files NAME.geojson into this directory.",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON list of the maps and their facts.")
-def maps_command(list_family: bool, kinds: str | None, per_kind: int, export_dir: Path | None, as_json: bool) -> None:
+def maps_command(list_family: bool, kinds: list[str], per_kind: int, export_dir: Path | None, as_json: bool) -> None:
     """List the maps that ship with antnav (use them with --map NAME), or the generated map family."""
-    if not (list_family or export_dir or kinds):
+    if not (list_family or export_dir):
         if as_json:
             click.echo(json.dumps([{"name": k, "description": v} for k, v in shipped_maps().items()]))
             return
         for name, description in shipped_maps().items():
             click.echo(f"{name}\t{description}")
         return
-    from antnav.evaluation.map_family import family, kinds_from_text
+    from antnav.evaluation.map_family import family
 
-    members = family(kinds_from_text(kinds), per_kind)
+    members = family(kinds, per_kind)
     if export_dir is not None:
         export_dir.mkdir(parents=True, exist_ok=True)
         for m in members:

@@ -189,7 +189,7 @@ def parse_name(name: str) -> tuple[str, int, dict[str, int | float]]:
         raise FamilyError(f"family map {name!r}: names are KIND-SEED[:PARAM=VALUE,...] (e.g. garden-3); kinds: {kinds}")
     kind = match["kind"]
     if kind not in KINDS:
-        raise FamilyError(f"no family kind {kind!r}; kinds: {kinds} (see antnav maps --family)")
+        raise FamilyError(f"family map {name!r}: no kind {kind!r}; kinds: {kinds} (see antnav maps --family)")
     params: dict[str, str] = {}
     for item in filter(None, (match["params"] or "").split(",")):
         key, sep, value = item.partition("=")
@@ -694,11 +694,11 @@ def wavy_hedge(seed: int, *, width: float = 40.0, depth: float = 25.0, wave_vert
 
 
 def big_field(seed: int, *, width: float | None = None, depth: float | None = None) -> Shape:
-    """A field of 40 x 25 m to 60 x 40 m: corners off square, maybe a chamfer and a driveway notch."""
+    """A field of 40 x 25 m to 55 x 40 m: corners off square, maybe a chamfer and a driveway notch."""
     p, outline = _streams("big_field", seed, 2)
-    drawn = (float(p.uniform(40.0, 60.0)), float(p.uniform(25.0, 40.0)))
-    width = drawn[0] if width is None else width
-    depth = drawn[1] if depth is None else depth
+    drawn = p.uniform(0.0, 1.0, 2)
+    width = 40.0 + 15.0 * float(drawn[0]) if width is None else width
+    depth = 25.0 + (min(40.0, 82.0 - width) - 25.0) * float(drawn[1]) if depth is None else depth  # at most 200 m round
     corners = np.array([[0.0, 0.0], [width, 0.0], [width, depth], [0.0, depth]])
     corners += outline.uniform(-2.0, 2.0, (4, 2))
     field_polygon = Polygon(corners)
@@ -821,7 +821,7 @@ KINDS: dict[str, Kind] = {
         Kind(
             "big_field",
             big_field,
-            "40 x 25 m to 60 x 40 m field",
+            "40 x 25 m to 55 x 40 m field",
             (Param("width", float, 20.0, 100.0, "m"), Param("depth", float, 20.0, 100.0, "m")),
         ),
         Kind(

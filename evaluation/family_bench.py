@@ -1,0 +1,161 @@
+"""The localization bench over the map family: every member, the same runs, one row per map.
+
+The runs are the localization bench's own (:func:`antnav.evaluation.bench.localization_run` on a map named
+``family:NAME``, which each worker regenerates from its name), spread over the cores by its
+:func:`~antnav.evaluation.bench.parallel_map` and summarised by its
+:func:`~antnav.evaluation.bench.summarize_localization`, so a family row means exactly what a
+``antnav bench localization`` result means. A map the localizer cannot even be built for (out of memory,
+or refused with a :class:`MapError`) becomes a row with status ``error`` instead of ending the bench.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from antnav.evaluation.bench import (
+    LocalizationResult,
+    LocalizationRun,
+    localization_run,
+    parallel_map,
+    summarize_localization,
+)
+from antnav.evaluation.map_family import FamilyMember
+from antnav.localization.boundary_map import FAMILY_PREFIX, MapError
+
+#: Row status: all runs done / not run (``max_vertices``) / the localizer could not start on this map.
+OK, SKIPPED, ERROR = "ok", "skipped", "error"
+
+
+def guarded_localization_run(run: LocalizationRun) -> LocalizationResult | str:
+    """One bench run, or the one-line reason the localizer could not start on the map."""
+    try:
+        return localization_run(run)
+    except MemoryError as exc:
+        return f"MemoryError: {exc}"
+    except MapError as exc:
+        return f"MapError: {exc}"
+
+
+def family_runs(member: FamilyMember, runs: int, **run_fields: Any) -> list[LocalizationRun]:
+    """The bench's runs 0 .. runs - 1 on one member (same seeds on every map: run i of the bench seed)."""
+    return [
+        LocalizationRun(f"{FAMILY_PREFIX}{member.name}", index=i, **run_fields)  # type: ignore[arg-type]
+        for i in range(runs)
+    ]
+
+
+def family_row(
+    member: FamilyMember,
+    outcomes: Sequence[LocalizationResult | str],
+    *,
+    method: str,
+    noise: float,
+    seed: int,
+    skipped: str | None = None,
+) -> dict[str, Any]:
+    """The bench's JSON object for one member plus its family facts, a status and the error if any."""
+    results = [o for o in outcomes if isinstance(o, LocalizationResult)]
+    errors = [o for o in outcomes if isinstance(o, str)]
+    row = summarize_localization(results, map_name=member.name, method=method, noise=noise, seed=seed)
+    facts = member.metadata()
+    row.update({k: facts[k] for k in ("kind", "circumference", "vertices", "outer_vertices", "holes")})
+    row.update({"symmetric": member.symmetric, "symmetry_order": member.symmetry_order})
+    row["status"] = SKIPPED if skipped else ERROR if errors else OK
+    row["error"] = skipped or (errors[0] if errors else None)
+    return row
+
+
+def run_family(
+    members: Sequence[FamilyMember],
+    runs: int,
+    *,
+    method: str,
+    noise: float,
+    seed: int,
+    max_vertices: int | None = None,
+    processes: int | None = None,
+    progress: Callable[[], None] | None = None,
+    **run_fields: Any,
+) -> list[dict[str, Any]]:
+    """All runs on all members (members with more than ``max_vertices`` outer vertices are skipped)."""
+    chosen = [m for m in members if max_vertices is None or len(m.boundary.vertices) <= max_vertices]
+    specs = [spec for m in chosen for spec in family_runs(m, runs, method=method, noise=noise, seed=seed, **run_fields)]
+    outcomes = parallel_map(guarded_localization_run, specs, processes, progress)
+    by_member = {m.name: outcomes[k * runs : (k + 1) * runs] for k, m in enumerate(chosen)}
+    rows = []
+    for m in members:
+        skipped = (
+            None if m.name in by_member else (f"{len(m.boundary.vertices)} vertices > --max-vertices {max_vertices}")
+        )
+        rows.append(family_row(m, by_member.get(m.name, ()), method=method, noise=noise, seed=seed, skipped=skipped))
+    return rows
+
+
+def family_totals(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Rates pooled over the maps that ran, separately for unique and for symmetric maps."""
+
+    def pooled(group: list[dict[str, Any]]) -> dict[str, Any]:
+        runs = sum(r["runs"] for r in group)
+        rate = {k: sum(r[k] * r["runs"] for r in group) / runs if runs else math.nan for k in _RATES}
+        return {"maps": len(group), "runs": runs, **rate, "maps_meeting_target": sum(_meets(r) for r in group)}
+
+    ran = [r for r in rows if r["status"] == OK]
+    return {
+        "unique": pooled([r for r in ran if not r["symmetric"]]),
+        "symmetric": pooled([r for r in ran if r["symmetric"]]),
+        "not_run": [r["map"] for r in rows if r["status"] != OK],
+    }
+
+
+_RATES = ("success_rate", "false_confident_rate", "timeout_rate")
+
+
+def _meets(row: dict[str, Any]) -> bool:
+    """Issue 11's target for a map: success >= 0.95 and false-confident <= 0.01 (symmetric: the latter)."""
+    confident_ok = bool(row["false_confident_rate"] <= 0.01)
+    return confident_ok if row["symmetric"] else confident_ok and bool(row["success_rate"] >= 0.95)
+
+
+def family_table(rows: Sequence[dict[str, Any]], totals: dict[str, Any], runs: int) -> str:
+    """The rows as a fixed-width table (one line per map) with the pooled totals below."""
+    first = rows[0]
+    header = (
+        f"{'map':<16} {'kind':<11} {'verts':>6} {'circ':>6} {'holes':>5} {'sym':>3} |"
+        f" {'success':>7} {'false':>6} {'timeout':>7} | {'t med':>6} {'first':>6}"
+    )
+    lines = [
+        f"family bench: {first['method']}, {runs} runs per map, noise {first['noise']:g}, seed {first['seed']}",
+        header,
+        "-" * len(header),
+    ]
+    for r in rows:
+        facts = (
+            f"{r['map']:<16} {r['kind']:<11} {r['vertices']:>6} {r['circumference']:>5.0f}m {r['holes']:>5}"
+            f" {r['symmetry_order'] if r['symmetric'] else '-':>3} |"
+        )
+        if r["status"] != OK:
+            lines.append(f"{facts} {r['status']}: {r['error']}"[:220])
+            continue
+        lines.append(
+            f"{facts} {r['success_rate']:>7.2f} {r['false_confident_rate']:>6.2f} {r['timeout_rate']:>7.2f} |"
+            f" {_seconds(r['localized']['time_median'])} {_seconds(r['first_estimate']['time_mean'])}"
+        )
+    for label in ("unique", "symmetric"):
+        t = totals[label]
+        if t["maps"]:
+            lines.append(
+                f"{label} maps: {t['maps']}, {t['runs']} runs: success {t['success_rate']:.2f}, false-confident"
+                f" {t['false_confident_rate']:.2f}, timeout {t['timeout_rate']:.2f};"
+                f" {t['maps_meeting_target']}/{t['maps']} maps meet the target"
+            )
+    if totals["not_run"]:
+        lines.append(f"not run: {', '.join(totals['not_run'])}")
+    return "\n".join(lines)
+
+
+def _seconds(value: float) -> str:
+    return f"{value:>5.0f}s" if np.isfinite(value) else f"{'-':>6}"

@@ -1,0 +1,274 @@
+"""The map family: valid by construction, named stably, the shapes the kinds promise, and the CLI around it."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+
+import numpy as np
+import pytest
+import shapely
+import shapely.affinity
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from shapely.geometry import LinearRing, Polygon
+
+from antnav.cli.main import main
+from antnav.evaluation.bench import LocalizationRun
+from antnav.evaluation.family_bench import guarded_localization_run
+from antnav.evaluation.map_family import (
+    BED_CLEARANCE,
+    BED_SPACING,
+    CURVED_VERTEX_COUNTS,
+    KINDS,
+    MIN_BEND_RADIUS,
+    TURN_DIAMETER,
+    FamilyError,
+    generate,
+    member,
+    member_name,
+    parse_name,
+)
+from antnav.localization.boundary_map import load_map, map_from_geojson, polygon_turning_angles
+from antnav.localization.geometry import rotation
+
+SEEDS = st.integers(min_value=0, max_value=100_000)
+
+
+def rotated(points, angle, centre):
+    return (points - centre) @ rotation(angle).T + centre
+
+
+def maps_onto_itself(boundary, angle, tolerance):
+    """Every vertex rotated about the centroid lands on a vertex (and so the ring on the ring)."""
+    centre = np.array(boundary.polygon.centroid.coords[0])
+    turned = rotated(boundary.vertices, angle, centre)
+    gaps = np.hypot(*(turned[:, None, :] - boundary.vertices[None, :, :]).transpose(2, 0, 1)).min(axis=1)
+    return bool(gaps.max() <= tolerance)
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+@settings(deadline=None, max_examples=15)
+@given(seed=SEEDS)
+def test_every_kind_gives_a_valid_map_of_garden_or_room_size(kind, seed):
+    m = generate(kind, seed)
+    boundary = m.boundary
+    assert m.name == f"{kind}-{seed}" and boundary.name == m.name
+    assert 20.0 <= boundary.circumference <= 200.0
+    outer = Polygon(boundary.vertices)
+    assert outer.is_valid and LinearRing(boundary.vertices).is_simple and outer.exterior.is_ccw
+    for hole in boundary.holes:
+        assert outer.contains(Polygon(hole))
+    for a, b in itertools.combinations(boundary.holes, 2):
+        assert Polygon(a).distance(Polygon(b)) > 0.5
+    assert np.allclose(boundary.bounds[:2], 0.0)  # the map frame's origin at the lower-left corner
+    # What `--export` writes loads back as the same map, with the family's facts in its properties.
+    again = map_from_geojson(json.loads(json.dumps(m.geojson())))
+    assert np.array_equal(again.vertices, boundary.vertices) and len(again.holes) == len(boundary.holes)
+    props = m.geojson()["features"][0]["properties"]
+    assert props["family"]["kind"] == kind and props["family"]["symmetry_order"] == m.symmetry_order
+
+
+@settings(deadline=None, max_examples=30)
+@given(kind=st.sampled_from(list(KINDS)), seed=SEEDS)
+def test_names_round_trip_to_the_same_map(kind, seed):
+    m = generate(kind, seed)
+    again = member(m.name)
+    assert again.name == m.name and np.array_equal(again.boundary.vertices, m.boundary.vertices)
+    assert member(f"family:{m.name}").name == m.name
+    assert parse_name(m.name) == (kind, seed, {})
+
+
+def test_parameters_are_part_of_the_name():
+    name = member_name("garden", 3, {"beds": 1, "corners": 8})
+    assert name == "garden-3:beds=1,corners=8"
+    m = member(name)
+    assert m.name == name and len(m.boundary.holes) == 1 and len(m.boundary.vertices) == 8
+    assert parse_name(name) == ("garden", 3, {"beds": 1, "corners": 8})
+    assert member("garden_edge-2:gap=1.5").name == "garden_edge-2:gap=1.5"
+    assert generate("curved", 4, vertices=300).name == "curved-4:vertices=300"
+
+
+@pytest.mark.parametrize(
+    ("name", "message"),
+    [
+        ("garden", "KIND-SEED"),
+        ("garden-x", "KIND-SEED"),
+        ("lawn-3", "no kind 'lawn'"),
+        ("garden-3:beds=9", "out of range"),
+        ("garden-3:beds=one", "not an integer"),
+        ("garden-3:colour=red", "not a parameter of garden"),
+        ("u_shape-1:size=2", "takes no parameters"),
+    ],
+)
+def test_bad_names_say_what_is_wrong(name, message):
+    with pytest.raises(FamilyError, match=message):
+        member(name)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_symmetric_members_map_onto_themselves_by_their_order_only(seed):
+    m = generate("symmetric", seed)
+    k = m.symmetry_order
+    assert m.symmetric and k >= 2
+    assert maps_onto_itself(m.boundary, 2.0 * math.pi / k, 1e-6)
+    assert not maps_onto_itself(m.boundary, math.pi / k, 0.05)  # the order is exact, not a divisor of it
+
+
+@pytest.mark.parametrize(("kind", "seed"), [(k, s) for k in KINDS if k != "symmetric" for s in range(3)])
+def test_other_members_have_no_rotational_symmetry(kind, seed):
+    m = generate(kind, seed)
+    assert not m.symmetric
+    for k in range(2, 7):
+        turned = shapely.affinity.rotate(m.boundary.polygon, 360.0 / k, origin="centroid")
+        assert turned.hausdorff_distance(m.boundary.polygon) > 0.1
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_curved_members_have_no_corner_and_the_vertex_count_asked_for(seed):
+    m = generate("curved", seed)
+    vertices = m.boundary.vertices
+    assert len(vertices) == CURVED_VERTEX_COUNTS[seed % len(CURVED_VERTEX_COUNTS)]
+    turns = np.abs(polygon_turning_angles(vertices))
+    # A chord of a curve bending no tighter than MIN_BEND_RADIUS turns by at most its length over that radius.
+    assert turns.max() <= m.boundary.edge_lengths.max() / MIN_BEND_RADIUS
+    assert turns.max() < 0.15
+
+
+@pytest.mark.parametrize("vertices", [200, 777, 5000])
+def test_curved_vertex_count_is_a_parameter(vertices):
+    for seed in range(3):
+        assert len(generate("curved", seed, vertices=vertices).boundary.vertices) == vertices
+
+
+def test_a_hundred_thousand_vertex_lawn_for_the_size_limit():
+    boundary = load_map("family:curved-1:vertices=100000")
+    assert len(boundary.vertices) == 100_000 and boundary.name == "curved-1:vertices=100000"
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_garden_beds_are_well_inside_and_apart(seed):
+    boundary = generate("garden", seed, beds=3).boundary
+    ring = LinearRing(boundary.vertices)
+    assert len(boundary.holes) == 3
+    for hole in boundary.holes:
+        assert ring.distance(Polygon(hole)) >= 0.98 * BED_CLEARANCE
+    for a, b in itertools.combinations(boundary.holes, 2):
+        assert Polygon(a).distance(Polygon(b)) >= 0.98 * BED_SPACING
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_garden_edge_has_a_bed_one_to_two_metres_from_the_boundary(seed):
+    boundary = generate("garden_edge", seed).boundary
+    gaps = [LinearRing(boundary.vertices).distance(Polygon(h)) for h in boundary.holes]
+    assert 1.0 - 1e-6 <= min(gaps) <= 2.0 + 1e-6
+
+
+@pytest.mark.parametrize(("kind", "seed"), [(k, s) for k in ("comb", "arches") for s in range(6)])
+def test_combs_have_a_tooth_narrower_than_the_followers_turn(kind, seed):
+    polygon = generate(kind, seed).boundary.polygon
+    x, y = np.asarray(polygon.exterior.coords).T
+    base_top = y[np.isclose(x, x.min())].max()  # the comb's base ends where its left side does
+    teeth = polygon.intersection(shapely.box(x.min(), base_top + 0.01, x.max(), y.max() + 1.0))
+    widths = [t.bounds[2] - t.bounds[0] for t in getattr(teeth, "geoms", [teeth])]
+    assert len(widths) >= 2 and min(widths) < TURN_DIAMETER and min(widths) >= 0.5
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_corridor_rooms_hang_on_doors_narrower_than_the_turn(seed):
+    m = generate("corridor", seed)
+    polygon = m.boundary.polygon
+    rooms = int(m.description.split(" of ")[1].split()[0])
+    assert isinstance(polygon.buffer(-0.39), Polygon)  # every door and the corridor is at least 0.8 m wide
+    eroded = polygon.buffer(-TURN_DIAMETER / 2.0)  # ... but a 1 m circle fits through no door
+    assert len(getattr(eroded, "geoms", [eroded])) >= rooms
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_big_fields_and_the_wavy_hedge_are_big(seed):
+    for kind in ("big_field", "wavy_hedge"):
+        x0, y0, x1, y1 = generate(kind, seed).boundary.bounds
+        assert x1 - x0 >= 40.0 - 4.0 and y1 - y0 >= 25.0 - 4.0  # corners jitter by up to 2 m
+
+
+# -- the CLI ---------------------------------------------------------------------------------------------------
+
+
+def test_maps_family_lists_every_kind_with_its_facts(capsys):
+    assert main(["maps", "--family", "--per-kind", "2"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 2 * len(KINDS)
+    names = [line.split("\t")[0] for line in lines]
+    assert names[:2] == ["garden-0", "garden-1"] and {n.rsplit("-", 1)[0] for n in names} == set(KINDS)
+    for line in lines:
+        assert "circumference" in line and "vertices" in line and "hole" in line and "symmetr" in line
+    assert any("symmetric (order 2)" in line for line in lines)
+
+
+def test_maps_family_json_and_export(tmp_path, capsys):
+    assert main(["maps", "--family", "--kinds", "garden,symmetric", "--per-kind", "2", "--json"]) == 0
+    listed = json.loads(capsys.readouterr().out)
+    assert [m["name"] for m in listed] == ["garden-0", "garden-1", "symmetric-0", "symmetric-1"]
+    assert listed[2]["symmetric"] and listed[2]["symmetry_order"] == 2 and not listed[0]["symmetric"]
+    assert main(["maps", "--export", str(tmp_path / "out"), "--kinds", "comb", "--per-kind", "2"]) == 0
+    files = sorted(p.name for p in (tmp_path / "out").iterdir())
+    assert files == ["comb-0.geojson", "comb-1.geojson"]
+    exported = load_map(tmp_path / "out" / "comb-1.geojson")
+    assert np.array_equal(exported.vertices, member("comb-1").boundary.vertices)
+
+
+def test_family_map_works_wherever_a_map_does(capsys):
+    args = ["bench", "localization", "--map", "family:garden-3", "--runs", "1", "--timeout", "5", "--json"]
+    assert main([*args, "--processes", "1"]) == 0
+    assert json.loads(capsys.readouterr().out)["map"] == "garden-3"
+
+
+@pytest.mark.parametrize("name", ["family:nope-3", "family:garden", "family:garden-3:beds=9"])
+def test_unknown_family_names_are_one_line_errors_exit_2(name, capsys):
+    assert main(["bench", "localization", "--map", name, "--runs", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--map" in err[0] and name.removeprefix("family:").split(":")[0] in err[0]
+
+
+def test_unknown_kinds_are_one_line_errors_exit_2(capsys):
+    for args in (["maps", "--family", "--kinds", "garden,lawn"], ["bench", "family", "--kinds", "lawn"]):
+        assert main(args) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--kinds" in err[0] and "lawn" in err[0]
+
+
+# -- the family bench ------------------------------------------------------------------------------------------
+
+
+def test_family_bench_rows_are_the_localization_bench_on_each_member(capsys):
+    common = ["--runs", "2", "--seed", "4", "--timeout", "120", "--processes", "1", "--json"]
+    assert main(["bench", "family", "--kinds", "u_shape,symmetric", "--per-kind", "1", *common]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert (doc["method"], doc["runs"], doc["seed"], doc["timeout"]) == ("antnav", 2, 4, 120.0)
+    rows = {r["map"]: r for r in doc["maps"]}
+    assert list(rows) == ["u_shape-0", "symmetric-0"]
+    assert rows["symmetric-0"]["symmetric"] and rows["symmetric-0"]["symmetry_order"] == 2
+    assert rows["u_shape-0"]["vertices"] == 8 and rows["u_shape-0"]["status"] == "ok"
+    assert doc["totals"]["unique"]["maps"] == 1 and doc["totals"]["symmetric"]["maps"] == 1
+    assert main(["bench", "localization", "--map", "family:u_shape-0", *common]) == 0
+    alone = json.loads(capsys.readouterr().out)
+    row = rows["u_shape-0"]
+    for key in ("runs", "success_rate", "false_confident_rate", "timeout_rate", "first_estimate", "localized"):
+        assert row[key] == alone[key]
+
+
+def test_family_bench_skips_maps_above_max_vertices(capsys):
+    args = ["bench", "family", "--kinds", "curved", "--per-kind", "2", "--max-vertices", "100", "--runs", "3"]
+    assert main([*args, "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert [r["status"] for r in doc["maps"]] == ["skipped", "skipped"]
+    assert "200 vertices > --max-vertices 100" in doc["maps"][0]["error"]
+    assert doc["totals"]["not_run"] == ["curved-0", "curved-1"]
+    assert main(args) == 0
+    assert "skipped: 5000 vertices" in capsys.readouterr().out
+
+
+def test_a_map_the_localizer_cannot_start_on_is_an_error_row_not_a_crash():
+    outcome = guarded_localization_run(LocalizationRun("family:lawn-1", "antnav", 0.1, seed=0, index=0))
+    assert isinstance(outcome, str) and outcome.startswith("MapError:") and "lawn" in outcome
