@@ -125,7 +125,7 @@ def family_table(rows: Sequence[dict[str, Any]], totals: dict[str, Any], runs: i
     first = rows[0]
     header = (
         f"{'map':<16} {'kind':<11} {'verts':>6} {'circ':>6} {'holes':>5} {'sym':>3} |"
-        f" {'success':>7} {'false':>6} {'timeout':>7} | {'t med':>6} {'first':>6}"
+        f" {'success':>7} {'false':>6} {'timeout':>7} | {'t med':>6} {'1st avg':>7}"
     )
     lines = [
         f"family bench: {first['method']}, {runs} runs per map, noise {first['noise']:g}, seed {first['seed']}",
@@ -142,7 +142,7 @@ def family_table(rows: Sequence[dict[str, Any]], totals: dict[str, Any], runs: i
             continue
         lines.append(
             f"{facts} {r['success_rate']:>7.2f} {r['false_confident_rate']:>6.2f} {r['timeout_rate']:>7.2f} |"
-            f" {_seconds(r['localized']['time_median'])} {_seconds(r['first_estimate']['time_mean'])}"
+            f" {_seconds(r['localized']['time_median'])}  {_seconds(r['first_estimate']['time_mean'])}"
         )
     for label in ("unique", "symmetric"):
         t = totals[label]

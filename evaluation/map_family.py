@@ -88,7 +88,6 @@ class Param:
     type: type
     low: float
     high: float
-    help: str
 
     def coerce(self, value: str | int | float, member: str) -> int | float:
         """The value (text from a name, or a number) as this parameter's type, checked against its range."""
@@ -108,9 +107,10 @@ class Param:
 
 @dataclass(frozen=True)
 class Kind:
+    """A kind of map: its generator (seed, **params) -> Shape, documented there, and its size parameters."""
+
     name: str
     build: Callable[..., Shape]
-    summary: str
     params: tuple[Param, ...] = ()
 
 
@@ -598,7 +598,7 @@ def notched(seed: int, *, notches: int | None = None) -> Shape:
         tight = usable[side] - (2 * count - 1)  # what is left for the widths beyond 1 m and the spaces
         if count and (widths - 1.0).sum() > tight:
             widths = 1.0 + (widths - 1.0) * tight / (widths - 1.0).sum()
-        free = usable[side] - widths.sum() - 1.0 * max(count - 1, 0)
+        free = max(0.0, usable[side] - widths.sum() - 1.0 * max(count - 1, 0))
         spaces = np.diff(np.sort(np.concatenate([[0.0, free], layout.uniform(0.0, free, count)])))[:count]
         points.append(start)
         t = margin
@@ -694,30 +694,39 @@ def wavy_hedge(seed: int, *, width: float = 40.0, depth: float = 25.0, wave_vert
 
 
 def big_field(seed: int, *, width: float | None = None, depth: float | None = None) -> Shape:
-    """A field of 40 x 25 m to 55 x 40 m: corners off square, maybe a chamfer and a driveway notch."""
+    """A field of 40 x 25 m to 55 x 40 m: corners off square, maybe a chamfer and a driveway notch.
+
+    The four corners move by up to 2 m (a convex quadrilateral); a chamfer replaces one of the far corners by
+    two points 4-8 m along its edges, a driveway cuts 2-4 m deep into the middle of the near edge.
+    """
     p, outline = _streams("big_field", seed, 2)
     drawn = p.uniform(0.0, 1.0, 2)
     width = 40.0 + 15.0 * float(drawn[0]) if width is None else width
-    depth = 25.0 + (min(40.0, 82.0 - width) - 25.0) * float(drawn[1]) if depth is None else depth  # at most 200 m round
+    deepest = max(25.0, min(40.0, 82.0 - width))  # the default fields stay under 200 m round
+    depth = 25.0 + (deepest - 25.0) * float(drawn[1]) if depth is None else depth
     corners = np.array([[0.0, 0.0], [width, 0.0], [width, depth], [0.0, depth]])
     corners += outline.uniform(-2.0, 2.0, (4, 2))
-    field_polygon = Polygon(corners)
+    ring: list[Points] = list(corners)
     extras = []
-    if outline.uniform() < 0.5:  # a chamfered corner
+    if outline.uniform() < 0.5:
         legs = outline.uniform(4.0, 8.0, 2)
-        c = int(outline.integers(4))
-        prev, here, nxt = corners[c - 1], corners[c], corners[(c + 1) % 4]
-        cut = [here + legs[0] * (prev - here) / np.hypot(*(prev - here)), here]
-        cut.append(here + legs[1] * (nxt - here) / np.hypot(*(nxt - here)))
-        field_polygon = field_polygon.difference(Polygon(cut))
+        c = int(outline.integers(2, 4))  # a far corner: the driveway is in the near edge
+        here = corners[c]
+        towards = [corners[c - 1] - here, corners[(c + 1) % 4] - here]
+        ring[c : c + 1] = [here + leg * v / np.hypot(*v) for leg, v in zip(legs, towards, strict=True)]
         extras.append("a chamfered corner")
-    if outline.uniform() < 0.5:  # a driveway notch in the bottom side
-        w, d = outline.uniform([4.0, 2.0], [6.0, 4.0])
-        x0 = float(outline.uniform(0.3 * width, 0.7 * width - w))
-        field_polygon = field_polygon.difference(_box(x0, -5.0, x0 + w, corners[:2, 1].max() + d))
+    if outline.uniform() < 0.5:
+        start, end = ring[0], ring[1]
+        length = float(np.hypot(*(end - start)))
+        along = (end - start) / length
+        inward = np.array([-along[1], along[0]])
+        w, d = (float(v) for v in outline.uniform([4.0, 2.0], [6.0, 4.0]))
+        t = float(outline.uniform(0.3 * length, 0.7 * length - w))
+        ring[1:1] = [start + t * along, start + t * along + d * inward]
+        ring[3:3] = [start + (t + w) * along + d * inward, start + (t + w) * along]
         extras.append("a driveway notch")
     return Shape(
-        _ring(shapely.set_precision(field_polygon, 1e-6)),
+        np.array(ring),
         description=f"big_field: about {width:.0f} x {depth:.0f} m"
         + (f" with {' and '.join(extras)}" if extras else ""),
     )
@@ -766,69 +775,29 @@ KINDS: dict[str, Kind] = {
     k.name: k
     for k in (
         Kind(
-            "garden",
-            garden,
-            "irregular 6-14 corner polygon with 0-3 flower beds well inside",
-            (
-                Param("corners", int, 6, 14, "corners of the outline"),
-                Param("beds", int, 0, 3, "flower beds (holes)"),
-                Param("size", float, 1.0, 3.0, "bed size (m across)"),
-            ),
+            "garden", garden, (Param("corners", int, 6, 14), Param("beds", int, 0, 3), Param("size", float, 1.0, 3.0))
         ),
         Kind(
             "garden_edge",
             garden_edge,
-            "garden with a flower bed 1-2 m from the outer boundary",
-            (
-                Param("corners", int, 6, 12, "corners of the outline"),
-                Param("gap", float, 1.0, 2.0, "distance of the bed from the boundary (m)"),
-                Param("beds", int, 0, 2, "further flower beds well inside"),
-            ),
+            (Param("corners", int, 6, 12), Param("gap", float, 1.0, 2.0), Param("beds", int, 0, 2)),
         ),
-        Kind(
-            "comb",
-            comb,
-            "rectangle with teeth, some narrower than the follower's turn",
-            (Param("teeth", int, 2, 8, ""),),
-        ),
-        Kind(
-            "arches",
-            arches,
-            "comb with round-tipped teeth and arched gaps (no corners along the teeth)",
-            (Param("teeth", int, 2, 8, ""), Param("arc_vertices", int, 3, 64, "vertices per semicircle")),
-        ),
-        Kind(
-            "corridor", corridor, "apartment: rooms joined by doors along a corridor", (Param("rooms", int, 1, 8, ""),)
-        ),
-        Kind("notched", notched, "rectangle with rectangular notches", (Param("notches", int, 0, 6, ""),)),
-        Kind("u_shape", u_shape, "U shape with unequal arms"),
-        Kind(
-            "curved",
-            curved,
-            "smooth pond, round lawn or kidney with 200-5,000 vertices, no corners",
-            (Param("vertices", int, 16, 100_000, "vertices of the outline"),),
-        ),
+        Kind("comb", comb, (Param("teeth", int, 2, 8),)),
+        Kind("arches", arches, (Param("teeth", int, 2, 8), Param("arc_vertices", int, 3, 64))),
+        Kind("corridor", corridor, (Param("rooms", int, 1, 8),)),
+        Kind("notched", notched, (Param("notches", int, 0, 6),)),
+        Kind("u_shape", u_shape),
+        Kind("curved", curved, (Param("vertices", int, 16, 100_000),)),
         Kind(
             "wavy_hedge",
             wavy_hedge,
-            "40 x 25 m field with one side a long wave",
             (
-                Param("width", float, 10.0, 100.0, "m"),
-                Param("depth", float, 10.0, 100.0, "m"),
-                Param("wave_vertices", int, 8, 100_000, "vertices along the wave"),
+                Param("width", float, 10.0, 100.0),
+                Param("depth", float, 10.0, 100.0),
+                Param("wave_vertices", int, 8, 100_000),
             ),
         ),
-        Kind(
-            "big_field",
-            big_field,
-            "40 x 25 m to 55 x 40 m field",
-            (Param("width", float, 20.0, 100.0, "m"), Param("depth", float, 20.0, 100.0, "m")),
-        ),
-        Kind(
-            "symmetric",
-            symmetric,
-            "rotationally symmetric: rectangle, square, hexagon, plus, Z, truncated triangle",
-            (Param("size", float, 0.0, 1.0, "0 smallest .. 1 largest"),),
-        ),
+        Kind("big_field", big_field, (Param("width", float, 20.0, 100.0), Param("depth", float, 20.0, 100.0))),
+        Kind("symmetric", symmetric, (Param("size", float, 0.0, 1.0),)),
     )
 }

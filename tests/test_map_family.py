@@ -70,6 +70,31 @@ def test_every_kind_gives_a_valid_map_of_garden_or_room_size(kind, seed):
     assert props["family"]["kind"] == kind and props["family"]["symmetry_order"] == m.symmetry_order
 
 
+@st.composite
+def kinds_with_parameters(draw):
+    """A kind and any subset of its size parameters, drawn over their whole ranges (vertex counts <= 5000)."""
+    kind = draw(st.sampled_from(list(KINDS)))
+    params = {}
+    for p in KINDS[kind].params:
+        high = min(p.high, 5000)
+        value = st.integers(p.low, high) if p.type is int else st.floats(p.low, high, allow_nan=False)
+        if draw(st.booleans()):
+            params[p.name] = draw(value)
+    return kind, params
+
+
+@settings(deadline=None, max_examples=60)
+@given(kind_params=kinds_with_parameters(), seed=SEEDS)
+def test_any_parameters_in_range_give_a_valid_map_named_after_them(kind_params, seed):
+    kind, params = kind_params
+    m = generate(kind, seed, **params)
+    assert Polygon(m.boundary.vertices).is_valid  # (explicit sizes may leave the 20-200 m of the defaults)
+    for hole in m.boundary.holes:
+        assert Polygon(m.boundary.vertices).contains(Polygon(hole))
+    assert parse_name(m.name) == (kind, seed, params)
+    assert np.array_equal(member(m.name).boundary.vertices, m.boundary.vertices)
+
+
 @settings(deadline=None, max_examples=30)
 @given(kind=st.sampled_from(list(KINDS)), seed=SEEDS)
 def test_names_round_trip_to_the_same_map(kind, seed):
