@@ -353,13 +353,12 @@ def family_command(
     Run i on every map uses the seeds of (--seed, i), as in `antnav bench localization`. A map the localizer
     cannot start on (out of memory, refused) is reported with status "error" and the reason.
     """
-    from antnav.evaluation.family_bench import family_table, family_totals, run_family
+    from antnav.evaluation.family_bench import family_table, family_totals, run_family, runnable
     from antnav.evaluation.map_family import family
 
     members = family(kinds, per_kind)
     _check_overrides(method, overrides, members[0].name)
-    todo = sum(runs for m in members if max_vertices is None or len(m.boundary.vertices) <= max_vertices)
-    with _progress(todo, "bench family") as bar:
+    with _progress(runs * len(runnable(members, max_vertices)), "bench family") as bar:
         rows = run_family(
             members,
             runs,

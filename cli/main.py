@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 import click
+from click.core import ParameterSource
 
 from antnav.cli.common import family_kinds_option
 from antnav.driver.interface import RobotError
@@ -72,8 +73,13 @@ def cli() -> None:
 )
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON list of the maps and their facts.")
 def maps_command(list_family: bool, kinds: list[str], per_kind: int, export_dir: Path | None, as_json: bool) -> None:
-    """List the maps that ship with antnav (use them with --map NAME), or the generated map family."""
-    if not (list_family or export_dir):
+    """List the maps that ship with antnav (use them with --map NAME), or the generated map family.
+
+    --kinds or --per-kind alone list the family too; --export alone writes it without listing it.
+    """
+    ctx = click.get_current_context()
+    asked = {ctx.get_parameter_source(name) for name in ("kinds", "per_kind")} - {ParameterSource.DEFAULT}
+    if not (list_family or export_dir or asked):
         if as_json:
             click.echo(json.dumps([{"name": k, "description": v} for k, v in shipped_maps().items()]))
             return

@@ -69,6 +69,11 @@ def family_row(
     return row
 
 
+def runnable(members: Sequence[FamilyMember], max_vertices: int | None) -> list[FamilyMember]:
+    """The members the bench runs: those with at most ``max_vertices`` vertices in the outer ring (all for None)."""
+    return [m for m in members if max_vertices is None or len(m.boundary.vertices) <= max_vertices]
+
+
 def run_family(
     members: Sequence[FamilyMember],
     runs: int,
@@ -82,7 +87,7 @@ def run_family(
     **run_fields: Any,
 ) -> list[dict[str, Any]]:
     """All runs on all members (members with more than ``max_vertices`` outer vertices are skipped)."""
-    chosen = [m for m in members if max_vertices is None or len(m.boundary.vertices) <= max_vertices]
+    chosen = runnable(members, max_vertices)
     specs = [spec for m in chosen for spec in family_runs(m, runs, method=method, noise=noise, seed=seed, **run_fields)]
     outcomes = parallel_map(guarded_localization_run, specs, processes, progress)
     by_member = {m.name: outcomes[k * runs : (k + 1) * runs] for k, m in enumerate(chosen)}

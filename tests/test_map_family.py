@@ -231,6 +231,17 @@ def test_maps_family_lists_every_kind_with_its_facts(capsys):
     assert any("symmetric (order 2)" in line for line in lines)
 
 
+def test_maps_lists_the_shipped_maps_unless_the_family_is_asked_for(capsys):
+    assert main(["maps"]) == 0
+    assert "garden-0" not in capsys.readouterr().out
+    assert main(["maps", "--kinds", "u_shape"]) == 0
+    assert [line.split("\t")[0] for line in capsys.readouterr().out.splitlines()] == [
+        "u_shape-0",
+        "u_shape-1",
+        "u_shape-2",
+    ]
+
+
 def test_maps_family_json_and_export(tmp_path, capsys):
     assert main(["maps", "--family", "--kinds", "garden,symmetric", "--per-kind", "2", "--json"]) == 0
     listed = json.loads(capsys.readouterr().out)
