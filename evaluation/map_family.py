@@ -11,7 +11,7 @@ A member is named ``KIND-SEED`` (``garden-3``), optionally with size parameters 
 Coordinates are metres in the ``map`` frame with the lower-left corner of the bounding box at the origin.
 
 Each kind draws its size parameters first and then its outline and holes from separate random streams,
-so overriding one parameter (``garden-3:beds=0``) leaves the rest of the member as it was where it can.
+so overriding one parameter (``garden-3:beds=0``) does not reshuffle what the others draw.
 """
 
 from __future__ import annotations
@@ -55,8 +55,9 @@ SYMMETRIC_SHAPES = (
     ("Z shape", 2),
     ("truncated triangle", 3),
 )
-#: Flower beds "well inside" keep this far from the outer boundary and from each other (m).
+#: Flower beds "well inside" keep this far from the outer boundary (m) ...
 BED_CLEARANCE = 2.0
+#: ... and this far from each other (m): the robot passes between them.
 BED_SPACING = 1.5
 
 Points = NDArray[np.float64]
@@ -225,10 +226,9 @@ def generate(kind: str, seed: int, **params: int | float) -> FamilyMember:
         "coordinates": [[[float(x), float(y)] for x, y in np.vstack([r, r[:1]])] for r in rings],
     }
     boundary = map_from_geojson(doc, name=name)
-    member = FamilyMember(
+    return FamilyMember(
         name, kind, seed, tuple(sorted(params.items())), boundary, shape.description, shape.symmetry_order
     )
-    return member
 
 
 def member(name: str) -> FamilyMember:
