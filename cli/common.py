@@ -41,7 +41,8 @@ _MAP_CRS_KEY = "antnav.map_crs"
 
 
 class MapType(click.ParamType):
-    """``--map``: a shipped map name (``paper-map-1``) or a path to a GeoJSON file, read as ``--map-crs`` says."""
+    """``--map``: a shipped map name (``paper-map-1``), a family member (``family:garden-3``) or a GeoJSON
+    path, read as ``--map-crs`` says."""
 
     name = "MAP"
 
@@ -257,7 +258,8 @@ def map_option(fn: Callable[..., Any]) -> Callable[..., Any]:
         type=MAP,
         default="paper-map-1",
         show_default=True,
-        help="Shipped map name (see `antnav maps`) or path to a GeoJSON polygon in metres (see --map-crs).",
+        help="Shipped map name (see `antnav maps`), family:KIND-SEED (see `antnav maps --family`) or path to a "
+        "GeoJSON polygon in metres (see --map-crs).",
     )(fn)
     return click.option(
         "--map-crs",
@@ -296,3 +298,22 @@ overrides_option = click.option(
 def robot_id_option(default: str | None, help: str = "Zenoh keys live under antnav/<robot-id>/.") -> Any:
     """``--robot-id`` of a command that publishes on (or listens to) Zenoh under ``antnav/<robot-id>/``."""
     return click.option("--robot-id", type=ROBOT_ID, default=default, show_default=default is not None, help=help)
+
+
+def _family_kinds(ctx: click.Context, param: click.Parameter, value: str | None) -> list[str]:
+    from antnav.evaluation.map_family import kinds_from_text
+
+    try:
+        return kinds_from_text(value)
+    except MapError as exc:
+        raise click.BadParameter(str(exc), ctx, param) from None
+
+
+#: ``--kinds``: family kinds (antnav.evaluation.map_family), comma-separated; all when not given.
+family_kinds_option = click.option(
+    "--kinds",
+    default=None,
+    metavar="LIST",
+    callback=_family_kinds,
+    help="Family kinds, comma-separated (see `antnav maps --family`) [all].",
+)

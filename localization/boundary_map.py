@@ -321,7 +321,7 @@ def map_from_geojson(doc: Any, name: str = "map", crs: str = "auto") -> Boundary
     what = f"map {name!r}"
     if not all(isinstance(r, list) for r in raw_rings):
         raise MapError(f"{what}: every ring must be a list of [x, y] vertices")
-    vertices = sum(len(r) for r in raw_rings)
+    vertices = sum(len(r) - (len(r) > 1 and r[0] == r[-1]) for r in raw_rings)  # a closing vertex is no vertex
     if vertices > MAX_VERTICES:
         raise MapError(
             f"{what} has {vertices} vertices; antnav handles at most {MAX_VERTICES}: simplify the boundary "
@@ -365,9 +365,19 @@ def shipped_maps() -> dict[str, str]:
     return out
 
 
+#: ``family:garden-3`` names a map of the generated family (antnav.evaluation.map_family).
+FAMILY_PREFIX = "family:"
+
+
 def load_map(spec: str | Path, crs: str = "auto") -> BoundaryMap:
-    """Load a shipped map by name (``paper-map-1``) or any GeoJSON file by path (``crs``: see map_from_geojson)."""
+    """Load a shipped map by name (``paper-map-1``), a family member (``family:garden-3``) or any GeoJSON
+    file by path (``crs``: see map_from_geojson)."""
     spec_str = str(spec)
+    if spec_str.startswith(FAMILY_PREFIX):
+        # Imported here: the family generator is an evaluation tool, not part of the localizer.
+        from antnav.evaluation.map_family import family_map
+
+        return family_map(spec_str)
     shipped = shipped_maps()
     if spec_str in shipped:
         text = (resources.files("antnav.localization.maps") / f"{spec_str}.geojson").read_text()
@@ -375,7 +385,10 @@ def load_map(spec: str | Path, crs: str = "auto") -> BoundaryMap:
     path = Path(spec_str).expanduser()
     if not path.exists():
         names = ", ".join(shipped)
-        raise MapError(f"no map named {spec_str!r} and no such file; shipped maps: {names} (or give a GeoJSON path)")
+        raise MapError(
+            f"no map named {spec_str!r} and no such file; shipped maps: {names} (or give a GeoJSON path, "
+            "or family:KIND-SEED from antnav maps --family)"
+        )
     try:
         text = read_text_file(path, MAX_MAP_BYTES, "map file", "a GeoJSON file")
     except InputFileError as exc:
