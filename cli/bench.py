@@ -365,7 +365,7 @@ def family_command(
     cannot start on (out of memory, refused) is reported with status "error" and the reason.
     """
     from antnav.evaluation.family_bench import family_table, family_totals, run_family, runnable
-    from antnav.evaluation.map_family import family
+    from antnav.localization.maps.family import family
 
     members = family(kinds, per_kind)
     _check_overrides(method, overrides, members[0].name)

@@ -301,7 +301,7 @@ def robot_id_option(default: str | None, help: str = "Zenoh keys live under antn
 
 
 def _family_kinds(ctx: click.Context, param: click.Parameter, value: str | None) -> list[str]:
-    from antnav.evaluation.map_family import kinds_from_text
+    from antnav.localization.maps.family import kinds_from_text
 
     try:
         return kinds_from_text(value)
@@ -309,7 +309,7 @@ def _family_kinds(ctx: click.Context, param: click.Parameter, value: str | None)
         raise click.BadParameter(str(exc), ctx, param) from None
 
 
-#: ``--kinds``: family kinds (antnav.evaluation.map_family), comma-separated; all when not given.
+#: ``--kinds``: family kinds (antnav.localization.maps.family), comma-separated; all when not given.
 family_kinds_option = click.option(
     "--kinds",
     default=None,

@@ -86,7 +86,7 @@ def maps_command(list_family: bool, kinds: list[str], per_kind: int, export_dir:
         for name, description in shipped_maps().items():
             click.echo(f"{name}\t{description}")
         return
-    from antnav.evaluation.map_family import family
+    from antnav.localization.maps.family import family
 
     members = family(kinds, per_kind)
     if export_dir is not None:

@@ -23,8 +23,8 @@ from antnav.evaluation.bench import (
     parallel_map,
     summarize_localization,
 )
-from antnav.evaluation.map_family import FamilyMember
 from antnav.localization.boundary_map import FAMILY_PREFIX, MapError
+from antnav.localization.maps.family import FamilyMember
 
 #: Row status: all runs done / not run (``max_vertices``) / the localizer could not start on this map.
 OK, SKIPPED, ERROR = "ok", "skipped", "error"

@@ -365,7 +365,7 @@ def shipped_maps() -> dict[str, str]:
     return out
 
 
-#: ``family:garden-3`` names a map of the generated family (antnav.evaluation.map_family).
+#: ``family:garden-3`` names a map of the generated family (antnav.localization.maps.family).
 FAMILY_PREFIX = "family:"
 
 
@@ -374,8 +374,8 @@ def load_map(spec: str | Path, crs: str = "auto") -> BoundaryMap:
     file by path (``crs``: see map_from_geojson)."""
     spec_str = str(spec)
     if spec_str.startswith(FAMILY_PREFIX):
-        # Imported here: the family generator is an evaluation tool, not part of the localizer.
-        from antnav.evaluation.map_family import family_map
+        # Imported here: generating the family needs more than loading a file, and most runs never ask.
+        from antnav.localization.maps.family import family_map
 
         return family_map(spec_str)
     shipped = shipped_maps()

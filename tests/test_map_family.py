@@ -17,7 +17,9 @@ from shapely.geometry import LinearRing, Polygon
 from antnav.cli.main import main
 from antnav.evaluation.bench import LocalizationRun
 from antnav.evaluation.family_bench import guarded_localization_run
-from antnav.evaluation.map_family import (
+from antnav.localization.boundary_map import load_map, map_from_geojson, polygon_turning_angles
+from antnav.localization.geometry import rotation
+from antnav.localization.maps.family import (
     BED_CLEARANCE,
     BED_SPACING,
     CURVED_VERTEX_COUNTS,
@@ -30,8 +32,6 @@ from antnav.evaluation.map_family import (
     member_name,
     parse_name,
 )
-from antnav.localization.boundary_map import load_map, map_from_geojson, polygon_turning_angles
-from antnav.localization.geometry import rotation
 
 SEEDS = st.integers(min_value=0, max_value=100_000)
 
