@@ -100,23 +100,41 @@ FIELD_RULES: dict[str, Bound] = {
     "dominant_points.l_min": POSITIVE,
     "dominant_points.e_max": POSITIVE,
     "dominant_points.start_delay": NON_NEGATIVE,
+    "dominant_points.corner_min_angle": Bound(0.0, math.pi / 2, low_open=True),
+    "dominant_points.corner_max_shift": POSITIVE,
+    "dominant_points.corner_trim": NON_NEGATIVE,
     "land_navigation.n_samples": Bound(2.0, 100_000.0),
     "land_navigation.u_min": NON_NEGATIVE,
     "land_navigation.c_min": NON_NEGATIVE,
     "land_navigation.margin": NON_NEGATIVE,
-    "land_navigation.min_length_fraction": NON_NEGATIVE,
-    "land_navigation.separation": NON_NEGATIVE,
-    "land_navigation.ratio": FACTOR,
-    "land_navigation.error_floor": NON_NEGATIVE,
-    "land_navigation.c_min_fraction": NON_NEGATIVE,
-    "land_navigation.hypothesis_ratio": NON_NEGATIVE,
-    "land_navigation.max_hypotheses": COUNT,
     "land_navigation.symmetry_tolerance": NON_NEGATIVE,
-    "land_navigation.dp_decay": POSITIVE,
-    "land_navigation.trace_decay": POSITIVE,
-    "land_navigation.trace_outlier": POSITIVE,
-    "land_navigation.fit_iterations": COUNT,
-    "land_navigation.fit_spacing": POSITIVE,
+    "places.cell": Bound(0.01, 1.0),
+    "places.blur": NON_NEGATIVE,
+    "places.stretches": Bound(-0.2, 0.2),
+    "places.min_length": POSITIVE,
+    "places.interval": POSITIVE,
+    "places.straight_tail": NON_NEGATIVE,
+    "places.drift_sigma": POSITIVE,
+    "places.scale_sigma": POSITIVE,
+    "places.temperature": POSITIVE,
+    "places.place_radius": POSITIVE,
+    "places.max_spread": POSITIVE,
+    "places.decide_probability": Bound(0.5, 1.0, low_open=True, high_open=True),
+    "places.max_hypotheses": COUNT,
+    "places.hypothesis_probability": UNIT,
+    "places.twin_tolerance": NON_NEGATIVE,
+    "places.path_decay": POSITIVE,
+    "places.trace_decay": POSITIVE,
+    "places.trace_outlier": POSITIVE,
+    "places.fit_iterations": COUNT,
+    "places.fit_spacing": POSITIVE,
+    "odometry.wheel_base": POSITIVE,
+    "odometry.wheel_base_scale": Bound(0.5, 1.5),
+    "odometry.wheel_ratio": Bound(0.5, 1.5),
+    "odometry.min_path": POSITIVE,
+    "odometry.gain": Bound(0.0, 1.0, low_open=True),
+    "odometry.max_step": POSITIVE,
+    "odometry.max_error": Bound(0.0, 0.5, low_open=True),
     "search.seed_sigma": NON_NEGATIVE,
     "search.converge_heading_std": POSITIVE_OR_INF,
     "search.converge_position_std": POSITIVE_OR_INF,
@@ -182,9 +200,11 @@ class SearchConfig:
     divergence_position_std: float = 2.0
     #: ... or the search takes longer than this (s).
     search_timeout: float = math.inf
-    #: Keep comparing shapes at every new DP while the filter runs: a unique land-navigation match farther
-    #: than this from the filter's estimate (m, or rad in heading) means the filter is wrong; it is seeded
-    #: there again. A filter seeded from several hypotheses declares convergence only after such a match
+    #: Keep comparing shapes while the filter runs: land navigation sure that the robot is at a place the
+    #: filter's estimate is not (less than 1 - decide_probability of its posterior there), or at the same
+    #: place but with a pose farther than cross_check_distance (m) or cross_check_heading (rad) from the
+    #: filter's, means the filter is wrong (or drifting along a straight edge); it is seeded there again.
+    #: A filter seeded from several hypotheses declares convergence only after such a comparison
     #: confirmed it (resampling can let the true hypothesis die out before the evidence arrives).
     cross_check: bool = False
     cross_check_distance: float = 1.0

@@ -59,12 +59,6 @@ class LandNavigationConfig:
     #: units) are indistinguishable: the map is rotationally symmetric.
     symmetry_tolerance: float = 0.02
 
-    def __post_init__(self) -> None:
-        if self.n_samples < 2:
-            raise ValueError(f"n_samples must be at least 2, got {self.n_samples}")
-        if not (0.0 < self.u_min <= 1.0):
-            raise ValueError(f"u_min must lie in (0, 1], got {self.u_min}")
-
 
 @dataclass(frozen=True)
 class OrientationFunction:

@@ -421,26 +421,31 @@ class Localizer:
 
     def _cross_check(self, navigator: PlaceMatcher, path: NDArray[np.float64]) -> None:
         """Land navigation keeps watching the filter: when it is sure the robot is somewhere the filter's
-        estimate is not, the filter is wrong and is seeded there again."""
+        estimate is not, or its pose there is far from the filter's, the filter is wrong and is seeded
+        there again; otherwise it confirms the filter."""
         match = navigator.match(path)
         self.match = match
         if match.status != MatchStatus.MATCHED:
             return
         best = match.places[0]
         detail = f"ring {best.ring} at {best.arc:.1f} m ({best.probability:.3f})"
+        pose = self._place_poses(navigator, path, match)[0]
+        if self._first_estimate_pending():
+            self._event("first_estimate", pose=pose, detail=detail)
         mean = self.filter.estimate()[0]
         ring, arc = navigator.place_of(sensor_points(mean, self.sensor_offset))
         support = navigator.mass_near(match, ring, arc - path_length_after(self.trace, path))
-        if support < 1.0 - self.config.places.decide_probability:
-            pose = self._place_poses(navigator, path, match)[0]
-            if self._first_estimate_pending():
-                self._event("first_estimate", pose=pose, detail=detail)
+        cfg = self.config.search
+        far = math.dist(pose[:2], mean[:2]) > cfg.cross_check_distance
+        if (
+            support < 1.0 - self.config.places.decide_probability
+            or far
+            or (abs(float(wrap_angle(pose[2] - mean[2]))) > cfg.cross_check_heading)
+        ):
             self.divergences += 1
             self._event("diverged", pose=mean, detail=f"land navigation says {detail}")
             self._seed([pose], confirmed=True, detail=f"{detail} (cross-check)", places=(best,))
             return
-        if self._first_estimate_pending():
-            self._event("first_estimate", pose=mean, detail=detail)
         self._confirmed = True
         if self.phase == Phase.LOCALIZED and self.config.odometry.learn:
             self._learn_calibration(navigator, ring, arc)

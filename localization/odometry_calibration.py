@@ -54,16 +54,12 @@ class OdometryConfig:
     max_error: float = 0.15
 
     def __post_init__(self) -> None:
-        if not self.wheel_base > 0.0:
-            raise ValueError(f"wheel_base must be positive, got {self.wheel_base}")
+        # Ranges are checked with every other parameter's (localization.config.FIELD_RULES); this is the one
+        # check that needs two fields.
         for name in ("wheel_base_scale", "wheel_ratio"):
             value = getattr(self, name)
             if not abs(value - 1.0) <= self.max_error:
                 raise ValueError(f"{name} {value} is more than {self.max_error:.0%} from 1; is this the right robot?")
-        if not 0.0 < self.gain <= 1.0:
-            raise ValueError(f"gain must lie in (0, 1], got {self.gain}")
-        if not (self.min_path > 0.0 and self.max_step > 0.0):
-            raise ValueError("min_path and max_step must be positive")
 
 
 class OdometryCalibration:

@@ -86,28 +86,6 @@ class PlaceMatchConfig:
     fit_iterations: int = 8
     fit_spacing: float = 0.2
 
-    def __post_init__(self) -> None:
-        positive = (
-            "max_spread",
-            "cell",
-            "min_length",
-            "interval",
-            "temperature",
-            "place_radius",
-            "path_decay",
-            "trace_decay",
-            "fit_spacing",
-        )
-        for name in positive:
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        if not 0.5 < self.decide_probability < 1.0:
-            raise ValueError(f"decide_probability must lie in (0.5, 1), got {self.decide_probability}")
-        if self.drift_sigma < 0.0 or self.scale_sigma < 0.0:
-            raise ValueError("drift_sigma and scale_sigma must not be negative")
-        if self.max_hypotheses < 1 or self.fit_iterations < 1:
-            raise ValueError("max_hypotheses and fit_iterations must be at least 1")
-
     @property
     def priors(self) -> Priors:
         return Priors(self.drift_sigma, self.scale_sigma, self.temperature)
@@ -241,7 +219,7 @@ class PlaceMatcher:
         if best.probability >= cfg.decide_probability:
             status, kept = MatchStatus.MATCHED, [best]
         elif best.probability + twin_mass >= cfg.decide_probability:
-            status = MatchStatus.AMBIGUOUS
+            status, kept = MatchStatus.AMBIGUOUS, [best, *(p for p in places[1:] if self._twins(best, p))]
         elif 2 <= len(held) <= cfg.max_hypotheses and sum(p.probability for p in held) >= cfg.decide_probability:
             status, kept = MatchStatus.MULTIPLE, held
         return PlaceMatch(status, tuple(kept), length, twin_mass, tuple(probability))
@@ -311,6 +289,16 @@ class PlaceMatcher:
                 k += 1
             sides.append(k)
         return np.unique((peak + np.arange(-sides[1], sides[0] + 1)) % n)
+
+    def _twins(self, a: Place, b: Place) -> bool:
+        """Are the two places ones the map cannot tell apart?"""
+        other = self.rings[b.ring]
+        return any(
+            t.ring == a.ring
+            and t.other == b.ring
+            and _cyclic_distance(np.array([a.arc + t.shift]), b.arc, other.circumference)[0] <= self.config.place_radius
+            for t in self.twins
+        )
 
     def _twin_mass(self, best: Place, probability: list[NDArray[np.float64]]) -> float:
         """Posterior mass at the places that look exactly like ``best``."""

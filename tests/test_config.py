@@ -21,7 +21,7 @@ from antnav.localization.config import (
     config_to_dict,
     make_config,
 )
-from antnav.localization.land_navigation import Estimator, Metric
+from antnav.localization.land_navigation import Metric
 
 
 def test_defaults_are_the_papers_values():
@@ -41,15 +41,15 @@ def test_paper_method_uses_the_papers_table_per_map():
     assert (two.land_navigation.c_min, two.land_navigation.u_min) == (0.3, 0.4)
     assert one.search.seed_sigma == pytest.approx((0.31, 0.31, 0.82))
     assert two.search.seed_sigma == pytest.approx((0.83, 0.83, 0.70))
-    assert one.land_navigation.metric == Metric.SQUARED and one.land_navigation.estimator == Estimator.VERTEX
+    assert one.land_navigation.metric == Metric.SQUARED and not one.odometry.learn
     assert not one.particle_filter.accumulate_weights and one.particle_filter.n_particles == 500
     assert one.wall_follower.lost_timeout == math.inf
 
 
-def test_antnav_is_the_default_and_derives_gates_from_the_map():
+def test_antnav_is_the_default_and_needs_no_tuning_per_map():
     cfg = make_config()
     assert cfg.method == Method.ANTNAV
-    assert cfg.land_navigation.auto and cfg.land_navigation.estimator == Estimator.RIGID
+    assert cfg.odometry.learn and cfg.dominant_points.refine_corners and cfg.particle_filter.drift_sigma > 0
     assert make_config(map_name="paper-map-1") == cfg  # no per-map tuning for antnav
     assert make_config("global-mcl").method == Method.GLOBAL_MCL
 
@@ -135,10 +135,10 @@ def _numeric_keys(node, prefix=""):
 
 
 def test_every_numeric_parameter_has_a_range():
-    """A new (or renamed) parameter must say which values make sense, unless its section checks itself."""
+    """A new (or renamed) parameter must say which values make sense, unless its section checks itself
+    (the particle filter's checks every field on construction)."""
     keys = dict(_numeric_keys(LocalizerConfig()))
-    self_checking = {key for key, section in keys.items() if "__post_init__" in vars(section)}
-    assert self_checking == {k for k in keys if k.startswith("particle_filter.")}
+    self_checking = {k for k in keys if k.startswith("particle_filter.")}
     assert set(FIELD_RULES) == set(keys) - self_checking
     for method in Method:  # every preset (and the paper's map table) lies within the ranges
         for map_name in (None, "paper-map-1", "paper-map-2"):
