@@ -149,6 +149,8 @@ FIELD_RULES: dict[str, Bound] = {
     "search.search_timeout": POSITIVE_OR_INF,
     "search.cross_check_distance": POSITIVE,
     "search.cross_check_heading": POSITIVE,
+    "search.confirm_distance": NON_NEGATIVE,
+    "search.confirm_heading": NON_NEGATIVE,
     "search.first_estimate_position_std": POSITIVE,
     "work.speed": POSITIVE,
     "work.max_turn_rate": POSITIVE,
@@ -209,6 +211,10 @@ class SearchConfig:
     cross_check: bool = False
     cross_check_distance: float = 1.0
     cross_check_heading: float = 0.5
+    #: Closer than this (m, rad), land navigation's pose confirms the filter's well enough that convergence
+    #: need not wait for the next corner (``converge_window`` counts from that agreement too). 0: never.
+    confirm_distance: float = 0.0
+    confirm_heading: float = 0.0
     #: A filter seeded wide (global localization, several land-navigation hypotheses) gives its first
     #: estimate once its cloud is narrower than this (m).
     first_estimate_position_std: float = 1.0
@@ -302,6 +308,8 @@ METHOD_PRESETS: dict[Method, dict[str, Any]] = {
         # The rigid fit is good to ~0.1 m (p90 0.15 m, 0.03 rad): a filter farther off than this is drifting.
         "search.cross_check_distance": 0.3,
         "search.cross_check_heading": 0.15,
+        "search.confirm_distance": 0.15,
+        "search.confirm_heading": 0.05,
         "particle_filter.agreement_smoothing": 0.995,
     },
     Method.GLOBAL_MCL: {

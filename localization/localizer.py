@@ -139,6 +139,8 @@ class Localizer:
         self._converged_for = 0.0
         self._last_corner = -math.inf  # time of the newest DP (the robot just passed a corner)
         self._confirmed = True  # the filter's hypothesis was confirmed by a unique land-navigation match
+        self._agreed_at = -math.inf  # the last time land navigation's pose agreed closely with the filter's
+        self._disagreed_at = -math.inf  # ... and the last time it did not
         self._boundary_since = 0.0
         self.divergences = 0
         if self.global_mode:
@@ -447,6 +449,11 @@ class Localizer:
             self._seed([pose], confirmed=True, detail=f"{detail} (cross-check)", places=(best,))
             return
         self._confirmed = True
+        close = math.dist(pose[:2], mean[:2]) <= cfg.confirm_distance
+        if close and abs(float(wrap_angle(pose[2] - mean[2]))) <= cfg.confirm_heading:
+            self._agreed_at = self.time
+        else:
+            self._disagreed_at = self.time
         if self.phase == Phase.LOCALIZED and self.config.odometry.learn:
             self._learn_calibration(navigator, ring, arc)
 
@@ -490,7 +497,10 @@ class Localizer:
         if searching:
             confirmed = self._confirmed or not cfg.cross_check
             searched_enough = self.time - self._seeded_at >= cfg.min_search_time - 1e-9
-            if settled and confirmed and searched_enough and self._after_corner(self._seeded_at):
+            # Evidence that pins the position along the boundary: a corner since seeding (and since land
+            # navigation last put the robot elsewhere along it), or land navigation agreeing just now.
+            pinned = self._after_corner(max(self._seeded_at, self._disagreed_at)) or self._agreed_recently()
+            if settled and confirmed and searched_enough and pinned:
                 self._set_phase(Phase.LOCALIZED, "localized")
                 self._boundary_since = self.time
             return
@@ -506,6 +516,13 @@ class Localizer:
             position_std > work.return_position_std or heading_std > work.return_heading_std
         ):
             self._set_phase(Phase.RETURN_TO_BOUNDARY, "return")
+
+    def _agreed_recently(self) -> bool:
+        """Did land navigation, sure of the place, put the robot where the filter has it, within
+        confirm_distance and confirm_heading, in the last converge_window seconds? Its rigid fit pins the
+        position along the boundary down from the corners of the whole path, which the filter alone learns
+        only at the next corner."""
+        return self.time - self._agreed_at <= self.config.search.converge_window
 
     def _after_corner(self, since: float) -> bool:
         """Has the robot passed a corner after ``since``, and recently enough (``converge_window``)?"""
