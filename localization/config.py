@@ -114,6 +114,7 @@ FIELD_RULES: dict[str, Bound] = {
     "places.min_length": POSITIVE,
     "places.interval": POSITIVE,
     "places.straight_tail": NON_NEGATIVE,
+    "places.max_cost_rate": POSITIVE_OR_INF,
     "places.drift_sigma": POSITIVE,
     "places.scale_sigma": POSITIVE,
     "places.temperature": POSITIVE,

@@ -37,7 +37,7 @@ from antnav.localization.geometry import sensor_points, wrap_angle
 from antnav.localization.land_navigation import LandNavigator, Match, MatchStatus
 from antnav.localization.odometry_calibration import OdometryCalibration
 from antnav.localization.particle_filter import ParticleFilter
-from antnav.localization.place_matcher import Place, PlaceMatch, PlaceMatcher, path_length
+from antnav.localization.place_matcher import Place, PlaceMatch, PlaceMatcher, newest_part, path_length
 from antnav.localization.turning import Priors
 from antnav.localization.wall_follower import Command, Mode, WallFollower
 from antnav.localization.work import RandomWaypoints, boundary_approach
@@ -373,9 +373,11 @@ class Localizer:
     def _place_poses(
         self, navigator: PlaceMatcher, path: NDArray[np.float64], match: PlaceMatch
     ) -> list[NDArray[np.float64]]:
+        """The robot pose at each matched place, fitted on the part of the path the match used."""
         odom = np.array(self._odom)
-        trace = self.trace
-        return [navigator.estimate(path, place, odom, trace)[0] for place in match.places]
+        used = newest_part(path, match.path_length)
+        trace = newest_part(self.trace, match.path_length + path_length_after(self.trace, path))
+        return [navigator.estimate(used, place, odom, trace)[0] for place in match.places]
 
     def _place_land_navigation(self, navigator: PlaceMatcher, path: NDArray[np.float64]) -> None:
         """antnav: seed the filter once the posterior over places is sure (or holds a few hypotheses)."""
@@ -560,9 +562,8 @@ class Localizer:
             self.phase = Phase.SYSTEMATIC_SEARCH if self.wall_follower.mode == Mode.FOLLOW else Phase.SEARCH_BOUNDARY
         else:
             self.filter_active = False
-            # The readings contradict the filter: the robot was moved, or slipped, or the seed was wrong. The
-            # path since the contact may hold the move, and a chain that fits nowhere blocks matching for a lap.
-            self._forget_path()
+            # The readings contradict the filter: the seed was wrong, or the robot slipped or was moved. The path
+            # is kept: land navigation compares only its newest part when the whole fits nowhere.
             if self.phase in (Phase.WORK, Phase.RETURN_TO_BOUNDARY):
                 self.wall_follower.search()
             self.phase = Phase.FOLLOW_MATCH if self.wall_follower.mode == Mode.FOLLOW else Phase.SEARCH_BOUNDARY

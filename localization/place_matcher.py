@@ -55,6 +55,9 @@ class PlaceMatchConfig:
     min_length: float = 4.0
     #: Compare again after this much more path (m), and at every new dominant point.
     interval: float = 0.5
+    #: A path whose best fit costs more than this per metre (rad^2 m / m) does not look like any boundary
+    #: (along the boundary it costs 0.001-0.02): its newest half is compared instead.
+    max_cost_rate: float = 0.05
     #: The current sensor point ends the compared path only while the points since the newest dominant
     #: point still lie on a line (their errorLineFit below this fraction of e_max); while the robot turns
     #: a corner that has no DP yet, the chord to the current point would cut the corner.
@@ -205,7 +208,12 @@ class PlaceMatcher:
         return fits, [w / total for w in weights]
 
     def match(self, points: NDArray[np.float64]) -> PlaceMatch:
-        """Where the newest point of the path (oldest first, odometry frame) lies on the map."""
+        """Where the newest point of the path (oldest first, odometry frame) lies on the map.
+
+        A path that fits nowhere as well as a path along the boundary does (its best cost per metre above
+        ``max_cost_rate``) holds something that is no boundary: the robot was carried, slipped, or a
+        floor patch faked a stretch. Its newest half is compared instead, down to ``min_length``.
+        """
         cfg = self.config
         length = path_length(points)
         if length < cfg.min_length:
@@ -213,6 +221,8 @@ class PlaceMatcher:
         fits, probability = self.posterior(points)
         places = self._modes(fits, probability)
         best = places[0]
+        if best.cost > cfg.max_cost_rate * length and length >= 2.0 * cfg.min_length:
+            return self.match(newest_part(points, 0.5 * length))
         twin_mass = self._twin_mass(best, probability)
         status, kept = MatchStatus.NO_MATCH, places
         held = [p for p in places if p.probability >= cfg.hypothesis_probability]
@@ -350,6 +360,17 @@ class PlaceMatcher:
                 cfg.trace_outlier,
             )
         return map_pose(angle, translation, odom_pose), residual
+
+
+def newest_part(points: NDArray[np.float64], length: float) -> NDArray[np.float64]:
+    """The newest ``length`` metres of a polyline (oldest first), cut at an interpolated point."""
+    back = _arc_back(points)
+    keep = back < length
+    first = int(np.argmax(keep))
+    if first == 0:
+        return points
+    cut = _points_back(points, np.array([length]))
+    return np.vstack([cut, points[first:]])
 
 
 def _refine_arc(fit: RingFit, cell: int) -> float:

@@ -21,7 +21,7 @@ from antnav.localization.odometry_calibration import (
     drift_to_ratio,
     ratio_to_drift,
 )
-from antnav.localization.place_matcher import PlaceMatchConfig, PlaceMatcher, undistort
+from antnav.localization.place_matcher import PlaceMatchConfig, PlaceMatcher, newest_part, undistort
 from antnav.localization.turning import (
     Priors,
     cell_headings,
@@ -277,3 +277,25 @@ def test_the_calibration_corrects_increments_and_learns_from_fits():
     assert learner.update(0.2, 0.0) is None  # 20 %: not this robot
     assert learner.update(0.02 + 0.06, -0.04) is None  # far from what the boundary said so far
     assert learner.updates == 1
+
+
+def test_a_path_whose_old_part_is_from_elsewhere_is_matched_on_its_newest_part():
+    """Carried from one place to another while following (the odometry did not notice): the chain before
+    the move fits nowhere, so the newest part decides."""
+    nav = matcher(load_map("paper-map-2"))
+    ring = nav.rings[0]
+    before = odometry_path(ring, 2.0, 14.0, angle=0.0, shift=(0.0, 0.0))
+    after = odometry_path(ring, 30.0, 50.0, angle=0.0, shift=(0.0, 0.0))
+    heading_before = np.arctan2(*(before[-1] - before[-2])[::-1])
+    heading_after = np.arctan2(*(after[1] - after[0])[::-1])
+    # the odometry goes on from where it was, in the direction it had
+    joined = (after - after[0]) @ rotation(heading_before - heading_after).T + before[-1]
+    match = nav.match(np.vstack([before, joined[1:]]))
+    assert match.status == MatchStatus.MATCHED and match.best.arc == pytest.approx(50.0, abs=0.3)
+    assert match.path_length < 20.5
+
+
+def test_newest_part_cuts_a_polyline_by_arc_length():
+    line = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 5.0]])
+    np.testing.assert_allclose(newest_part(line, 7.0), [[8.0, 0.0], [10.0, 0.0], [10.0, 5.0]])
+    np.testing.assert_allclose(newest_part(line, 99.0), line)
