@@ -80,7 +80,7 @@ class CanSpec(click.ParamType):
 def _zenoh_truth_publisher(robot_id: str, zenoh_config: Path | None):
     """Open a Zenoh bus and a throttled truth listener publishing ``antnav/<robot-id>/truth``."""
     from antnav.hil.state import pose_dict
-    from antnav.hil.zenoh_bus import BusError, free_tcp_endpoint, open_bus
+    from antnav.transport.zenoh_bus import BusError, free_tcp_endpoint, open_bus
 
     try:
         # Its own loopback port: the default endpoint belongs to the loop (`antnav run`).

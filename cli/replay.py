@@ -15,7 +15,7 @@ from antnav.hil.recorder import LogFormatError, RunLog, read_run
 from antnav.hil.replay import ReplayedTick, ReplayResult, replay
 from antnav.hil.runtime import SettingsError
 from antnav.hil.state import particles_message, pose_array, pose_dict
-from antnav.hil.zenoh_bus import Bus, BusError, open_bus
+from antnav.transport.zenoh_bus import Bus, BusError, open_bus
 
 
 class Publisher:

@@ -25,8 +25,8 @@ from antnav.hil.runtime import (
     run_info,
 )
 from antnav.hil.state import TickRecord
-from antnav.hil.zenoh_bus import BusError, open_bus
 from antnav.localization.boundary_map import BoundaryMap
+from antnav.transport.zenoh_bus import BusError, open_bus
 
 #: The live status line is redrawn at most this often (wall seconds).
 STATUS_PERIOD = 0.1

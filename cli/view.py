@@ -14,8 +14,8 @@ import numpy as np
 
 from antnav.cli.common import json_option, zenoh_config_option
 from antnav.hil.state import particles_from_message, pose_array
-from antnav.hil.zenoh_bus import DEFAULT_ENDPOINT, Bus, BusError, make_config
 from antnav.localization.boundary_map import BoundaryMap, MapError, map_from_geojson
+from antnav.transport.zenoh_bus import DEFAULT_ENDPOINT, Bus, BusError, make_config
 
 #: How many poses of the estimated and true paths the window keeps (10 minutes at 20 Hz).
 PATH_LENGTH = 12_000

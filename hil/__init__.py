@@ -1,1 +1,1 @@
-"""The onboard side of antnav: the 20 Hz loop, Zenoh streaming, MCAP recording and replay."""
+"""The onboard side of antnav: the 20 Hz loop, MCAP recording and replay."""

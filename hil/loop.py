@@ -37,9 +37,9 @@ from antnav.driver.odometry import encoder_delta, wheel_increment
 from antnav.hil import foxglove
 from antnav.hil.recorder import Recorder
 from antnav.hil.state import TickRecord, particles_message, pose_dict
-from antnav.hil.zenoh_bus import Bus
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.geometry import compose
+from antnav.transport.zenoh_bus import Bus
 
 #: The paper's (and the localizer's) step: 20 Hz of robot time.
 TICK_PERIOD = 0.05

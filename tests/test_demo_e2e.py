@@ -26,8 +26,8 @@ from antnav.cli.run import RunOptions, execute
 from antnav.driver.create2 import Create2
 from antnav.firmware_mock.server import serve_mock
 from antnav.hil.recorder import read_run
-from antnav.hil.zenoh_bus import free_tcp_endpoint, make_config
 from antnav.localization.boundary_map import load_map
+from antnav.transport.zenoh_bus import free_tcp_endpoint, make_config
 
 #: A start from which the localizer finishes in a few hundred robot seconds.
 E2E_SEED = 1

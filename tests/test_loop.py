@@ -20,9 +20,9 @@ from antnav.firmware_mock.sim_robot import SimulatedRobot
 from antnav.firmware_mock.world import SimulatedWorld
 from antnav.hil.loop import TICK_PERIOD, Loop, LoopConfig, RemoteControl, Terminated, raise_on_sigterm
 from antnav.hil.recorder import Recorder, read_run
-from antnav.hil.zenoh_bus import Bus, free_tcp_endpoint, make_config
 from antnav.localization.boundary_map import load_map
 from antnav.localization.geometry import compose
+from antnav.transport.zenoh_bus import Bus, free_tcp_endpoint, make_config
 
 
 class Phase(StrEnum):

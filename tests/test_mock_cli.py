@@ -14,7 +14,7 @@ import pytest
 import serial
 
 from antnav.cli.main import main
-from antnav.hil.zenoh_bus import Bus, make_config
+from antnav.transport.zenoh_bus import Bus, make_config
 
 START, SENSORS = 128, 142
 

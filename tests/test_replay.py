@@ -21,8 +21,8 @@ from antnav.firmware_mock.sim_robot import SimulatedRobot
 from antnav.firmware_mock.world import SimulatedWorld, random_start_pose
 from antnav.hil.recorder import read_run
 from antnav.hil.replay import replay
-from antnav.hil.zenoh_bus import free_tcp_endpoint, make_config
 from antnav.localization.boundary_map import load_map
+from antnav.transport.zenoh_bus import free_tcp_endpoint, make_config
 
 CREATE2_RIGHT_CLIFF = (0.07, -0.14)
 

@@ -12,8 +12,8 @@ import pytest
 from antnav.cli.main import main
 from antnav.cli.view import status_text
 from antnav.evaluation.plotting import RunArtists
-from antnav.hil.zenoh_bus import Bus, free_tcp_endpoint, make_config
 from antnav.localization.boundary_map import load_map
+from antnav.transport.zenoh_bus import Bus, free_tcp_endpoint, make_config
 
 STATE = {
     "robot_id": "r1",

@@ -12,7 +12,7 @@ import time
 import pytest
 import zenoh
 
-from antnav.hil.zenoh_bus import Bus, BusError, free_tcp_endpoint, make_config, open_bus, robot_key
+from antnav.transport.zenoh_bus import Bus, BusError, free_tcp_endpoint, make_config, open_bus, robot_key
 
 
 def wait_for(predicate, timeout: float = 5.0) -> bool:
@@ -195,7 +195,7 @@ def test_a_process_with_callbacks_exits_once_the_bus_closes():
     """zenoh-python#434: callback threads are non-daemon; closing the session must let the process end."""
     script = textwrap.dedent(
         """
-        from antnav.hil.zenoh_bus import Bus, make_config
+        from antnav.transport.zenoh_bus import Bus, make_config
         with Bus("r1", make_config()) as bus:
             bus.declare_queryable("map", lambda: {})
             bus.declare_subscriber("command", lambda v: None)
