@@ -295,7 +295,7 @@ class Loop:
             self._presence = [self.bus.declare_queryable("map", lambda: geojson), self.bus.liveliness_token()]
             if self.remote is not None:
                 self._presence.append(self.bus.declare_subscriber("command", self.remote.handle))
-        self._log(foxglove.LOG_INFO, f"loop started on map {self.boundary.name!r}", 0.0)
+        self._log(foxglove.LogLevel.Info, f"loop started on map {self.boundary.name!r}", 0.0)
 
     def _finish(self, reason: str) -> None:
         for entity in self._presence:  # the liveliness token means "a loop runs": withdraw it now
@@ -308,7 +308,7 @@ class Loop:
         with contextlib.suppress(Exception):  # the wheels are already stopped; the log is best effort now
             self.recorder.samples(self._pending)
             self.recorder.localizer_state(robot_time, phase_name(self.localizer.phase), self.localizer.state_dict())
-            level = foxglove.LOG_INFO if reason in ("localized", "timeout", "stopped") else foxglove.LOG_ERROR
+            level = foxglove.LogLevel.Info if reason in ("localized", "timeout", "stopped") else foxglove.LogLevel.Error
             self.recorder.log(robot_time, level, f"loop ended: {reason}; wheels stopped")
 
     def _check_end(self, sample: RobotSample) -> str:
@@ -332,7 +332,7 @@ class Loop:
         self.robot.stop()
         self.stats.stalls += 1
         self._command = (0.0, 0.0)
-        self._log(foxglove.LOG_WARNING, f"no sensor data for {stall_wall * 1e3:.0f} ms: wheels stopped")
+        self._log(foxglove.LogLevel.Warning, f"no sensor data for {stall_wall * 1e3:.0f} ms: wheels stopped")
         deadline = started + self.config.lost_timeout
         while True:  # the driver may report the same silence too: it is lost only when the deadline passes
             try:
@@ -342,7 +342,7 @@ class Loop:
                 if self.clock() >= deadline:
                     raise
                 time.sleep(MIN_STALL_WALL)  # a backend that reports at once must not make this a busy loop
-        self._log(foxglove.LOG_INFO, "sensor stream back")
+        self._log(foxglove.LogLevel.Info, "sensor stream back")
         return sample
 
     def _next_tick_sample(self) -> RobotSample:
@@ -454,7 +454,7 @@ class Loop:
             self.bus.publish("state", record.state_message(self.config.robot_id))
         if record.phase != self._phase:
             self._phase = record.phase
-            self._log(foxglove.LOG_INFO, f"phase {record.phase}", record.robot_time)
+            self._log(foxglove.LogLevel.Info, f"phase {record.phase}", record.robot_time)
             if self.recorder is not None and not paused:
                 self.recorder.localizer_state(record.robot_time, record.phase, self.localizer.state_dict())
         due = record.robot_time - self._last_extras >= self.config.particle_period - GRID_EPSILON
@@ -483,7 +483,7 @@ class Loop:
             if self.bus is not None:
                 self.bus.publish("truth", {"robot_time": truth_time, "pose": pose_dict(truth_pose)})
 
-    def _log(self, level: int, message: str, robot_time: float | None = None) -> None:
+    def _log(self, level: foxglove.LogLevel, message: str, robot_time: float | None = None) -> None:
         if self.recorder is not None:
             t = robot_time if robot_time is not None else (self._last.robot_time if self._last else 0.0)
             self.recorder.log(t, level, message)

@@ -1,12 +1,12 @@
 """MCAP recording of a run, crash-safe, and reading it back (also from a truncated file).
 
 The loop hands every record to :class:`Recorder` without waiting: a single writer thread (mcap's Writer
-is not thread-safe, mcap#1137) encodes the JSON, writes it and flushes about once a second with an
-fsync, so a killed process or a power cut loses at most about a second of log while complete files keep
-mcap's chunking, compression and index.
+is not thread-safe, mcap#1137) builds and encodes the messages, writes them and flushes about once a
+second with an fsync, so a killed process or a power cut loses at most about a second of log while
+complete files keep mcap's chunking, compression and index.
 
-Topics (JSON messages; the visual ones use the official Foxglove schemas so the log opens in the
-Foxglove app):
+Topics (antnav's own are JSON with the schemas in ``hil/schemas/``; the visual ones are foxglove-sdk's
+types and schemas, protobuf, so the log opens in the Foxglove app; see :mod:`antnav.hil.foxglove`):
 
 ================================  =========================  =============================================
 topic                             schema                     content
@@ -20,7 +20,7 @@ topic                             schema                     content
 ``/antnav/localizer``             antnav.LocalizerState      the localizer's state_dict on phase changes
 ``/tf``                           foxglove.FrameTransform    map -> base_link from the estimate
 ``/antnav/pose``                  foxglove.PoseInFrame       the estimate
-``/antnav/particle_poses``        foxglove.PosesInFrame      particles as arrows (subsampled)
+``/antnav/particle_poses``        foxglove.PosesInFrame      particles as arrows (at most 100)
 ``/antnav/truth``                 foxglove.PoseInFrame       ground truth from a mock robot
 ``/antnav/boundary``              foxglove.SceneUpdate       the map as LINE_LOOP primitives
 ``/antnav/log``                   foxglove.Log               events: start, phase changes, stops, faults
@@ -48,6 +48,7 @@ import numpy as np
 from mcap.records import Channel, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
+from mcap_protobuf.decoder import DecoderFactory
 from numpy.typing import ArrayLike
 
 from antnav.driver.interface import RobotSample
@@ -57,10 +58,9 @@ from antnav.localization.boundary_map import BoundaryMap
 
 PROFILE = "antnav"
 METADATA_NAME = "antnav"
-FORMAT_VERSION = 2  # 2: particle columns as base64 float32
-#: At most this many particles go into the foxglove.PosesInFrame topic: arrows get slow in the app, and
-#: encoding 500 took ~2 ms of GIL per set (100 ms per wall second at speed 20), 100 take 0.4 ms.
-MAX_PARTICLE_POSES = 100
+#: 2: particle columns as base64 float32; 3: the foxglove.* topics in protobuf with foxglove-sdk's schemas
+#: (JSON with copied JSON schemas before). :func:`read_run` reads both.
+FORMAT_VERSION = 3
 #: Largest record the reader accepts (a corrupted length must not allocate gigabytes).
 RECORD_SIZE_LIMIT = 256 * 2**20
 
@@ -91,10 +91,6 @@ class LogFormatError(ValueError):
 
 #: What the writer thread sees when nothing arrived before the next flush is due.
 _IDLE = (lambda: None, ())
-
-
-def _dumps(message: dict[str, Any]) -> bytes:
-    return json.dumps(message, separators=(",", ":")).encode()
 
 
 class Recorder:
@@ -130,7 +126,7 @@ class Recorder:
         self._sequence = dict.fromkeys(self._channels, 0)
         metadata = {"format_version": FORMAT_VERSION, "time_base_ns": self.time_base_ns, **run_info}
         self._writer.add_metadata(METADATA_NAME, {k: json.dumps(v) for k, v in metadata.items()})
-        self._write_json("/antnav/boundary", self.time_base_ns, foxglove.boundary_scene(self.time_base_ns, boundary))
+        self._write("/antnav/boundary", self.time_base_ns, foxglove.boundary_scene(self.time_base_ns, boundary))
         self._flush()
         self._queue: queue.SimpleQueue[tuple[Callable[..., None], tuple[Any, ...]] | None] = queue.SimpleQueue()
         self._error: BaseException | None = None
@@ -163,7 +159,7 @@ class Recorder:
             {"robot_time": robot_time, "phase": phase, "state": state},
         )
 
-    def log(self, robot_time: float, level: int, message: str) -> None:
+    def log(self, robot_time: float, level: foxglove.LogLevel, message: str) -> None:
         self._put(self._write_log, robot_time, level, message)
 
     def close(self) -> None:
@@ -219,21 +215,22 @@ class Recorder:
         schema_ids: dict[str, int] = {}
         channels = {}
         for topic, schema_name in TOPICS.items():
+            encoding, schema = foxglove.channel_schema(schema_name)
             if schema_name not in schema_ids:
-                data = foxglove.schema_text(schema_name).encode()
-                schema_ids[schema_name] = self._writer.register_schema(schema_name, "jsonschema", data)
-            channels[topic] = self._writer.register_channel(topic, "json", schema_ids[schema_name])
+                schema_ids[schema_name] = self._writer.register_schema(schema.name, schema.encoding, schema.data)
+            channels[topic] = self._writer.register_channel(topic, encoding, schema_ids[schema_name])
         return channels
 
     def _log_time(self, robot_time: float) -> int:
         return self.time_base_ns + round(robot_time * 1e9)
 
-    def _write_json(self, topic: str, log_time: int, message: dict[str, Any]) -> None:
+    def _write(self, topic: str, log_time: int, message: foxglove.Message) -> None:
         self._sequence[topic] += 1
-        self._writer.add_message(self._channels[topic], log_time, _dumps(message), log_time, self._sequence[topic])
+        data = foxglove.encode(message)
+        self._writer.add_message(self._channels[topic], log_time, data, log_time, self._sequence[topic])
 
     def _write_message(self, topic: str, robot_time: float, message: dict[str, Any]) -> None:
-        self._write_json(topic, self._log_time(robot_time), message)
+        self._write(topic, self._log_time(robot_time), message)
 
     def _write_samples(self, samples: tuple[RobotSample, ...]) -> None:
         """One columnar message per batch: the sensors of a tick, and their raw bytes when there are some."""
@@ -251,52 +248,55 @@ class Recorder:
             "frames_good": [s.frames_good for s in samples],
             "frames_bad": [s.frames_bad for s in samples],
         }
-        self._write_json("/antnav/sensors", log_time, decoded)
+        self._write("/antnav/sensors", log_time, decoded)
         if any(s.raw for s in samples):
             data = [base64.b64encode(s.raw).decode() for s in samples]
             raw = {"robot_time": robot_times, "wall_time": wall_times, "data": data}
-            self._write_json("/antnav/serial", log_time, raw)
+            self._write("/antnav/serial", log_time, raw)
 
     def _write_tick(self, record: TickRecord) -> None:
         log_time = self._log_time(record.robot_time)
-        self._write_json("/antnav/input", log_time, record.input_message())
-        self._write_json("/antnav/state", log_time, record.state_message(self.robot_id))
+        self._write("/antnav/input", log_time, record.input_message())
+        self._write("/antnav/state", log_time, record.state_message(self.robot_id))
         v, omega = record.command
-        self._write_json("/antnav/command", log_time, {"robot_time": record.robot_time, "v": v, "omega": omega})
+        self._write("/antnav/command", log_time, {"robot_time": record.robot_time, "v": v, "omega": omega})
         if record.pose is not None:
-            self._write_json("/tf", log_time, foxglove.frame_transform(log_time, record.pose))
-            self._write_json("/antnav/pose", log_time, foxglove.pose_in_frame(log_time, record.pose))
+            self._write("/tf", log_time, foxglove.frame_transform(log_time, record.pose))
+            self._write("/antnav/pose", log_time, foxglove.pose_in_frame(log_time, record.pose))
 
     def _write_particles(self, robot_time: float, particles: np.ndarray, weights: np.ndarray | None) -> None:
         log_time = self._log_time(robot_time)
-        self._write_json("/antnav/particles", log_time, particles_message(robot_time, particles, weights))
-        stride = max(1, -(-len(particles) // MAX_PARTICLE_POSES))
-        self._write_json("/antnav/particle_poses", log_time, foxglove.poses_in_frame(log_time, particles[::stride]))
+        self._write("/antnav/particles", log_time, particles_message(robot_time, particles, weights))
+        self._write("/antnav/particle_poses", log_time, foxglove.particle_poses(log_time, particles))
 
     def _write_pose(self, topic: str, robot_time: float, pose: np.ndarray) -> None:
         log_time = self._log_time(robot_time)
-        self._write_json(topic, log_time, foxglove.pose_in_frame(log_time, pose))
+        self._write(topic, log_time, foxglove.pose_in_frame(log_time, pose))
 
-    def _write_log(self, robot_time: float, level: int, message: str) -> None:
+    def _write_log(self, robot_time: float, level: foxglove.LogLevel, message: str) -> None:
         log_time = self._log_time(robot_time)
-        self._write_json("/antnav/log", log_time, foxglove.log(log_time, level, message))
+        self._write("/antnav/log", log_time, foxglove.log(log_time, level, message))
 
 
 # -- reading ------------------------------------------------------------------------------------------
 @dataclass
 class RunLog:
-    """An antnav MCAP log read back: metadata and the decoded messages of every topic, in file order."""
+    """An antnav MCAP log read back: metadata and the decoded messages of every topic, in file order.
+
+    A JSON message reads back as a dict; a protobuf one (the ``foxglove.*`` topics since format 3) as the
+    protobuf message its schema describes, so fields are attributes (``m.pose.position.x``).
+    """
 
     path: Path
     metadata: dict[str, Any]
-    messages: dict[str, list[tuple[int, dict[str, Any]]]] = field(default_factory=dict)
+    messages: dict[str, list[tuple[int, Any]]] = field(default_factory=dict)
     schemas: dict[str, str] = field(default_factory=dict)  # topic -> schema name
     #: The file ended before mcap's footer (crash, SIGKILL, power loss): messages up to the cut only.
     truncated: bool = False
     #: Why reading stopped early, for the warning.
     truncation_reason: str = ""
 
-    def topic(self, name: str) -> list[dict[str, Any]]:
+    def topic(self, name: str) -> list[Any]:
         return [message for _, message in self.messages.get(name, [])]
 
     def robot_time(self, log_time: int) -> float:
@@ -306,7 +306,8 @@ class RunLog:
     def truths(self) -> list[tuple[float, np.ndarray]]:
         """The mock's ground truth as (robot time, planar pose) pairs."""
         return [
-            (self.robot_time(t), foxglove.planar_pose(m["pose"])) for t, m in self.messages.get("/antnav/truth", [])
+            (self.robot_time(t), foxglove.planar_pose(m["pose"] if isinstance(m, dict) else m.pose))
+            for t, m in self.messages.get("/antnav/truth", [])
         ]
 
 
@@ -324,8 +325,10 @@ def read_run(path: str | Path) -> RunLog:
         f.seek(0)
         metadata: dict[str, Any] | None = None
         channels: dict[int, Channel] = {}
-        schema_names: dict[int, str] = {}
-        messages: dict[str, list[tuple[int, dict[str, Any]]]] = {}
+        schemas: dict[int, Schema] = {}
+        decoders: dict[int, Callable[[bytes], Any]] = {}  # channel id -> decoder of its messages
+        protobuf = DecoderFactory()
+        messages: dict[str, list[tuple[int, Any]]] = {}
         complete = False
         reason = ""
         profile = None
@@ -336,12 +339,14 @@ def read_run(path: str | Path) -> RunLog:
                 elif isinstance(record, Metadata) and record.name == METADATA_NAME and metadata is None:
                     metadata = {k: json.loads(v) for k, v in record.metadata.items()}
                 elif isinstance(record, Schema):
-                    schema_names[record.id] = record.name
+                    schemas[record.id] = record
                 elif isinstance(record, Channel):
                     channels[record.id] = record
+                    decoders[record.id] = _decoder(record, schemas.get(record.schema_id), protobuf)
                 elif isinstance(record, Message):
                     channel = channels[record.channel_id]
-                    messages.setdefault(channel.topic, []).append((record.log_time, json.loads(record.data)))
+                    message = decoders[record.channel_id](record.data)
+                    messages.setdefault(channel.topic, []).append((record.log_time, message))
                 elif isinstance(record, DataEnd | Footer):
                     complete = True
                     break
@@ -351,8 +356,15 @@ def read_run(path: str | Path) -> RunLog:
         raise LogFormatError(f"{str(path)!r} is an MCAP file but not an antnav log (no antnav metadata)")
     if not complete and not reason:
         reason = "the file ends before the MCAP footer"
-    topics = {ch.topic: schema_names.get(ch.schema_id, "") for ch in channels.values()}
+    topics = {ch.topic: schemas[ch.schema_id].name if ch.schema_id in schemas else "" for ch in channels.values()}
     return RunLog(path, metadata, messages, topics, truncated=not complete, truncation_reason=reason)
+
+
+def _decoder(channel: Channel, schema: Schema | None, protobuf: DecoderFactory) -> Callable[[bytes], Any]:
+    """How a channel's messages decode: JSON to dicts, protobuf with the schema's own descriptors, else as bytes."""
+    if channel.message_encoding == "json":
+        return json.loads
+    return protobuf.decoder_for(channel.message_encoding, schema) or bytes
 
 
 def _records(f: Any) -> Iterator[Any]:

@@ -14,7 +14,6 @@ import sys
 import threading
 import time
 
-import jsonschema
 import numpy as np
 import pytest
 import zenoh
@@ -39,18 +38,18 @@ SPEED = 20
 LOCALIZATION_SPEED = 5
 
 
-def assert_messages_validate(path, per_topic: int = 40) -> None:
+def assert_messages_validate(path, validate_message, per_topic: int = 40) -> None:
     """The first messages of every topic of a real run validate against the schema registered for them."""
     seen: dict[str, int] = {}
     with open(path, "rb") as f:
         for schema, channel, message in make_reader(f).iter_messages():
             if seen.get(channel.topic, 0) < per_topic:
-                jsonschema.validate(json.loads(message.data), json.loads(schema.data))
+                validate_message(schema, channel, message.data)
                 seen[channel.topic] = seen.get(channel.topic, 0) + 1
     assert {"/antnav/input", "/antnav/serial", "/tf", "/antnav/particle_poses", "/antnav/boundary"} <= set(seen)
 
 
-def test_demo_localizes_through_the_serial_path_and_its_log_replays_exactly(tmp_path, capsys):
+def test_demo_localizes_through_the_serial_path_and_its_log_replays_exactly(tmp_path, capsys, validate_message):
     record = tmp_path / "demo.mcap"
     code = main(
         ["demo", "--json", "--seed", str(E2E_SEED), "--speed", str(LOCALIZATION_SPEED), "--record", str(record)]
@@ -62,7 +61,7 @@ def test_demo_localizes_through_the_serial_path_and_its_log_replays_exactly(tmp_
     assert out["frames_good"] > 10 * out["ticks"] / 4 and out["record"] == str(record)
     # The estimate printed is the last one logged; the log replays to the same estimates bit for bit.
     assert read_run(record).topic("/antnav/state")[-1]["pose"] == out["pose"]
-    assert_messages_validate(record)
+    assert_messages_validate(record, validate_message)
     assert main(["replay", str(record), "--json"]) == 0
     replayed = json.loads(capsys.readouterr().out)
     assert replayed["identical"] is True and replayed["ticks"] == out["ticks"]

@@ -359,7 +359,7 @@ def test_recorded_inputs_are_what_the_localizer_received(boundary, tmp_path):
     assert len(log.topic("/antnav/state")) == 50 and len(log.topic("/antnav/particles")) == 13
     assert len(log.topic("/antnav/truth")) == 13 and len(log.topic("/antnav/sensors")) == 50
     assert sum(len(m["robot_time"]) for m in log.topic("/antnav/sensors")) == 51  # every sample, batched per tick
-    messages = [m["message"] for m in log.topic("/antnav/log")]
+    messages = [m.message for m in log.topic("/antnav/log")]
     assert messages[0].startswith("loop started") and messages[-1] == "loop ended: localized; wheels stopped"
     assert [m["phase"] for m in log.topic("/antnav/localizer")] == ["driving", "localized", "localized"]
 

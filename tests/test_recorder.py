@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import base64
-import json
 import math
 import os
 import signal
@@ -12,11 +11,13 @@ import sys
 import textwrap
 import time
 
-import jsonschema
 import numpy as np
 import pytest
+from foxglove import messages as sdk_messages
 from mcap.reader import make_reader
+from mcap.records import Schema
 from mcap.writer import Writer
+from mcap_protobuf.decoder import DecoderFactory
 
 from antnav.driver.interface import RobotSample
 from antnav.hil import foxglove
@@ -62,7 +63,7 @@ def boundary():
 def recorded(tmp_path, boundary):
     path = tmp_path / "run.mcap"
     with Recorder(path, RUN_INFO, boundary, robot_id="r1", time_base_ns=1_700_000_000_000_000_000) as rec:
-        rec.log(0.0, foxglove.LOG_INFO, "started")
+        rec.log(0.0, foxglove.LogLevel.Info, "started")
         for i in range(40):
             rec.samples([sample(0.05 * i - 0.03), sample(0.05 * i - 0.015, raw=b"\x13")] if i else [])
             rec.tick(tick_record(i, pose=(1.0 + i, 2.0, math.pi - 0.01 * i) if i >= 10 else None))
@@ -72,14 +73,20 @@ def recorded(tmp_path, boundary):
     return path
 
 
-def test_every_message_validates_against_its_registered_schema(recorded):
+def decode(message) -> object:
+    """An SDK message back through the protobuf descriptors of its schema (what the Foxglove app does)."""
+    schema = type(message).get_schema()
+    record = Schema(id=1, name=schema.name, encoding=schema.encoding, data=schema.data)
+    return DecoderFactory().decoder_for("protobuf", record)(message.encode())
+
+
+def test_every_message_validates_against_its_registered_schema(recorded, validate_message):
     with open(recorded, "rb") as f:
         reader = make_reader(f)  # a complete file also reads with the indexed reader
         counts: dict[str, int] = {}
         for schema, channel, message in reader.iter_messages():
-            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
             assert schema.name == TOPICS[channel.topic]
-            jsonschema.validate(json.loads(message.data), json.loads(schema.data))
+            validate_message(schema, channel, message.data)
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
     assert counts == {
         "/antnav/boundary": 1,
@@ -98,7 +105,7 @@ def test_every_message_validates_against_its_registered_schema(recorded):
     }
 
 
-def test_foxglove_schemas_are_the_official_ones_by_exact_name(recorded):
+def test_foxglove_schemas_are_the_sdks_by_exact_name(recorded):
     with open(recorded, "rb") as f:
         summary = make_reader(f).get_summary()
     names = {s.name for s in summary.schemas.values()}
@@ -106,8 +113,10 @@ def test_foxglove_schemas_are_the_official_ones_by_exact_name(recorded):
     assert "foxglove.Log" in names
     for s in summary.schemas.values():
         if s.name.startswith("foxglove."):
+            official = getattr(sdk_messages, s.name.removeprefix("foxglove.")).get_schema()
+            assert (s.encoding, s.data) == (official.encoding, official.data)
+        else:
             assert s.data.decode() == foxglove.schema_text(s.name)
-            assert foxglove.schema(s.name)["title"] == s.name
 
 
 def test_read_back_metadata_and_exact_floats(recorded, boundary):
@@ -124,12 +133,15 @@ def test_read_back_metadata_and_exact_floats(recorded, boundary):
     # Log time = time base + robot time; the Foxglove timestamp equals the log time.
     log_time, tf = log.messages["/tf"][0]
     assert log_time == 1_700_000_000_000_000_000 + round(0.55e9)
-    assert tf["timestamp"] == {"sec": 1_700_000_000, "nsec": 550_000_000}
-    assert tf["rotation"]["z"] == pytest.approx(math.sin((math.pi - 0.1) / 2))
+    assert (tf.timestamp.seconds, tf.timestamp.nanos) == (1_700_000_000, 550_000_000)
+    assert (tf.parent_frame_id, tf.child_frame_id) == ("map", "base_link")
+    assert tf.rotation.z == pytest.approx(math.sin((math.pi - 0.1) / 2))
     scene = log.topic("/antnav/boundary")[0]
-    line = scene["entities"][0]["lines"][0]
-    assert line["type"] == foxglove.LINE_LOOP and len(line["points"]) == len(boundary.vertices)
-    assert len(log.topic("/antnav/particle_poses")[0]["poses"]) == 100  # 1200 subsampled with stride 12
+    line = scene.entities[0].lines[0]
+    assert line.type == foxglove.LinePrimitiveLineType.LineLoop.value
+    assert [[p.x, p.y] for p in line.points] == boundary.vertices.tolist()
+    assert len(log.topic("/antnav/particle_poses")[0].poses) == 100  # 1200 subsampled with stride 12
+    assert [m.message for m in log.topic("/antnav/log")] == ["started"]
     particles, weights = particles_from_message(log.topic("/antnav/particles")[0])
     np.testing.assert_allclose(particles, np.random.default_rng(0).normal(size=(1200, 3)), rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(weights, np.full(1200, 1 / 1200), rtol=1e-6)
@@ -223,23 +235,31 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path):
     assert ticks == list(range(len(ticks))) and len(ticks) >= 400
 
 
-def test_foxglove_builders_by_hand():
-    assert foxglove.stamp(1_500_000_001) == {"sec": 1, "nsec": 500_000_001}
-    q = foxglove.quaternion(math.pi / 2)
-    assert q == pytest.approx({"x": 0.0, "y": 0.0, "z": math.sqrt(0.5), "w": math.sqrt(0.5)})
+def test_foxglove_builders():
+    pose = decode(foxglove.pose_in_frame(1_500_000_001, (1.0, 2.0, math.pi / 2)))
+    assert (pose.timestamp.seconds, pose.timestamp.nanos, pose.frame_id) == (1, 500_000_001, "map")
+    q = pose.pose.orientation
+    assert (q.x, q.y, q.z, q.w) == pytest.approx((0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5)))
     poses = np.array([[1.0, 2.0, 0.3], [-1.0, 0.5, -3.0]])
-    many = foxglove.poses_in_frame(5, poses)["poses"]
-    assert many == [foxglove.pose_in_frame(5, p)["pose"] for p in poses]
-    tf = foxglove.frame_transform(5, (1.0, 2.0, 0.0))
-    assert tf["translation"] == {"x": 1.0, "y": 2.0, "z": 0.0} and tf["child_frame_id"] == "base_link"
-    jsonschema.validate(foxglove.log(5, foxglove.LOG_WARNING, "stall"), foxglove.schema("foxglove.Log"))
+    many = [p.SerializeToString() for p in decode(foxglove.particle_poses(5, poses)).poses]
+    assert many == [decode(foxglove.pose_in_frame(5, p)).pose.SerializeToString() for p in poses]
+    assert len(decode(foxglove.particle_poses(5, np.zeros((1001, 3)))).poses) == 91  # stride 11
+    tf = decode(foxglove.frame_transform(5, (1.0, 2.0, 0.0)))
+    assert (tf.translation.x, tf.translation.y, tf.translation.z) == (1.0, 2.0, 0.0)
+    assert tf.child_frame_id == "base_link"
+    entry = decode(foxglove.log(5, foxglove.LogLevel.Warning, "stall"))
+    assert (entry.level, entry.message, entry.name) == (foxglove.LogLevel.Warning.value, "stall", "antnav")
 
 
 @pytest.mark.parametrize("theta", [0.0, 1.0, -2.5, math.pi, -math.pi + 1e-9])
 def test_planar_pose_inverts_pose3d(theta):
-    back = foxglove.planar_pose(foxglove.pose3d((1.5, -2.0, theta)))
-    assert back[:2] == pytest.approx([1.5, -2.0])
-    assert math.cos(back[2] - theta) == pytest.approx(1.0) and -math.pi < back[2] <= math.pi
+    decoded = decode(foxglove.pose_in_frame(0, (1.5, -2.0, theta))).pose
+    q = decoded.orientation
+    as_json = {"position": {"x": decoded.position.x, "y": decoded.position.y}, "orientation": {"z": q.z, "w": q.w}}
+    for pose in (decoded, as_json):  # a protobuf message, or the JSON of a format-2 log
+        back = foxglove.planar_pose(pose)
+        assert back[:2] == pytest.approx([1.5, -2.0])
+        assert math.cos(back[2] - theta) == pytest.approx(1.0) and -math.pi < back[2] <= math.pi
 
 
 def test_truths_come_back_on_robot_time(recorded):

@@ -1,0 +1,33 @@
+"""Shared test helpers."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from typing import Any
+
+import jsonschema
+import pytest
+from mcap_protobuf.decoder import DecoderFactory
+
+
+@pytest.fixture
+def validate_message() -> Callable[[Any, Any, bytes], None]:
+    """``validate(schema, channel, data)``: an MCAP message conforms to the schema registered for its channel.
+
+    antnav's JSON topics validate against their JSON schema; the foxglove.* topics (protobuf) decode with
+    their schema's descriptors to a message of the schema's name that re-encodes to the same bytes.
+    """
+    protobuf = DecoderFactory()
+
+    def validate(schema: Any, channel: Any, data: bytes) -> None:
+        if schema.name.startswith("foxglove."):
+            assert schema.encoding == channel.message_encoding == "protobuf"
+            decoded = protobuf.decoder_for("protobuf", schema)(data)
+            assert decoded.DESCRIPTOR.full_name == schema.name
+            assert decoded.SerializeToString() == data  # nothing the schema does not describe
+        else:
+            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            jsonschema.validate(json.loads(data), json.loads(schema.data))
+
+    return validate
