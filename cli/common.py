@@ -51,3 +51,29 @@ def robot_id_option(default: str) -> Any:
     return click.option(
         "--robot-id", default=default, show_default=True, help="Zenoh keys live under antnav/<robot-id>/."
     )
+
+
+class AddressType(click.ParamType):
+    """``--foxglove HOST:PORT``: where to serve Foxglove live."""
+
+    name = "HOST:PORT"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> tuple[str, int]:
+        if isinstance(value, tuple):
+            return value
+        from antnav.transport.foxglove_live import parse_address
+
+        try:
+            return parse_address(value)
+        except ValueError as exc:
+            self.fail(str(exc), param, ctx)
+
+
+foxglove_option = click.option(
+    "--foxglove",
+    "foxglove_address",
+    type=AddressType(),
+    default=None,
+    help="Serve the run live to the Foxglove app at ws://HOST:PORT; usually 127.0.0.1:8765 (loopback: nothing "
+    "leaves the laptop; another host's address serves that network). Port 0 picks a free one.",
+)

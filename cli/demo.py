@@ -16,8 +16,8 @@ from typing import Any
 import click
 import numpy as np
 
-from antnav.cli.common import POSITIVE, json_option, map_option, robot_id_option, zenoh_config_option
-from antnav.cli.run import RunOptions, execute, result_json, result_text, run_guarded
+from antnav.cli.common import POSITIVE, foxglove_option, json_option, map_option, robot_id_option, zenoh_config_option
+from antnav.cli.run import RunOptions, execute, live_server, result_json, result_text, run_guarded
 from antnav.hil.loop import LoopResult
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.geometry import wrap_angle
@@ -126,6 +126,7 @@ def errors(result: LoopResult, truth_pose: Any) -> dict[str, Any]:
     show_default=True,
     help="Robot seconds before giving up.",
 )
+@foxglove_option
 @json_option
 def command(
     boundary: BoundaryMap,
@@ -136,6 +137,7 @@ def command(
     zenoh_config: Path | None,
     robot_id: str,
     timeout: float,
+    foxglove_address: tuple[str, int] | None,
     as_json: bool,
 ) -> int:
     """Run the mock robot on a pseudo-terminal and localize it through the serial driver."""
@@ -155,6 +157,7 @@ def command(
             timeout=timeout,
         )
         with contextlib.ExitStack() as stack:
+            live = stack.enter_context(live_server(foxglove_address, boundary, robot_id))
             try:
                 handle = stack.enter_context(
                     serve_mock(boundary, transport="pty", speed=speed, noise=0.1, seed=seed, faults=faults)
@@ -165,7 +168,7 @@ def command(
             handle.add_truth_listener(track)
             robot = stack.enter_context(Create2(handle.port, floor=DEMO_FLOOR_SPEC))
             info = {"mock": {"speed": speed, "faults": faults, "seed": seed}, "floor": DEMO_FLOOR_SPEC}
-            result = execute(robot, options, backend="mock-pty", truth=track.at, extra_info=info)
+            result = execute(robot, options, backend="mock-pty", truth=track.at, extra_info=info, live=live)
         # The truth when the sample of the final estimate was sent, not after the loop stopped.
         _, truth_pose = track.at(result.last.wall_time) if result.last is not None else handle.truth()
         report = {**result_json(result), **errors(result, np.asarray(truth_pose)), "record": str(record_path)}

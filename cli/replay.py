@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -9,26 +10,33 @@ from typing import Any
 
 import click
 
-from antnav.cli.common import json_option, zenoh_config_option
+from antnav.cli.common import foxglove_option, json_option, zenoh_config_option
+from antnav.cli.run import live_server
+from antnav.hil import foxglove
 from antnav.hil.loop import PARTICLE_PERIOD
 from antnav.hil.recorder import LogFormatError, RunLog, read_run
 from antnav.hil.replay import ReplayedTick, ReplayResult, replay
 from antnav.hil.runtime import SettingsError
 from antnav.hil.state import particles_message, pose_array, pose_dict
+from antnav.localization.boundary_map import map_from_geojson
+from antnav.transport.foxglove_live import LiveServer
 from antnav.transport.zenoh_bus import Bus, BusError, open_bus
 
 
 class Publisher:
-    """Streams a replay to Zenoh at ``rate`` times robot time (0: as fast as possible), like a live loop."""
+    """Streams a replay to Zenoh (and Foxglove live) at ``rate`` times robot time (0: as fast as possible), like
+    a live loop: the replayed states and particles, the recorded truth, the phase changes."""
 
-    def __init__(self, bus: Bus, log: RunLog, rate: float) -> None:
+    def __init__(self, bus: Bus, log: RunLog, rate: float, live: LiveServer | None = None) -> None:
         self.bus = bus
+        self.live = live
         self.rate = rate
         self.truths = log.truths()
         self._truth_index = 0
         self._started: float | None = None
         self._t0 = 0.0
         self._last_particles = -1e9
+        self._phase = ""
         bus.declare_queryable("map", lambda: log.metadata["map_geojson"])
         bus.liveliness_token()
 
@@ -41,15 +49,24 @@ class Publisher:
             if delay > 0:
                 time.sleep(delay)
         self.bus.publish("state", tick.state)
+        if self.live is not None:
+            self.live.tick(tick.robot_time, pose_array(tick.state["pose"]), lambda: tick.state)
+            if tick.state["phase"] != self._phase:
+                self._phase = tick.state["phase"]
+                self.live.log(tick.robot_time, foxglove.LogLevel.Info, f"phase {self._phase} (replay)")
         if tick.robot_time - self._last_particles >= PARTICLE_PERIOD:
             self._last_particles = tick.robot_time
             particles = getattr(localizer, "particles", None)
             if particles is not None:
                 weights = getattr(localizer, "weights", None)
                 self.bus.publish("particles", particles_message(tick.robot_time, particles, weights))
+                if self.live is not None:
+                    self.live.particles(tick.robot_time, particles)
             truth = self._truth_at(tick.robot_time)
             if truth is not None:
                 self.bus.publish("truth", {"robot_time": tick.robot_time, "pose": pose_dict(truth)})
+                if self.live is not None:
+                    self.live.truth(tick.robot_time, truth)
 
     def _truth_at(self, robot_time: float) -> Any:
         """The last recorded truth at or before ``robot_time`` (truth is recorded at 5 Hz)."""
@@ -86,7 +103,9 @@ def plot_run(path: Path, result: ReplayResult, log: RunLog, particles: Any) -> N
     show_default=True,
     help="With --publish: playback speed in multiples of robot time (0 = as fast as possible).",
 )
-@click.option("--publish", is_flag=True, help="Stream the replay to Zenoh so `antnav view` shows it.")
+@click.option(
+    "--publish", is_flag=True, help="Stream the replay to Zenoh so `antnav view` shows it (and with --foxglove live)."
+)
 @click.option(
     "--set",
     "overrides",
@@ -97,6 +116,7 @@ def plot_run(path: Path, result: ReplayResult, log: RunLog, particles: Any) -> N
 @click.option("--plot", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Draw the run to a PNG.")
 @click.option("--robot-id", default=None, help="Publish under antnav/<robot-id>/ (default: the recorded robot id).")
 @zenoh_config_option
+@foxglove_option
 @json_option
 def command(
     file: Path,
@@ -106,9 +126,12 @@ def command(
     plot: Path | None,
     robot_id: str | None,
     zenoh_config: Path | None,
+    foxglove_address: tuple[str, int] | None,
     as_json: bool,
 ) -> int:
     """Re-run the localizer on FILE's recorded inputs; exit 1 if the recorded estimates are not reproduced."""
+    if foxglove_address is not None and not publish:
+        raise click.UsageError("--foxglove streams the replay live: add --publish (and --rate for its speed)")
     try:
         log = read_run(file)
     except LogFormatError as exc:
@@ -122,8 +145,13 @@ def command(
 
     try:
         if publish:
-            with open_bus(robot_id or str(log.metadata.get("robot_id", "robot")), zenoh_config) as bus:
-                publisher = Publisher(bus, log, rate)
+            robot = robot_id or str(log.metadata.get("robot_id", "robot"))
+            with contextlib.ExitStack() as stack:
+                boundary = map_from_geojson(log.metadata["map_geojson"], name=str(log.metadata.get("map_name", "map")))
+                time_base = int(log.metadata.get("time_base_ns", 0))
+                live = stack.enter_context(live_server(foxglove_address, boundary, robot, time_base_ns=time_base))
+                bus = stack.enter_context(open_bus(robot, zenoh_config))
+                publisher = Publisher(bus, log, rate, live)
 
                 def both(tick: ReplayedTick, localizer: Any) -> None:
                     publisher(tick, localizer)

@@ -2,17 +2,26 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
 import click
 
-from antnav.cli.common import POSITIVE, json_option, map_option, robot_id_option, seed_option, zenoh_config_option
+from antnav.cli.common import (
+    POSITIVE,
+    foxglove_option,
+    json_option,
+    map_option,
+    robot_id_option,
+    seed_option,
+    zenoh_config_option,
+)
 from antnav.driver.interface import Robot
 from antnav.hil.loop import Loop, LoopConfig, LoopResult, RemoteControl, Terminated, raise_on_sigterm
 from antnav.hil.recorder import Recorder, RecorderError
@@ -26,6 +35,7 @@ from antnav.hil.runtime import (
 )
 from antnav.hil.state import TickRecord
 from antnav.localization.boundary_map import BoundaryMap
+from antnav.transport.foxglove_live import LiveServer, LiveServerError
 from antnav.transport.zenoh_bus import BusError, open_bus
 
 #: The live status line is redrawn at most this often (wall seconds).
@@ -77,6 +87,26 @@ class RunOptions:
     status: bool = True
 
 
+@contextlib.contextmanager
+def live_server(
+    address: tuple[str, int] | None, boundary: BoundaryMap, robot_id: str, **kwargs: Any
+) -> Iterator[LiveServer | None]:
+    """The Foxglove live server of ``--foxglove`` (None without it), started before any robot is touched.
+
+    A taken port or a host that is not this machine's is a usage error (exit 2) naming the address.
+    """
+    if address is None:
+        yield None
+        return
+    try:
+        server = LiveServer(*address, boundary, robot_id=robot_id, **kwargs)
+    except LiveServerError as exc:
+        raise click.BadParameter(str(exc), param_hint="--foxglove") from None
+    with server:
+        click.echo(f"foxglove: {server.url} (Foxglove app: Open connection > Foxglove WebSocket)", err=True)
+        yield server
+
+
 def execute(
     robot: Robot,
     options: RunOptions,
@@ -84,8 +114,12 @@ def execute(
     backend: str,
     truth: Callable[[float], tuple[float, Any]] | None = None,
     extra_info: dict[str, Any] | None = None,
+    live: LiveServer | None = None,
 ) -> LoopResult:
-    """Build the localizer for ``robot``, open Zenoh and the log, run the loop; every exit stops the wheels."""
+    """Build the localizer for ``robot``, open Zenoh and the log, run the loop; every exit stops the wheels.
+
+    ``live`` (from :func:`live_server`) serves the run to the Foxglove app; the log shares its time base.
+    """
     localizer, params = build_localizer(
         options.boundary, options.method, options.overrides, options.seed, tuple(robot.sensor_offset)
     )
@@ -108,7 +142,10 @@ def execute(
                 where = ", ".join(bus.listen_endpoints) or "as configured"
                 click.echo(f"zenoh: antnav/{options.robot_id}/... on {where} (antnav view --connect ...)", err=True)
             if options.record is not None:
-                recorder = Recorder(options.record, info, options.boundary, robot_id=options.robot_id)
+                time_base = live.time_base_ns if live is not None else None
+                recorder = Recorder(
+                    options.record, info, options.boundary, robot_id=options.robot_id, time_base_ns=time_base
+                )
             remote = RemoteControl() if options.allow_remote_control else None
             config = LoopConfig(robot_id=options.robot_id, until=options.until, timeout=options.timeout)
             loop = Loop(
@@ -118,6 +155,7 @@ def execute(
                 config,
                 bus=bus,
                 recorder=recorder,
+                live=live,
                 remote=remote,
                 truth=truth,
                 on_tick=status,
@@ -205,6 +243,7 @@ def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
     is_flag=True,
     help="Accept pause/resume/stop on antnav/<robot-id>/command (stop is always honoured then).",
 )
+@foxglove_option
 @json_option
 def command(
     port: str,
@@ -220,6 +259,7 @@ def command(
     overrides: tuple[str, ...],
     seed: int,
     allow_remote_control: bool,
+    foxglove_address: tuple[str, int] | None,
     as_json: bool,
 ) -> int:
     """Localize a Create 2 on MAP; exit 0 once localized (1 on --timeout with localized: false)."""
@@ -241,8 +281,9 @@ def command(
             timeout=timeout,
             allow_remote_control=allow_remote_control,
         )
-        with Create2(port, floor=floor_spec) as robot:
-            result = execute(robot, options, backend="create2", extra_info={"port": port, "floor": floor_spec})
+        with live_server(foxglove_address, boundary, robot_id) as live, Create2(port, floor=floor_spec) as robot:
+            info = {"port": port, "floor": floor_spec}
+            result = execute(robot, options, backend="create2", extra_info=info, live=live)
         click.echo(json.dumps(result_json(result)) if as_json else result_text(result))
         return 0 if result.localized else 1
 

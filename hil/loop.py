@@ -12,8 +12,9 @@ caught as early in robot time as a real robot) stops the wheels at once (a Creat
 velocity otherwise), and after ``lost_timeout`` wall seconds the run ends with :class:`RobotTimeout`.
 The checks run on every tick, overrun or not; an overrun only defers the optional extras (particles).
 
-The hot path is lean: one small JSON state message per tick on the bus; records are handed to the
-recorder's own thread; particles go out at most every ``particle_period`` of robot time.
+The hot path is lean: one small JSON state message per tick on the bus and to the Foxglove live server,
+each only when somebody listens; records are handed to the recorder's own thread; particles go out at
+most every ``particle_period`` of robot time.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from antnav.hil.recorder import Recorder
 from antnav.hil.state import TickRecord, particles_message, pose_dict
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.geometry import compose
+from antnav.transport.foxglove_live import LiveServer
 from antnav.transport.zenoh_bus import Bus
 
 #: The paper's (and the localizer's) step: 20 Hz of robot time.
@@ -231,6 +233,7 @@ class Loop:
         *,
         bus: Bus | None = None,
         recorder: Recorder | None = None,
+        live: LiveServer | None = None,
         remote: RemoteControl | None = None,
         truth: Callable[[float], tuple[float, Any]] | None = None,
         on_tick: Callable[[TickRecord], None] | None = None,
@@ -245,6 +248,7 @@ class Loop:
         self.config = config or LoopConfig()
         self.bus = bus
         self.recorder = recorder
+        self.live = live
         self.remote = remote
         self.truth = truth
         self.on_tick = on_tick
@@ -302,14 +306,13 @@ class Loop:
             with contextlib.suppress(Exception):
                 entity.undeclare()
         self._presence.clear()
-        if self.recorder is None:
-            return
         robot_time = self._last.robot_time if self._last is not None else 0.0
+        level = foxglove.LogLevel.Info if reason in ("localized", "timeout", "stopped") else foxglove.LogLevel.Error
         with contextlib.suppress(Exception):  # the wheels are already stopped; the log is best effort now
-            self.recorder.samples(self._pending)
-            self.recorder.localizer_state(robot_time, phase_name(self.localizer.phase), self.localizer.state_dict())
-            level = foxglove.LogLevel.Info if reason in ("localized", "timeout", "stopped") else foxglove.LogLevel.Error
-            self.recorder.log(robot_time, level, f"loop ended: {reason}; wheels stopped")
+            if self.recorder is not None:
+                self.recorder.samples(self._pending)
+                self.recorder.localizer_state(robot_time, phase_name(self.localizer.phase), self.localizer.state_dict())
+            self._log(level, f"loop ended: {reason}; wheels stopped", robot_time)
 
     def _check_end(self, sample: RobotSample) -> str:
         """End conditions checked on every tick, overrun or not, before any new command goes out."""
@@ -452,6 +455,8 @@ class Loop:
         self._pending = []
         if self.bus is not None:
             self.bus.publish("state", record.state_message(self.config.robot_id))
+        if self.live is not None:
+            self.live.tick(record.robot_time, record.pose, lambda: record.state_message(self.config.robot_id))
         if record.phase != self._phase:
             self._phase = record.phase
             self._log(foxglove.LogLevel.Info, f"phase {record.phase}", record.robot_time)
@@ -473,6 +478,8 @@ class Loop:
                 self.recorder.particles(record.robot_time, particles, weights)
             if self.bus is not None and self.bus.has_subscribers("particles"):
                 self.bus.publish("particles", particles_message(record.robot_time, particles, weights))
+            if self.live is not None:
+                self.live.particles(record.robot_time, particles)
         if self.truth is not None:
             try:
                 truth_time, truth_pose = self.truth(record.wall_time)
@@ -480,10 +487,14 @@ class Loop:
                 return
             if self.recorder is not None:
                 self.recorder.truth(record.robot_time, truth_pose)
+            if self.live is not None:
+                self.live.truth(record.robot_time, truth_pose)
             if self.bus is not None:
                 self.bus.publish("truth", {"robot_time": truth_time, "pose": pose_dict(truth_pose)})
 
     def _log(self, level: foxglove.LogLevel, message: str, robot_time: float | None = None) -> None:
+        t = robot_time if robot_time is not None else (self._last.robot_time if self._last else 0.0)
         if self.recorder is not None:
-            t = robot_time if robot_time is not None else (self._last.robot_time if self._last else 0.0)
             self.recorder.log(t, level, message)
+        if self.live is not None:
+            self.live.log(t, level, message)

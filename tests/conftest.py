@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import jsonschema
@@ -31,3 +32,11 @@ def validate_message() -> Callable[[Any, Any, bytes], None]:
             jsonschema.validate(json.loads(data), json.loads(schema.data))
 
     return validate
+
+
+@pytest.fixture
+def format2_log() -> Path:
+    """A log of format 2 (foxglove.* topics as JSON with copied JSON schemas), written before antnav used
+    foxglove-sdk's types: a simulated robot (seed 3) localized by global-mcl with 20 particles for 4 robot
+    seconds, so it is small and has an estimate on every tick."""
+    return Path(__file__).parent / "data" / "format2-run.mcap"

@@ -81,17 +81,11 @@ def test_a_changed_log_is_detected_as_not_reproduced(recorded, tmp_path):
     assert not result.identical and result.mismatches == 1 and result.first_mismatch == states[k]["tick"]
 
 
-#: A log of format 2 (foxglove.* topics as JSON with copied JSON schemas), written before antnav used
-#: foxglove-sdk's types: a simulated robot (seed 3) localized by global-mcl with 20 particles for 4 robot
-#: seconds, so it is small and has an estimate on every tick.
-FORMAT_2_LOG = Path(__file__).parent / "data" / "format2-run.mcap"
-
-
-def test_a_log_written_before_the_sdk_types_still_replays_bit_for_bit(capsys):
-    log = read_run(FORMAT_2_LOG)
+def test_a_log_written_before_the_sdk_types_still_replays_bit_for_bit(format2_log, capsys):
+    log = read_run(format2_log)
     assert log.metadata["format_version"] == 2 and log.schemas["/tf"] == "foxglove.FrameTransform"
     assert all(s["pose"] is not None for s in log.topic("/antnav/state"))
-    assert main(["replay", str(FORMAT_2_LOG), "--json"]) == 0
+    assert main(["replay", str(format2_log), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["identical"] is True and out["ticks"] == out["compared"] == 80
     truths = log.truths()
