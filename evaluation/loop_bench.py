@@ -9,6 +9,11 @@ competes with the loop for the GIL and the numbers measure the mock as much as t
 Targets: at speed 20 no overruns and a full localization on paper-map-1 in under 30 s of wall time; at
 speed 1 tick jitter p99 under 5 ms. ``machine_sleep_late_ms_*`` in the summary is how late an otherwise
 idle process woke from 15 ms sleeps during the runs: no loop on that machine can have less jitter.
+
+``--foxglove off,idle,client`` runs every seed once per mode, interleaved, so the modes share the
+machine's state: ``off`` without the Foxglove live server, ``idle`` with it and nobody connected,
+``client`` with a WebSocket client in its own process subscribed to every topic (what the Foxglove app
+does; needs the ``websockets`` package). Target: no more overruns with a client than without.
 """
 
 from __future__ import annotations
@@ -30,7 +35,10 @@ import numpy as np
 
 from antnav.cli.demo import DEMO_FLOOR_SPEC, TruthTrack, errors
 from antnav.cli.run import RunOptions, execute
-from antnav.localization.boundary_map import load_map
+from antnav.localization.boundary_map import BoundaryMap, load_map
+from antnav.transport.foxglove_live import LIVE_TOPICS, LiveServer
+
+FOXGLOVE_MODES = ("off", "idle", "client")
 
 
 @contextlib.contextmanager
@@ -86,8 +94,38 @@ def mock_in_process(map_name: str, speed: float, seed: int) -> Iterator[tuple[st
         yield handle.port, track
 
 
+@contextlib.contextmanager
+def foxglove_live(mode: str, boundary: BoundaryMap) -> Iterator[tuple[LiveServer | None, dict[str, Any]]]:
+    """The live server of a ``--foxglove`` mode and, for ``client``, a subscribed client process; yields the
+    server and a report the client's message counts are put into when the block ends."""
+    report: dict[str, Any] = {}
+    if mode == "off":
+        yield None, report
+        return
+    with LiveServer("127.0.0.1", 0, boundary) as live:
+        if mode == "idle":
+            yield live, report
+            return
+        cmd = [sys.executable, "-m", "antnav.evaluation.foxglove_client", live.url]
+        client = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+        try:
+            line = client.stdout.readline() if client.stdout else ""
+            if not line.startswith('{"subscribed"'):
+                raise RuntimeError(f"the Foxglove client did not subscribe (printed {line!r})")
+            deadline = time.monotonic() + 10
+            while not all(live.has_subscribers(topic) for topic in LIVE_TOPICS):
+                if time.monotonic() > deadline:
+                    raise RuntimeError("the Foxglove client's subscriptions did not arrive")
+                time.sleep(0.01)
+            yield live, report
+        finally:
+            client.send_signal(signal.SIGTERM)
+            out, _ = client.communicate(timeout=10)
+        report["foxglove_received"] = json.loads(out.strip().splitlines()[-1])["received"]
+
+
 def bench_once(
-    map_name: str, speed: float, seed: int, timeout: float, until: str, record: bool, mock: str
+    map_name: str, speed: float, seed: int, timeout: float, until: str, record: bool, mock: str, foxglove: str = "off"
 ) -> dict[str, Any]:
     """One session; ``until`` 'localized' or 'forever' (then it runs for ``timeout`` robot seconds)."""
     from antnav.driver.create2 import Create2
@@ -107,19 +145,24 @@ def bench_once(
             serving = mock_process(map_name, speed, seed, Path(tmp) / "truth.jsonl")
         else:
             serving = mock_in_process(map_name, speed, seed)
-        with serving as (port, track), Create2(port, floor=DEMO_FLOOR_SPEC) as robot:
+        with (
+            foxglove_live(foxglove, boundary) as (live, client_report),
+            serving as (port, track),
+            Create2(port, floor=DEMO_FLOOR_SPEC) as robot,
+        ):
             started = time.monotonic()
-            result = execute(robot, options, backend=f"mock-pty-{mock}", truth=track.at)
+            result = execute(robot, options, backend=f"mock-pty-{mock}", truth=track.at, live=live)
             wall = time.monotonic() - started
         # After the mock stopped: its last truth lines are flushed and tailed.
         _, truth = track.at(result.last.wall_time if result.last else time.monotonic())
-    report = {"map": map_name, "speed": speed, "seed": seed, "mock": mock, "localized": result.localized}
+    report = {"map": map_name, "speed": speed, "seed": seed, "mock": mock, "foxglove": foxglove}
+    report["localized"] = result.localized
     report["wall_s"] = round(wall, 2)
     report["robot_time"] = result.last.robot_time if result.last else 0.0
     report.update(result.stats.summary())
     err = errors(result, np.asarray(truth))
     report["pos_err"], report["heading_err"] = err["pos_err"], err["heading_err"]
-    return report
+    return {**report, **client_report}
 
 
 #: A process that does nothing but sleep 15 ms at a time and reports how late it woke: the floor that the
@@ -157,6 +200,39 @@ def machine_timer_lateness() -> Iterator[dict[str, Any]]:
             )
 
 
+def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Totals and medians over the runs of one mode."""
+
+    def median(key: str) -> float | None:
+        values = [r[key] for r in runs if r.get(key) is not None]
+        return float(np.median(values)) if values else None
+
+    return {
+        "runs": len(runs),
+        "localized": sum(r["localized"] for r in runs),
+        "overruns_total": sum(r["overruns"] for r in runs),
+        "overruns_median": median("overruns"),
+        "wall_s_median": median("wall_s"),
+        "wall_s_max": max(r["wall_s"] for r in runs),
+        "jitter_ms_p99_median": median("jitter_ms_p99"),
+        "jitter_ms_p99_max": max((r["jitter_ms_p99"] or 0.0) for r in runs),
+        "stream_jitter_ms_p99_median": median("stream_jitter_ms_p99"),
+        "latency_ms_p99_median": median("latency_ms_p99"),
+        "compute_ms_p50_median": median("compute_ms_p50"),
+        "busy_ms_p99_median": median("busy_ms_p99"),
+        "pos_err_median": median("pos_err"),
+        "heading_err_median": median("heading_err"),
+    }
+
+
+def foxglove_modes(text: str) -> list[str]:
+    modes = [m.strip() for m in text.split(",") if m.strip()]
+    unknown = sorted(set(modes) - set(FOXGLOVE_MODES))
+    if not modes or unknown:
+        raise argparse.ArgumentTypeError(f"{text!r}: use a comma-separated list of {', '.join(FOXGLOVE_MODES)}")
+    return modes
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m antnav.evaluation.loop_bench", description=__doc__.splitlines()[0])
     parser.add_argument("--map", default="paper-map-1")
@@ -168,37 +244,30 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--no-record", action="store_true", help="Without the MCAP recorder.")
     parser.add_argument("--mock", choices=["process", "in-process"], default="process")
+    parser.add_argument(
+        "--foxglove",
+        type=foxglove_modes,
+        default=["off"],
+        metavar="MODES",
+        help="Comma-separated off, idle (live server, nobody connected), client (a subscribed WebSocket client); "
+        "every seed runs once per mode.",
+    )
     args = parser.parse_args(argv)
-    runs = []
+    runs: dict[str, list[dict[str, Any]]] = {mode: [] for mode in args.foxglove}
     with machine_timer_lateness() as machine:
         for seed in range(args.seeds):
-            run = bench_once(args.map, args.speed, seed, args.timeout, args.until, not args.no_record, args.mock)
-            print(json.dumps(run), file=sys.stderr)
-            runs.append(run)
-
-    def median(key: str) -> float | None:
-        values = [r[key] for r in runs if r.get(key) is not None]
-        return float(np.median(values)) if values else None
-
-    summary = {
-        "map": args.map,
-        "speed": args.speed,
-        "mock": args.mock,
-        "runs": len(runs),
-        "localized": sum(r["localized"] for r in runs),
-        "overruns_total": sum(r["overruns"] for r in runs),
-        "wall_s_median": median("wall_s"),
-        "wall_s_max": max(r["wall_s"] for r in runs),
-        "jitter_ms_p99_median": median("jitter_ms_p99"),
-        "jitter_ms_p99_max": max((r["jitter_ms_p99"] or 0.0) for r in runs),
-        "stream_jitter_ms_p99_median": median("stream_jitter_ms_p99"),
-        "latency_ms_p99_median": median("latency_ms_p99"),
-        "compute_ms_p50_median": median("compute_ms_p50"),
-        "busy_ms_p99_median": median("busy_ms_p99"),
-        "pos_err_median": median("pos_err"),
-        "heading_err_median": median("heading_err"),
-        **machine,
-    }
+            for mode in args.foxglove:
+                run = bench_once(
+                    args.map, args.speed, seed, args.timeout, args.until, not args.no_record, args.mock, mode
+                )
+                print(json.dumps(run), file=sys.stderr)
+                runs[mode].append(run)
+    summary: dict[str, Any] = {"map": args.map, "speed": args.speed, "mock": args.mock}
+    if len(runs) == 1:
+        summary.update(foxglove=args.foxglove[0], **summarize(runs[args.foxglove[0]]))
+    else:
+        summary["foxglove"] = {mode: summarize(mode_runs) for mode, mode_runs in runs.items()}
+    summary.update(machine)
     print(json.dumps(summary))
     return 0
 
