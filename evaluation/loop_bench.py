@@ -219,6 +219,7 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "stream_jitter_ms_p99_median": median("stream_jitter_ms_p99"),
         "latency_ms_p99_median": median("latency_ms_p99"),
         "compute_ms_p50_median": median("compute_ms_p50"),
+        "busy_ms_p50_median": median("busy_ms_p50"),
         "busy_ms_p99_median": median("busy_ms_p99"),
         "pos_err_median": median("pos_err"),
         "heading_err_median": median("heading_err"),

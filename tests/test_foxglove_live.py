@@ -17,19 +17,13 @@ from antnav.evaluation.foxglove_client import SUBPROTOCOLS, FoxgloveClient
 from antnav.firmware_mock.sim_robot import SimulatedRobot
 from antnav.firmware_mock.world import SimulatedWorld, random_start_pose
 from antnav.hil.foxglove import LogLevel
-from antnav.hil.recorder import read_run
+from antnav.hil.recorder import TOPICS, read_run
 from antnav.localization.boundary_map import load_map
 from antnav.transport.foxglove_live import LIVE_TOPICS, LiveServer, LiveServerError, parse_address
 
-SCHEMAS = {
-    "/tf": "foxglove.FrameTransform",
-    "/antnav/pose": "foxglove.PoseInFrame",
-    "/antnav/particle_poses": "foxglove.PosesInFrame",
-    "/antnav/truth": "foxglove.PoseInFrame",
-    "/antnav/boundary": "foxglove.SceneUpdate",
-    "/antnav/log": "foxglove.Log",
-    "/antnav/state": "antnav.State",
-}
+#: What issue 13 asks to be served live: the MCAP log's visual topics and its state.
+TOPICS_LIVE = ["/tf", "/antnav/pose", "/antnav/particle_poses", "/antnav/truth", "/antnav/boundary"]
+TOPICS_LIVE += ["/antnav/log", "/antnav/state"]
 
 
 @pytest.fixture
@@ -63,10 +57,10 @@ def free_port() -> int:
 
 def test_the_log_topics_are_advertised_with_the_logs_schemas(live):
     with FoxgloveClient(live.url) as client:
-        client.wait_for_channels(SCHEMAS)
-        assert set(client.channels) == set(SCHEMAS) == set(LIVE_TOPICS)
+        client.wait_for_channels(TOPICS_LIVE)
+        assert set(client.channels) == set(TOPICS_LIVE) == set(LIVE_TOPICS)
         for topic, channel in client.channels.items():
-            assert channel["schemaName"] == SCHEMAS[topic]
+            assert channel["schemaName"] == TOPICS[topic]  # the log's schema of the topic
             expected = ("json", "jsonschema") if topic == "/antnav/state" else ("protobuf", "protobuf")
             assert (channel["encoding"], channel["schemaEncoding"]) == expected
         assert client.server_info["name"] == "antnav r1"
@@ -86,8 +80,8 @@ def test_a_loop_streams_every_topic_to_a_subscribed_client(live, boundary):
         status=False,
     )
     with FoxgloveClient(live.url) as client:
-        client.wait_for_channels(SCHEMAS)
-        client.subscribe(SCHEMAS)
+        client.wait_for_channels(TOPICS_LIVE)
+        client.subscribe(TOPICS_LIVE)
         loop = threading.Thread(
             target=execute,
             args=(robot, options),
@@ -102,7 +96,7 @@ def test_a_loop_streams_every_topic_to_a_subscribed_client(live, boundary):
             got = receive_until(client, ended, timeout=60.0)
         finally:
             loop.join()
-    assert set(got) == set(SCHEMAS)  # the map too: sent to the new subscriber
+    assert set(got) == set(TOPICS_LIVE)  # the map too: sent to the new subscriber
     states = [client.decode("/antnav/state", payload) for _, _, payload in got["/antnav/state"]]
     ticks = [s["tick"] for s in states]
     assert ticks == sorted(ticks) and states[-1]["robot_id"] == "r1"  # dropped under load maybe, never reordered
@@ -134,32 +128,35 @@ def test_a_client_that_connects_late_still_gets_the_map(live, boundary):
 
 
 def test_nothing_is_built_for_a_topic_nobody_subscribed_to(live):
-    def must_not_build(log_time):
-        raise AssertionError("built a message nobody subscribed to")
+    built = []
 
-    live.publish("/tf", 1.0, must_not_build)  # no client at all
+    def build(topic):
+        return lambda log_time: built.append((topic, log_time)) or {"tick": 1}
+
+    live.publish("/tf", 1.0, build("/tf"))  # no client at all
     with FoxgloveClient(live.url) as client:
-        client.wait_for_channels(SCHEMAS)
+        client.wait_for_channels(TOPICS_LIVE)
         client.subscribe(["/antnav/state"])
         assert receive_until(client, lambda _: live.has_subscribers("/antnav/state")) == {}
-        live.publish("/tf", 1.0, must_not_build)  # connected, but subscribed to another topic
-        built = []
-        live.publish("/antnav/state", 1.0, lambda t: built.append(t) or {"tick": 1})
-        assert built == [live.time_base_ns + 1_000_000_000]
-        got = receive_until(client, lambda got: "/antnav/state" in got)
+        live.publish("/tf", 1.0, build("/tf"))  # connected, but subscribed to another topic
+        live.publish("/antnav/state", 1.0, build("/antnav/state"))
+        got = receive_until(client, lambda got: "/antnav/state" in got)  # the work is done in order
         assert client.decode("/antnav/state", got["/antnav/state"][0][2]) == {"tick": 1}
+    assert built == [("/antnav/state", live.time_base_ns + 1_000_000_000)] and live.errors == 0
 
 
 def test_a_client_that_never_reads_does_not_block_publishing(live):
-    """The SDK queues per client and drops the oldest: 3000 particle sets (~12 MB) to a stalled client return."""
+    """3000 particle sets (~12 MB) to a client that never reads: the calls return and the other client still gets
+    what comes after them (the SDK queues per client and drops the oldest)."""
     particles = np.random.default_rng(0).normal(size=(100, 3))
     with FoxgloveClient(live.url) as reader:
-        reader.wait_for_channels(SCHEMAS)
+        reader.wait_for_channels(TOPICS_LIVE)
+        reader.subscribe(["/antnav/log"])
         with connect(live.url, subprotocols=SUBPROTOCOLS, close_timeout=0.1) as stalled:  # it would not answer
             channel_id = reader.channels["/antnav/particle_poses"]["id"]
             stalled.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channel_id}]}))
             deadline = time.monotonic() + 10
-            while not live.has_subscribers("/antnav/particle_poses"):
+            while not (live.has_subscribers("/antnav/particle_poses") and live.has_subscribers("/antnav/log")):
                 assert time.monotonic() < deadline
                 time.sleep(0.01)
 
@@ -172,6 +169,11 @@ def test_a_client_that_never_reads_does_not_block_publishing(live):
             publisher.start()
             publisher.join(60)
             assert not publisher.is_alive(), "publishing blocked behind a client that does not read"
+
+            def done(got: dict[str, list]) -> bool:
+                return any(reader.decode(*m[::2]).message == "flood done" for m in got.get("/antnav/log", []))
+
+            receive_until(reader, done, timeout=30)
 
 
 @pytest.mark.parametrize("text", ["8765", "localhost", "host:port", "127.0.0.1:70000", ":8765", ""])
@@ -215,7 +217,7 @@ def test_replay_publish_serves_the_replayed_states_live(format2_log, capsys):
                 assert time.monotonic() < deadline, "the replay's live server did not come up"
                 time.sleep(0.05)
         with client:
-            client.wait_for_channels(SCHEMAS)
+            client.wait_for_channels(TOPICS_LIVE)
             client.subscribe(["/antnav/state", "/antnav/boundary"])
             got = receive_until(client, lambda got: len(got.get("/antnav/state", [])) >= 3 and len(got) == 2)
     finally:

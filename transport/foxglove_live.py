@@ -8,22 +8,30 @@ opened later look the same.
 
 A slow or absent client never slows the loop:
 
-- a topic nobody subscribed to costs one ``has_sinks()`` check (~65 ns) per publish and nothing is built;
-- for a subscribed topic the message is built and handed to the SDK, which queues it for each client
-  (``message_backlog_size``) and drops the oldest when a client does not keep up: nothing waits for the
-  network on the caller's thread;
+- while no client subscribed to anything, a publishing call is one attribute read (the subscription
+  count, kept by the server's callbacks) and returns;
+- else the call only queues the work and returns (bounded: when the server's thread falls that far
+  behind, the oldest work is dropped and counted in ``dropped``); the server's own thread builds the
+  messages of the subscribed topics (nothing for the others) and hands them to the SDK, which queues
+  them per client (``message_backlog_size``) and drops the oldest when a client does not keep up, so
+  nothing waits for the network;
 - the map is sent to every new subscriber of ``/antnav/boundary`` when it subscribes, so a client that
   connects late still sees it (the WebSocket protocol has no latched topics).
 """
 
 from __future__ import annotations
 
+import contextlib
+import logging
+import queue
+import threading
 import time
 from collections.abc import Callable
 from types import TracebackType
 from typing import Any
 
 import foxglove
+import numpy as np
 from foxglove.websocket import ChannelView, Client, ServerListener
 from numpy.typing import ArrayLike
 
@@ -46,6 +54,10 @@ LIVE_TOPICS: dict[str, str] = {
         "/antnav/state",
     )
 }
+#: Publishing calls queued for the server's thread at most (about 20 s of a run at 20 Hz).
+QUEUE_LIMIT = 1024
+
+logger = logging.getLogger(__name__)
 
 
 class LiveServerError(RuntimeError):
@@ -61,15 +73,24 @@ def parse_address(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
-class _Latch(ServerListener):
-    """Re-sends the map to the channel when a client subscribes to it (to every subscriber: harmless, it replaces)."""
+class _Subscriptions(ServerListener):
+    """Counts the clients' subscriptions (the publishing fast path) and re-sends the map to a new subscriber of it
+    (to every subscriber: harmless, it replaces). The SDK calls these on its own threads."""
 
-    def __init__(self, channel: foxglove.Channel, data: bytes, log_time: int) -> None:
-        self.channel, self.data, self.log_time = channel, data, log_time
+    def __init__(self, boundary: foxglove.Channel, scene: bytes, log_time: int) -> None:
+        self.boundary, self.scene, self.log_time = boundary, scene, log_time
+        self.count = 0
+        self._lock = threading.Lock()
 
     def on_subscribe(self, client: Client, channel: ChannelView) -> None:
-        if channel.id == self.channel.id():
-            self.channel.log(self.data, log_time=self.log_time)
+        with self._lock:
+            self.count += 1
+        if channel.id == self.boundary.id():
+            self.boundary.log(self.scene, log_time=self.log_time)
+
+    def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:  # also on a client's disconnect
+        with self._lock:
+            self.count -= 1
 
 
 class LiveServer:
@@ -98,10 +119,14 @@ class LiveServer:
                 topic, schema=schema, message_encoding=encoding, context=self._context
             )
         scene = messages.encode(messages.boundary_scene(self.time_base_ns, boundary))
-        latch = _Latch(self._channels["/antnav/boundary"], scene, self.time_base_ns)
+        self._subscriptions = _Subscriptions(self._channels["/antnav/boundary"], scene, self.time_base_ns)
         try:
             self._server = foxglove.start_server(
-                name=f"antnav {robot_id}", host=host, port=port, context=self._context, server_listener=latch
+                name=f"antnav {robot_id}",
+                host=host,
+                port=port,
+                context=self._context,
+                server_listener=self._subscriptions,
             )
         except RuntimeError as exc:  # FoxgloveError: Failed to bind port: Address already in use (os error 98)
             reason = str(exc).removeprefix("FoxgloveError: ").strip().splitlines()[0]
@@ -111,6 +136,11 @@ class LiveServer:
         self.host = host
         #: The port listened on (the one picked when 0 was asked).
         self.port = self._server.port
+        #: Publishing calls dropped because the server's thread was behind; messages that failed to build.
+        self.dropped = self.errors = 0
+        self._queue: queue.Queue[tuple[Callable[..., None], tuple[Any, ...]] | None] = queue.Queue(QUEUE_LIMIT)
+        self._worker = threading.Thread(target=self._run, name="antnav-foxglove-live", daemon=True)
+        self._worker.start()
         self._closed = False
 
     @property
@@ -119,39 +149,78 @@ class LiveServer:
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"ws://{host}:{self.port}"
 
-    # -- publishing (the loop's thread) -------------------------------------------------------------------
+    # -- publishing (the loop's thread): queue the work when somebody watches, return -----------------------
     def has_subscribers(self, topic: str) -> bool:
         return self._channels[topic].has_sinks()
 
     def publish(self, topic: str, robot_time: float, build: Callable[[int], messages.Message]) -> None:
-        """Send ``build(log_time)`` on ``topic`` if anybody subscribed to it; else build nothing."""
+        """Send ``build(log_time)`` on ``topic`` (built on the server's thread, only if somebody subscribed to it)."""
+        if self._subscriptions.count:
+            self._submit(self._send, topic, robot_time, build)
+
+    def tick(self, robot_time: float, pose: ArrayLike | None, state: Callable[[], dict[str, Any]]) -> None:
+        """A tick: its ``state()`` message and the estimate (immutable, or copied first) as ``/tf`` and a pose."""
+        if self._subscriptions.count:
+            self._submit(self._send_tick, robot_time, pose, state)
+
+    def particles(self, robot_time: float, particles: ArrayLike) -> None:
+        """The particles as arrows (copied now: the localizer may update its array in place)."""
+        if self._subscriptions.count:
+            copy = np.array(particles, dtype=float)
+            self._submit(self._send, "/antnav/particle_poses", robot_time, lambda t: messages.particle_poses(t, copy))
+
+    def truth(self, robot_time: float, pose: ArrayLike) -> None:
+        if self._subscriptions.count:
+            copy = np.array(pose, dtype=float)
+            self._submit(self._send, "/antnav/truth", robot_time, lambda t: messages.pose_in_frame(t, copy))
+
+    def log(self, robot_time: float, level: messages.LogLevel, message: str) -> None:
+        self.publish("/antnav/log", robot_time, lambda t: messages.log(t, level, message))
+
+    def _submit(self, fn: Callable[..., None], *args: Any) -> None:
+        """Queue the work; when the server's thread is that far behind, the oldest work goes (a viewer wants now)."""
+        while True:
+            try:
+                self._queue.put_nowait((fn, args))
+                return
+            except queue.Full:
+                with contextlib.suppress(queue.Empty):
+                    self._queue.get_nowait()
+                    self.dropped += 1
+
+    # -- the server's thread ----------------------------------------------------------------------------------
+    def _run(self) -> None:
+        while (item := self._queue.get()) is not None:
+            fn, args = item
+            try:
+                fn(*args)
+            except Exception:  # a viewer's problem must never stop the robot: report it, go on
+                self.errors += 1
+                if self.errors == 1:
+                    logger.exception("Foxglove live: a message could not be sent; the run goes on")
+
+    def _send(self, topic: str, robot_time: float, build: Callable[[int], messages.Message]) -> None:
         channel = self._channels[topic]
         if channel.has_sinks():
             log_time = self.time_base_ns + round(robot_time * 1e9)
             channel.log(messages.encode(build(log_time)), log_time=log_time)
 
-    def tick(self, robot_time: float, pose: ArrayLike | None, state: Callable[[], dict[str, Any]]) -> None:
-        """A tick: its ``state`` message (built only when subscribed) and the estimate as ``/tf`` and a pose."""
-        self.publish("/antnav/state", robot_time, lambda _: state())
+    def _send_tick(self, robot_time: float, pose: ArrayLike | None, state: Callable[[], dict[str, Any]]) -> None:
+        self._send("/antnav/state", robot_time, lambda _: state())
         if pose is not None:
-            self.publish("/tf", robot_time, lambda t: messages.frame_transform(t, pose))
-            self.publish("/antnav/pose", robot_time, lambda t: messages.pose_in_frame(t, pose))
-
-    def particles(self, robot_time: float, particles: ArrayLike) -> None:
-        self.publish("/antnav/particle_poses", robot_time, lambda t: messages.particle_poses(t, particles))
-
-    def truth(self, robot_time: float, pose: ArrayLike) -> None:
-        self.publish("/antnav/truth", robot_time, lambda t: messages.pose_in_frame(t, pose))
-
-    def log(self, robot_time: float, level: messages.LogLevel, message: str) -> None:
-        self.publish("/antnav/log", robot_time, lambda t: messages.log(t, level, message))
+            self._send("/tf", robot_time, lambda t: messages.frame_transform(t, pose))
+            self._send("/antnav/pose", robot_time, lambda t: messages.pose_in_frame(t, pose))
 
     # -- lifetime -------------------------------------------------------------------------------------------
     def close(self) -> None:
-        """Stop serving (idempotent); connected clients see the connection close."""
+        """Send what is queued, stop serving (idempotent); connected clients see the connection close."""
         if not self._closed:
             self._closed = True
+            self._queue.put(None)
+            self._worker.join()
             self._server.stop()
+            for channel in self._channels.values():
+                channel.close()
 
     def __enter__(self) -> LiveServer:
         return self
