@@ -118,7 +118,9 @@ def execute(
 ) -> LoopResult:
     """Build the localizer for ``robot``, open Zenoh and the log, run the loop; every exit stops the wheels.
 
-    ``live`` (from :func:`live_server`) serves the run to the Foxglove app; the log shares its time base.
+    ``live`` (from :func:`live_server`) serves the run to the Foxglove app. With a log, the recorder's writer
+    thread forwards what it encodes anyway (the log shares the server's time base) and the loop has nothing
+    more to do; without one, the loop hands its records to the server's own thread.
     """
     localizer, params = build_localizer(
         options.boundary, options.method, options.overrides, options.seed, tuple(robot.sensor_offset)
@@ -142,9 +144,13 @@ def execute(
                 where = ", ".join(bus.listen_endpoints) or "as configured"
                 click.echo(f"zenoh: antnav/{options.robot_id}/... on {where} (antnav view --connect ...)", err=True)
             if options.record is not None:
-                time_base = live.time_base_ns if live is not None else None
                 recorder = Recorder(
-                    options.record, info, options.boundary, robot_id=options.robot_id, time_base_ns=time_base
+                    options.record,
+                    info,
+                    options.boundary,
+                    robot_id=options.robot_id,
+                    time_base_ns=live.time_base_ns if live is not None else None,
+                    forward=live.send if live is not None else None,
                 )
             remote = RemoteControl() if options.allow_remote_control else None
             config = LoopConfig(robot_id=options.robot_id, until=options.until, timeout=options.timeout)
@@ -155,7 +161,7 @@ def execute(
                 config,
                 bus=bus,
                 recorder=recorder,
-                live=live,
+                live=live if recorder is None else None,
                 remote=remote,
                 truth=truth,
                 on_tick=status,

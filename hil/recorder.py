@@ -110,8 +110,12 @@ class Recorder:
         robot_id: str = "robot",
         flush_interval: float = 1.0,
         time_base_ns: int | None = None,
+        forward: Callable[[str, int, bytes], None] | None = None,
     ) -> None:
+        """``forward(topic, log_time, data)``, called on the writer thread with every message it writes (encoded
+        once), feeds the Foxglove live server (:meth:`antnav.transport.foxglove_live.LiveServer.send`)."""
         self.path = Path(path)
+        self._forward = forward
         self.robot_id = robot_id
         self.flush_interval = float(flush_interval)
         self.time_base_ns = time.time_ns() if time_base_ns is None else int(time_base_ns)
@@ -228,6 +232,8 @@ class Recorder:
         self._sequence[topic] += 1
         data = foxglove.encode(message)
         self._writer.add_message(self._channels[topic], log_time, data, log_time, self._sequence[topic])
+        if self._forward is not None:
+            self._forward(topic, log_time, data)
 
     def _write_message(self, topic: str, robot_time: float, message: dict[str, Any]) -> None:
         self._write(topic, self._log_time(robot_time), message)

@@ -66,7 +66,9 @@ def test_the_log_topics_are_advertised_with_the_logs_schemas(live):
         assert client.server_info["name"] == "antnav r1"
 
 
-def test_a_loop_streams_every_topic_to_a_subscribed_client(live, boundary):
+@pytest.mark.parametrize("recording", [False, True], ids=["live-only", "recording"])
+def test_a_loop_streams_every_topic_to_a_subscribed_client(live, boundary, recording, tmp_path):
+    """Without a log the loop feeds the server's thread; with one the recorder forwards what it writes."""
     rng = np.random.default_rng(5)
     robot = SimulatedRobot(SimulatedWorld(boundary, random_start_pose(boundary, rng), rng), sensor_offset=(0.07, -0.14))
     # global-mcl: particles and an estimate from the first tick on
@@ -78,6 +80,7 @@ def test_a_loop_streams_every_topic_to_a_subscribed_client(live, boundary):
         until="forever",
         timeout=10.0,
         status=False,
+        record=tmp_path / "run.mcap" if recording else None,
     )
     with FoxgloveClient(live.url) as client:
         client.wait_for_channels(TOPICS_LIVE)
@@ -111,6 +114,9 @@ def test_a_loop_streams_every_topic_to_a_subscribed_client(live, boundary):
     assert client.decode("/antnav/truth", got["/antnav/truth"][-1][2]).frame_id == "map"
     scene = client.decode("/antnav/boundary", got["/antnav/boundary"][0][2])
     assert [[p.x, p.y] for p in scene.entities[0].lines[0].points] == boundary.vertices.tolist()
+    if recording:  # what was sent live is what was logged, byte for byte, at the same log times
+        logged = {t: m.SerializeToString() for t, m in read_run(tmp_path / "run.mcap").messages["/tf"]}
+        assert all(logged[t] == payload for _, t, payload in got["/tf"])
 
 
 def test_a_client_that_connects_late_still_gets_the_map(live, boundary):
