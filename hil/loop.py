@@ -12,9 +12,10 @@ caught as early in robot time as a real robot) stops the wheels at once (a Creat
 velocity otherwise), and after ``lost_timeout`` wall seconds the run ends with :class:`RobotTimeout`.
 The checks run on every tick, overrun or not; an overrun only defers the optional extras (particles).
 
-The hot path is lean: one small JSON state message per tick on the bus and to the Foxglove live server,
-each only when somebody listens; records are handed to the recorder's own thread; particles go out at
-most every ``particle_period`` of robot time.
+The hot path is lean: one small JSON state message per tick on the bus, only when somebody listens;
+records are handed to the recorder's own thread (which also forwards them to a Foxglove live server) or,
+without a log, to the live server's own thread while a client watches; particles go out at most every
+``particle_period`` of robot time.
 """
 
 from __future__ import annotations

@@ -180,9 +180,10 @@ class LiveServer:
     def send(self, topic: str, log_time: int, data: bytes) -> None:
         """An encoded message of any of the log's topics, sent if it is served and subscribed (any thread; the
         recorder's writer thread forwards what it writes, so a recorded run is encoded once for both)."""
-        channel = self._channels.get(topic)
-        if channel is not None and channel.has_sinks():
-            channel.log(data, log_time=log_time)
+        if self._subscriptions.count:
+            channel = self._channels.get(topic)
+            if channel is not None and channel.has_sinks():
+                channel.log(data, log_time=log_time)
 
     def _submit(self, fn: Callable[..., None], *args: Any) -> None:
         """Queue the work; when the server's thread is that far behind, the oldest work goes (a viewer wants now)."""
