@@ -19,7 +19,7 @@ from antnav.firmware_mock.world import SimulatedWorld, random_start_pose
 from antnav.hil.foxglove import LogLevel
 from antnav.hil.recorder import TOPICS, read_run
 from antnav.localization.boundary_map import load_map
-from antnav.transport.foxglove_live import LIVE_TOPICS, LiveServer, LiveServerError, parse_address
+from antnav.transport.foxglove_live import LIVE_TOPICS, MAX_RATE, LiveServer, LiveServerError, parse_address
 
 #: What issue 13 asks to be served live: the MCAP log's visual topics and its state.
 TOPICS_LIVE = ["/tf", "/antnav/pose", "/antnav/particle_poses", "/antnav/truth", "/antnav/boundary"]
@@ -149,6 +149,23 @@ def test_nothing_is_built_for_a_topic_nobody_subscribed_to(live):
         got = receive_until(client, lambda got: "/antnav/state" in got)  # the work is done in order
         assert client.decode("/antnav/state", got["/antnav/state"][0][2]) == {"tick": 1}
     assert built == [("/antnav/state", live.time_base_ns + 1_000_000_000)] and live.errors == 0
+
+
+def test_a_fast_loop_is_sent_at_most_max_rate_per_wall_second(boundary):
+    """A loop ticking every 6 ms of wall time (a demo at speed ~8): every 4th tick is sent (at most 50 a wall
+    second), every event is."""
+    now = [0.0]
+    with LiveServer("127.0.0.1", 0, boundary, clock=lambda: now[0]) as live, FoxgloveClient(live.url) as client:
+        client.wait_for_channels(TOPICS_LIVE)
+        client.subscribe(["/antnav/state", "/tf", "/antnav/log"])
+        receive_until(client, lambda _: live.has_subscribers("/antnav/log"))
+        for i in range(200):  # 1.2 wall seconds
+            now[0] = 0.006 * i
+            live.tick(0.05 * i, (1.0, 2.0, 0.1), lambda i=i: {"tick": i})
+            live.log(0.05 * i, LogLevel.Info, f"event {i}")
+        got = receive_until(client, lambda got: len(got.get("/antnav/log", [])) == 200)
+    ticks = [client.decode("/antnav/state", payload)["tick"] for _, _, payload in got["/antnav/state"]]
+    assert MAX_RATE == 50 and ticks == list(range(0, 200, 4)) and len(got["/tf"]) == len(ticks)
 
 
 def test_a_client_that_never_reads_does_not_block_publishing(live):

@@ -10,6 +10,8 @@ A slow or absent client never slows the loop:
 
 - while no client subscribed to anything, a publishing call is one attribute read (the subscription
   count, kept by the server's callbacks) and returns;
+- a topic sends at most :data:`MAX_RATE` messages a wall second (50: more than a display shows; a demo at
+  speed 10 ticks 200 times a second), the map and the log's events excepted; the MCAP log keeps every tick;
 - else the call only queues the work and returns (bounded: when the server's thread falls that far
   behind, the oldest work is dropped and counted in ``dropped``); the server's own thread builds the
   messages of the subscribed topics (nothing for the others) and hands them to the SDK, which queues
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import queue
 import threading
 import time
@@ -56,6 +59,10 @@ LIVE_TOPICS: dict[str, str] = {
 }
 #: Publishing calls queued for the server's thread at most (about 20 s of a run at 20 Hz).
 QUEUE_LIMIT = 1024
+#: At most this many messages a wall second per topic (the map and the log's events go out whole): a display
+#: refreshes about 60 times a second, while at demo speed 10 the loop ticks 200 times; the log keeps every tick.
+MAX_RATE = 50.0
+RATE_LIMITED = ("/tf", "/antnav/pose", "/antnav/state", "/antnav/particle_poses", "/antnav/truth")
 
 logger = logging.getLogger(__name__)
 
@@ -108,8 +115,11 @@ class LiveServer:
         *,
         robot_id: str = "robot",
         time_base_ns: int | None = None,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.robot_id = robot_id
+        self._clock = clock
+        self._next_due = dict.fromkeys(RATE_LIMITED, -math.inf)  # wall time a rate-limited topic may send again
         self.time_base_ns = time.time_ns() if time_base_ns is None else int(time_base_ns)
         self._context = foxglove.Context()
         self._channels: dict[str, foxglove.Channel] = {}
@@ -160,17 +170,17 @@ class LiveServer:
 
     def tick(self, robot_time: float, pose: ArrayLike | None, state: Callable[[], dict[str, Any]]) -> None:
         """A tick: its ``state()`` message and the estimate (immutable, or copied first) as ``/tf`` and a pose."""
-        if self._subscriptions.count:
+        if self._subscriptions.count and self._due("/antnav/state"):
             self._submit(self._send_tick, robot_time, pose, state)
 
     def particles(self, robot_time: float, particles: ArrayLike) -> None:
         """The particles as arrows (copied now: the localizer may update its array in place)."""
-        if self._subscriptions.count:
+        if self._subscriptions.count and self._due("/antnav/particle_poses"):
             copy = np.array(particles, dtype=float)
             self._submit(self._send, "/antnav/particle_poses", robot_time, lambda t: messages.particle_poses(t, copy))
 
     def truth(self, robot_time: float, pose: ArrayLike) -> None:
-        if self._subscriptions.count:
+        if self._subscriptions.count and self._due("/antnav/truth"):
             copy = np.array(pose, dtype=float)
             self._submit(self._send, "/antnav/truth", robot_time, lambda t: messages.pose_in_frame(t, copy))
 
@@ -180,10 +190,18 @@ class LiveServer:
     def send(self, topic: str, log_time: int, data: bytes) -> None:
         """An encoded message of any of the log's topics, sent if it is served and subscribed (any thread; the
         recorder's writer thread forwards what it writes, so a recorded run is encoded once for both)."""
-        if self._subscriptions.count:
+        if self._subscriptions.count and (topic not in self._next_due or self._due(topic)):
             channel = self._channels.get(topic)
             if channel is not None and channel.has_sinks():
                 channel.log(data, log_time=log_time)
+
+    def _due(self, topic: str) -> bool:
+        """Whether a rate-limited topic may send now (then it may not again for 1 / :data:`MAX_RATE` s)."""
+        now = self._clock()
+        if now < self._next_due[topic]:
+            return False
+        self._next_due[topic] = now + 1.0 / MAX_RATE
+        return True
 
     def _submit(self, fn: Callable[..., None], *args: Any) -> None:
         """Queue the work; when the server's thread is that far behind, the oldest work goes (a viewer wants now)."""
