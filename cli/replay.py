@@ -10,17 +10,24 @@ from typing import Any
 
 import click
 
-from antnav.cli.common import foxglove_option, json_option, zenoh_config_option
+from antnav.cli.common import (
+    OUTPUT_FILE,
+    Number,
+    foxglove_option,
+    json_option,
+    overrides_option,
+    robot_id_option,
+    zenoh_config_option,
+)
 from antnav.cli.run import live_server
 from antnav.hil import foxglove
 from antnav.hil.loop import PARTICLE_PERIOD
 from antnav.hil.recorder import LogFormatError, RunLog, read_run
 from antnav.hil.replay import ReplayedTick, ReplayResult, replay
-from antnav.hil.runtime import SettingsError
+from antnav.hil.runtime import SettingsError, recipe_from_run_info
 from antnav.hil.state import particles_message, pose_array, pose_dict
-from antnav.localization.boundary_map import map_from_geojson
 from antnav.transport.foxglove_live import LiveServer
-from antnav.transport.zenoh_bus import Bus, BusError, open_bus
+from antnav.transport.zenoh_bus import Bus, BusError, open_bus, validate_robot_id
 
 
 class Publisher:
@@ -98,7 +105,7 @@ def plot_run(path: Path, result: ReplayResult, log: RunLog, particles: Any) -> N
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option(
     "--rate",
-    type=click.FloatRange(min=0),
+    type=Number(min=0),
     default=1.0,
     show_default=True,
     help="With --publish: playback speed in multiples of robot time (0 = as fast as possible).",
@@ -106,15 +113,9 @@ def plot_run(path: Path, result: ReplayResult, log: RunLog, particles: Any) -> N
 @click.option(
     "--publish", is_flag=True, help="Stream the replay to Zenoh so `antnav view` shows it (and with --foxglove live)."
 )
-@click.option(
-    "--set",
-    "overrides",
-    multiple=True,
-    metavar="KEY=VALUE",
-    help="Try another localizer parameter (dotted key), e.g. --set particle_filter.n_particles=500.",
-)
-@click.option("--plot", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Draw the run to a PNG.")
-@click.option("--robot-id", default=None, help="Publish under antnav/<robot-id>/ (default: the recorded robot id).")
+@overrides_option
+@click.option("--plot", type=OUTPUT_FILE, default=None, help="Draw the run to a PNG (its folder must exist).")
+@robot_id_option(None, help="Publish under antnav/<robot-id>/ (default: the recorded robot id).")
 @zenoh_config_option
 @foxglove_option
 @json_option
@@ -136,6 +137,11 @@ def command(
         log = read_run(file)
     except LogFormatError as exc:
         raise click.BadParameter(str(exc), param_hint="FILE") from None
+    try:
+        recipe = recipe_from_run_info(log.metadata, overrides)  # a damaged log is refused before anything starts
+        publish_id = validate_robot_id(robot_id or str(log.metadata.get("robot_id", "robot")))
+    except (SettingsError, BusError) as exc:
+        raise click.BadParameter(f"{str(file)!r}: {exc}", param_hint="FILE") from None
     if log.truncated:
         click.echo(f"warning: {file} is truncated ({log.truncation_reason}); replaying up to the cut", err=True)
     last_particles: dict[str, Any] = {}
@@ -145,12 +151,12 @@ def command(
 
     try:
         if publish:
-            robot = robot_id or str(log.metadata.get("robot_id", "robot"))
             with contextlib.ExitStack() as stack:
-                boundary = map_from_geojson(log.metadata["map_geojson"], name=str(log.metadata.get("map_name", "map")))
                 time_base = int(log.metadata.get("time_base_ns", 0))
-                live = stack.enter_context(live_server(foxglove_address, boundary, robot, time_base_ns=time_base))
-                bus = stack.enter_context(open_bus(robot, zenoh_config))
+                live = stack.enter_context(
+                    live_server(foxglove_address, recipe.boundary, publish_id, time_base_ns=time_base)
+                )
+                bus = stack.enter_context(open_bus(publish_id, zenoh_config))
                 publisher = Publisher(bus, log, rate, live)
 
                 def both(tick: ReplayedTick, localizer: Any) -> None:

@@ -324,7 +324,8 @@ def read_run(path: str | Path) -> RunLog:
     """
     path = Path(path)
     if not path.is_file():
-        raise LogFormatError(f"{str(path)!r} not found: pass the path of an MCAP log written by antnav")
+        what = "is not a regular file" if path.exists() else "not found"
+        raise LogFormatError(f"{str(path)!r} {what}: pass the path of an MCAP log written by antnav")
     with open(path, "rb") as f:
         if f.read(8) != b"\x89MCAP0\r\n":
             raise LogFormatError(f"{str(path)!r} is not an MCAP file (wrong magic bytes)")
@@ -338,12 +339,13 @@ def read_run(path: str | Path) -> RunLog:
         complete = False
         reason = ""
         profile = None
+        metadata_error = ""
         try:
             for record in _records(f):
                 if isinstance(record, Header):
                     profile = record.profile
                 elif isinstance(record, Metadata) and record.name == METADATA_NAME and metadata is None:
-                    metadata = {k: json.loads(v) for k, v in record.metadata.items()}
+                    metadata, metadata_error = _decode_metadata(record.metadata)
                 elif isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Channel):
@@ -358,6 +360,8 @@ def read_run(path: str | Path) -> RunLog:
                     break
         except Exception as exc:  # the stream reader's error type on a cut record varies
             reason = f"{type(exc).__name__}: {exc}".splitlines()[0]
+    if metadata_error:
+        raise LogFormatError(f"{str(path)!r}: its antnav metadata is damaged ({metadata_error}); it cannot be replayed")
     if profile != PROFILE or metadata is None:
         raise LogFormatError(f"{str(path)!r} is an MCAP file but not an antnav log (no antnav metadata)")
     if not complete and not reason:
@@ -366,10 +370,26 @@ def read_run(path: str | Path) -> RunLog:
     return RunLog(path, metadata, messages, topics, truncated=not complete, truncation_reason=reason)
 
 
+def _decode_metadata(raw: dict[str, str]) -> tuple[dict[str, Any] | None, str]:
+    """The metadata record's JSON values, or None and why they cannot be decoded."""
+    try:
+        return {k: json.loads(v) for k, v in raw.items()}, ""
+    except (ValueError, RecursionError) as exc:
+        return None, f"{type(exc).__name__}: {exc}".splitlines()[0]
+
+
+def _json_object(data: bytes) -> dict[str, Any]:
+    message = json.loads(data)
+    if not isinstance(message, dict):
+        raise ValueError("a JSON message is not an object")
+    return message
+
+
 def _decoder(channel: Channel, schema: Schema | None, protobuf: DecoderFactory) -> Callable[[bytes], Any]:
-    """How a channel's messages decode: JSON to dicts, protobuf with the schema's own descriptors, else as bytes."""
+    """How a channel's messages decode: JSON to dicts (objects only), protobuf with the schema's own descriptors,
+    anything else as bytes."""
     if channel.message_encoding == "json":
-        return json.loads
+        return _json_object
     return protobuf.decoder_for(channel.message_encoding, schema) or bytes
 
 

@@ -1,4 +1,4 @@
-"""Shared test helpers."""
+"""Test-wide settings and shared helpers."""
 
 from __future__ import annotations
 
@@ -9,7 +9,13 @@ from typing import Any
 
 import jsonschema
 import pytest
+from hypothesis import settings
 from mcap_protobuf.decoder import DecoderFactory
+
+# No per-example deadline anywhere: on a loaded 2-core machine one example can take seconds of wall time
+# (a stalled VM, other test processes), and a deadline would turn that into a failure of correct code.
+settings.register_profile("antnav", deadline=None)
+settings.load_profile("antnav")
 
 
 @pytest.fixture
