@@ -21,13 +21,14 @@ from antnav.cli.common import (
     OUTPUT_FILE,
     POSITIVE,
     SEED,
+    foxglove_option,
     json_option,
     map_option,
     output_file_problem,
     robot_id_option,
     zenoh_config_option,
 )
-from antnav.cli.run import RunOptions, check_options, execute, result_json, result_text, run_guarded
+from antnav.cli.run import RunOptions, check_options, execute, live_server, result_json, result_text, run_guarded
 from antnav.hil.loop import LoopResult
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.geometry import wrap_angle
@@ -147,6 +148,7 @@ def errors(result: LoopResult, truth_pose: Any) -> dict[str, Any]:
     show_default=True,
     help="Robot seconds before giving up.",
 )
+@foxglove_option
 @json_option
 def command(
     boundary: BoundaryMap,
@@ -157,6 +159,7 @@ def command(
     zenoh_config: Path | None,
     robot_id: str,
     timeout: float,
+    foxglove_address: tuple[str, int] | None,
     as_json: bool,
 ) -> int:
     """Run the mock robot on a pseudo-terminal and localize it through the serial driver."""
@@ -177,6 +180,7 @@ def command(
         from antnav.firmware_mock.server import serve_mock
 
         with contextlib.ExitStack() as stack:
+            live = stack.enter_context(live_server(foxglove_address, boundary, robot_id))
             handle = stack.enter_context(
                 serve_mock(boundary, transport="pty", speed=speed, noise=0.1, seed=seed, faults=faults)
             )
@@ -184,7 +188,7 @@ def command(
             handle.add_truth_listener(track)
             robot = stack.enter_context(Create2(handle.port, floor=DEMO_FLOOR_SPEC))
             info = {"mock": {"speed": speed, "faults": faults, "seed": seed}, "floor": DEMO_FLOOR_SPEC}
-            result = execute(robot, options, backend="mock-pty", truth=track.at, extra_info=info)
+            result = execute(robot, options, backend="mock-pty", truth=track.at, extra_info=info, live=live)
         # The truth when the sample of the final estimate was sent, not after the loop stopped.
         _, truth_pose = track.at(result.last.wall_time) if result.last is not None else handle.truth()
         report = {**result_json(result), **errors(result, np.asarray(truth_pose)), "record": str(record_path)}

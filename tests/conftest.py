@@ -1,10 +1,48 @@
-"""Test-wide settings."""
+"""Test-wide settings and shared helpers."""
 
 from __future__ import annotations
 
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import pytest
 from hypothesis import settings
+from mcap_protobuf.decoder import DecoderFactory
 
 # No per-example deadline anywhere: on a loaded 2-core machine one example can take seconds of wall time
 # (a stalled VM, other test processes), and a deadline would turn that into a failure of correct code.
 settings.register_profile("antnav", deadline=None)
 settings.load_profile("antnav")
+
+
+@pytest.fixture
+def validate_message() -> Callable[[Any, Any, bytes], None]:
+    """``validate(schema, channel, data)``: an MCAP message conforms to the schema registered for its channel.
+
+    antnav's JSON topics validate against their JSON schema; the foxglove.* topics (protobuf) decode with
+    their schema's descriptors to a message of the schema's name that re-encodes to the same bytes.
+    """
+    protobuf = DecoderFactory()
+
+    def validate(schema: Any, channel: Any, data: bytes) -> None:
+        if schema.name.startswith("foxglove."):
+            assert schema.encoding == channel.message_encoding == "protobuf"
+            decoded = protobuf.decoder_for("protobuf", schema)(data)
+            assert decoded.DESCRIPTOR.full_name == schema.name
+            assert decoded.SerializeToString() == data  # nothing the schema does not describe
+        else:
+            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            jsonschema.validate(json.loads(data), json.loads(schema.data))
+
+    return validate
+
+
+@pytest.fixture
+def format2_log() -> Path:
+    """A log of format 2 (foxglove.* topics as JSON with copied JSON schemas), written before antnav used
+    foxglove-sdk's types: a simulated robot (seed 3) localized by global-mcl with 20 particles for 4 robot
+    seconds, so it is small and has an estimate on every tick."""
+    return Path(__file__).parent / "data" / "format2-run.mcap"

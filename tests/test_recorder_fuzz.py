@@ -4,9 +4,11 @@ rebuilding its localizer recipe gives a recipe or a one-line SettingsError; neve
 from __future__ import annotations
 
 import pytest
+from google.protobuf.message import Message
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from antnav.hil.foxglove import LogLevel
 from antnav.hil.recorder import LogFormatError, Recorder, RunLog, read_run
 from antnav.hil.runtime import RunRecipe, SettingsError, recipe_from_run_info, run_info
 from antnav.localization.boundary_map import load_map
@@ -23,7 +25,7 @@ def log_bytes(tmp_path_factory) -> bytes:
     with Recorder(path, info, boundary, flush_interval=0.0) as rec:  # a chunk per flush: many records to hit
         for i in range(30):
             rec.truth(0.05 * i, (1.0 + 0.01 * i, 2.0, 0.1))
-            rec.log(0.05 * i, 2, f"event {i}")
+            rec.log(0.05 * i, LogLevel.Info, f"event {i}")
             if i % 10 == 0:
                 rec.particles(0.05 * i, [[1.0, 2.0, 0.1]] * 5, None)
     data = path.read_bytes()
@@ -38,7 +40,8 @@ def _read_and_rebuild(path) -> None:
         assert str(exc) and "\n" not in str(exc)
         return
     assert isinstance(log, RunLog)
-    assert all(isinstance(m, dict) for topic in log.messages.values() for _, m in topic)
+    # JSON messages are objects; foxglove.* ones protobuf messages; an encoding antnav does not write stays bytes
+    assert all(isinstance(m, dict | Message | bytes) for topic in log.messages.values() for _, m in topic)
     try:
         recipe_from_run_info(log.metadata)
     except SettingsError as exc:

@@ -21,8 +21,8 @@ from antnav.firmware_mock.sim_robot import SimulatedRobot
 from antnav.firmware_mock.world import SimulatedWorld, random_start_pose
 from antnav.hil.recorder import read_run
 from antnav.hil.replay import replay
-from antnav.hil.zenoh_bus import free_tcp_endpoint, make_config
 from antnav.localization.boundary_map import load_map
+from antnav.transport.zenoh_bus import free_tcp_endpoint, make_config
 
 CREATE2_RIGHT_CLIFF = (0.07, -0.14)
 
@@ -79,6 +79,18 @@ def test_a_changed_log_is_detected_as_not_reproduced(recorded, tmp_path):
     states[k]["pose"] = {**states[k]["pose"], "x": np.nextafter(states[k]["pose"]["x"], np.inf)}  # one ulp
     result = replay(log)
     assert not result.identical and result.mismatches == 1 and result.first_mismatch == states[k]["tick"]
+
+
+def test_a_log_written_before_the_sdk_types_still_replays_bit_for_bit(format2_log, capsys):
+    log = read_run(format2_log)
+    assert log.metadata["format_version"] == 2 and log.schemas["/tf"] == "foxglove.FrameTransform"
+    assert all(s["pose"] is not None for s in log.topic("/antnav/state"))
+    assert main(["replay", str(format2_log), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["identical"] is True and out["ticks"] == out["compared"] == 80
+    truths = log.truths()
+    assert len(truths) == 20 and all(-np.pi < pose[2] <= np.pi for _, pose in truths)
+    assert [t for t, _ in truths] == sorted(t for t, _ in truths) and 0 < truths[0][0] < truths[-1][0] <= 4.05
 
 
 def test_plot_writes_a_png(recorded, tmp_path, capsys):
