@@ -4,7 +4,7 @@ Every value a command is given is checked here, during parsing, so that a bad on
 error (exit status 2) before the command has opened a port or commanded a robot: maps, numbers (finite;
 click's FloatRange lets nan and inf through), output paths (writable before a run starts, not after it),
 robot ids (one Zenoh key chunk), Zenoh config files and endpoints, localizer overrides, settings files
-and floor sensor specs.
+floor sensor specs and the Foxglove live address.
 """
 
 from __future__ import annotations
@@ -187,7 +187,7 @@ class Checked(click.ParamType):
 
 def _robot_id(text: str) -> str:
     """One Zenoh key chunk: no '/', wildcards '*' '$', '?', '#', nor empty."""
-    from antnav.hil.zenoh_bus import BusError, validate_robot_id
+    from antnav.transport.zenoh_bus import BusError, validate_robot_id
 
     try:
         return validate_robot_id(text)
@@ -197,7 +197,7 @@ def _robot_id(text: str) -> str:
 
 def _zenoh_config_file(text: str) -> Path:
     """A Zenoh config file, parsed now (a bad one must not wait for the robot)."""
-    from antnav.hil.zenoh_bus import BusError, make_config
+    from antnav.transport.zenoh_bus import BusError, make_config
 
     path = Path(text).expanduser()
     try:
@@ -237,12 +237,20 @@ def _faults(text: str) -> str:
     return text
 
 
+def _foxglove_address(text: str) -> tuple[str, int]:
+    """``--foxglove HOST:PORT``: where to serve Foxglove live, as (host, port)."""
+    from antnav.transport.foxglove_live import parse_address
+
+    return parse_address(text)
+
+
 ROBOT_ID = Checked("ID", _robot_id)
 ZENOH_CONFIG_FILE = Checked("FILE", _zenoh_config_file)
 OVERRIDE = Checked("KEY=VALUE", _override)
 SETTINGS_FILE = Checked("FILE", _settings_file)
 FLOOR_SENSOR = Checked("SPEC", _floor_sensor)
 FAULTS = Checked("SPEC", _faults)
+FOXGLOVE_ADDRESS = Checked("HOST:PORT", _foxglove_address)
 
 
 def _remember_map_crs(ctx: click.Context, param: click.Parameter, value: str) -> str:
@@ -316,4 +324,12 @@ family_kinds_option = click.option(
     metavar="LIST",
     callback=_family_kinds,
     help="Family kinds, comma-separated (see `antnav maps --family`) [all].",
+)
+foxglove_option = click.option(
+    "--foxglove",
+    "foxglove_address",
+    type=FOXGLOVE_ADDRESS,
+    default=None,
+    help="Serve the run live to the Foxglove app at ws://HOST:PORT; usually 127.0.0.1:8765 (loopback: nothing "
+    "leaves the laptop; another host's address serves that network). Port 0 picks a free one.",
 )

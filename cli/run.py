@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
@@ -17,6 +18,7 @@ from antnav.cli.common import (
     OUTPUT_FILE,
     POSITIVE,
     SETTINGS_FILE,
+    foxglove_option,
     json_option,
     map_option,
     overrides_option,
@@ -37,9 +39,10 @@ from antnav.hil.runtime import (
     run_info,
 )
 from antnav.hil.state import TickRecord
-from antnav.hil.zenoh_bus import BusError, open_bus
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.config import ConfigError, Method, make_config
+from antnav.transport.foxglove_live import LiveServer, LiveServerError
+from antnav.transport.zenoh_bus import BusError, open_bus
 
 #: The live status line is redrawn at most this often (wall seconds).
 STATUS_PERIOD = 0.1
@@ -99,6 +102,26 @@ def check_options(options: RunOptions) -> None:
         raise click.UsageError(str(exc)) from None
 
 
+@contextlib.contextmanager
+def live_server(
+    address: tuple[str, int] | None, boundary: BoundaryMap, robot_id: str, **kwargs: Any
+) -> Iterator[LiveServer | None]:
+    """The Foxglove live server of ``--foxglove`` (None without it), started before any robot is touched.
+
+    A taken port or a host that is not this machine's is a usage error (exit 2) naming the address.
+    """
+    if address is None:
+        yield None
+        return
+    try:
+        server = LiveServer(*address, boundary, robot_id=robot_id, **kwargs)
+    except LiveServerError as exc:
+        raise click.BadParameter(str(exc), param_hint="--foxglove") from None
+    with server:
+        click.echo(f"foxglove: {server.url} (Foxglove app: Open connection > Foxglove WebSocket)", err=True)
+        yield server
+
+
 def execute(
     robot: Robot,
     options: RunOptions,
@@ -106,8 +129,14 @@ def execute(
     backend: str,
     truth: Callable[[float], tuple[float, Any]] | None = None,
     extra_info: dict[str, Any] | None = None,
+    live: LiveServer | None = None,
 ) -> LoopResult:
-    """Build the localizer for ``robot``, open Zenoh and the log, run the loop; every exit stops the wheels."""
+    """Build the localizer for ``robot``, open Zenoh and the log, run the loop; every exit stops the wheels.
+
+    ``live`` (from :func:`live_server`) serves the run to the Foxglove app. With a log, the recorder's writer
+    thread forwards what it encodes anyway (the log shares the server's time base) and the loop has nothing
+    more to do; without one, the loop hands its records to the server's own thread.
+    """
     localizer, params = build_localizer(
         options.boundary, options.method, options.overrides, options.seed, tuple(robot.sensor_offset)
     )
@@ -130,7 +159,14 @@ def execute(
                 where = ", ".join(bus.listen_endpoints) or "as configured"
                 click.echo(f"zenoh: antnav/{options.robot_id}/... on {where} (antnav view --connect ...)", err=True)
             if options.record is not None:
-                recorder = Recorder(options.record, info, options.boundary, robot_id=options.robot_id)
+                recorder = Recorder(
+                    options.record,
+                    info,
+                    options.boundary,
+                    robot_id=options.robot_id,
+                    time_base_ns=live.time_base_ns if live is not None else None,
+                    forward=live.send if live is not None else None,
+                )
             remote = RemoteControl() if options.allow_remote_control else None
             config = LoopConfig(robot_id=options.robot_id, until=options.until, timeout=options.timeout)
             loop = Loop(
@@ -140,6 +176,7 @@ def execute(
                 config,
                 bus=bus,
                 recorder=recorder,
+                live=live if recorder is None else None,
                 remote=remote,
                 truth=truth,
                 on_tick=status,
@@ -233,6 +270,7 @@ def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
     is_flag=True,
     help="Accept pause/resume/stop on antnav/<robot-id>/command (stop is always honoured then).",
 )
+@foxglove_option
 @json_option
 def command(
     port: str,
@@ -248,6 +286,7 @@ def command(
     overrides: tuple[str, ...],
     seed: int,
     allow_remote_control: bool,
+    foxglove_address: tuple[str, int] | None,
     as_json: bool,
 ) -> int:
     """Localize a Create 2 on MAP; exit 0 once localized (1 on --timeout with localized: false)."""
@@ -270,8 +309,9 @@ def command(
     def body() -> int:
         from antnav.driver.create2 import Create2
 
-        with Create2(port, floor=floor) as robot:
-            result = execute(robot, options, backend="create2", extra_info={"port": port, "floor": str(floor)})
+        with live_server(foxglove_address, boundary, robot_id) as live, Create2(port, floor=floor) as robot:
+            info = {"port": port, "floor": str(floor)}
+            result = execute(robot, options, backend="create2", extra_info=info, live=live)
         click.echo(json.dumps(result_json(result)) if as_json else result_text(result))
         return 0 if result.localized else 1
 

@@ -136,6 +136,9 @@ CASES: list[tuple[list[str], str]] = [
     ([*RUN, "--timeout", "inf"], "'inf' is not a finite number"),
     ([*RUN, "--timeout", "0"], "--timeout"),
     ([*RUN, "--seed", "-1"], "--seed"),
+    ([*RUN, "--foxglove", "8765"], "'8765' is not HOST:PORT"),
+    (["demo", "--foxglove", "localhost:port"], "'localhost:port' is not HOST:PORT"),
+    (["replay", "@good.mcap", "--publish", "--foxglove", "127.0.0.1:70000"], "is not HOST:PORT"),
     (["demo", "--seed", "-1"], "--seed"),
     (["bench", "localization", "--particles", "100000000"], "--particles"),
     # the other robot commands
@@ -209,7 +212,7 @@ def untouchable(monkeypatch):
     monkeypatch.setattr("antnav.driver.create2.SerialSession", touched)
     monkeypatch.setattr("antnav.firmware_mock.server.serve_mock", touched)
     monkeypatch.setattr("antnav.cli.mock.serve_mock", touched)
-    monkeypatch.setattr("antnav.hil.zenoh_bus.Bus.__init__", touched)
+    monkeypatch.setattr("antnav.transport.zenoh_bus.Bus.__init__", touched)
 
 
 def _argv(args, files, port):
