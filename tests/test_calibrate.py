@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 import tomllib
 
 import pytest
@@ -29,9 +30,17 @@ def test_creep_across_the_boundary_writes_a_threshold(boundary, tmp_path, capsys
     with serve_mock(boundary, transport="pty", speed=10.0, seed=5, start=NEAR_EDGE) as mock:
         code = main(["calibrate", "--port", mock.port, "--creep", "--seconds", "6", "--output", str(output)])
         assert code == 0
-        with mock.lock:  # the creep ended with the wheels stopped and the robot in Passive
-            assert (mock.oi.requested_left, mock.oi.requested_right) == (0, 0)
-            assert mock.oi.mode == OIMode.PASSIVE
+
+        def stopped_in_passive() -> bool:
+            with mock.lock:
+                return (mock.oi.requested_left, mock.oi.requested_right) == (0, 0) and mock.oi.mode == OIMode.PASSIVE
+
+        # the creep ended with the wheels stopped and the robot in Passive (the mock's thread may not have
+        # read the last bytes yet when calibrate returns)
+        deadline = time.monotonic() + 5.0
+        while not stopped_in_passive() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert stopped_in_passive()
     out = capsys.readouterr().out
     assert "threshold" in out and "margin" in out and str(output) in out
     doc = tomllib.loads(output.read_text(encoding="utf-8"))
