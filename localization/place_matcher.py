@@ -138,20 +138,20 @@ def _cyclic_distance(a: NDArray[np.float64], b: float, period: float) -> NDArray
     return np.minimum(d, period - d)
 
 
-def find_twins(rings: list[Ring], tolerance: float, exclude: float) -> list[Twin]:
+def find_twins(rings: list[Ring], tolerance: float, exclude: float, upsample: int = 8) -> list[Twin]:
     """Pairs of places that no path can tell apart: whole laps that coincide after a shift.
 
     A ring is its own twin at shift 0; other shifts closer than ``exclude`` (m) to 0 are the same place.
-    Only local minima of the lap cost count, so a smooth near-circle yields its symmetric offsets, not
-    every cell next to them.
+    Only local minima of the lap cost count, so a smooth near-circle yields its symmetric shifts, not
+    every shift next to them.
     """
     twins: list[Twin] = []
     for a in rings:
         for b in rings:
-            cost = self_match_cost(a, b)  # cost[k] small: ring a at arc s + k h looks like ring b at arc s
+            cost = self_match_cost(a, b, upsample)  # small at k: ring a at arc s + k h / u looks like ring b at s
             minima = (cost <= np.roll(cost, 1)) & (cost <= np.roll(cost, -1)) & (cost < tolerance)
             for k in np.flatnonzero(minima):
-                shift = float(k * a.step)
+                shift = float(k * a.step / upsample)
                 if a.index == b.index and min(shift, a.circumference - shift) < exclude:
                     continue
                 twins.append(Twin(b.index, a.index, shift))

@@ -325,14 +325,19 @@ def _solve(
     return RingFit(ring, cost, log_evidence, drift, scale)
 
 
-def self_match_cost(ring: Ring, other: Ring | None = None) -> NDArray[np.float64]:
+def self_match_cost(ring: Ring, other: Ring | None = None, upsample: int = 8) -> NDArray[np.float64]:
     """Cost (rad^2 m) of laying a whole lap of ``other`` (default: the ring itself) onto ``ring`` at every
-    offset, without distortions: near zero at offsets where the two look the same all the way round."""
+    shift, without distortions: near zero at shifts where the two look the same all the way round.
+
+    The shifts are ``upsample`` per cell (entry k: a shift of k * step / upsample), interpolated in the
+    Fourier domain: a rectangle's half lap is rarely a whole number of cells, and half a cell off at four
+    corners would hide its symmetry. Rings of different lengths never match (all inf).
+    """
     other = ring if other is None else other
     if other.cells != ring.cells:
-        return np.full(ring.cells, np.inf)
-    n = ring.cells
+        return np.full(ring.cells * upsample, np.inf)
     a, b = ring.residual, other.residual
-    # sum_i (a[i + k] - b[i] - mean difference)^2 = sum a^2 + sum b^2 - 2 corr(k), means are zero by construction.
-    correlation = np.fft.irfft(ring.spectrum * np.conj(other.spectrum), n)
+    # sum_i (a[i + k] - b[i])^2 = sum a^2 + sum b^2 - 2 corr(k), the means being zero by construction; the
+    # zero-padded inverse transform evaluates corr between cells (irfft scales by 1 / its length).
+    correlation = np.fft.irfft(ring.spectrum * np.conj(other.spectrum), ring.cells * upsample) * upsample
     return np.maximum(a @ a + b @ b - 2.0 * correlation, 0.0) * ring.step
