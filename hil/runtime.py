@@ -178,6 +178,8 @@ class RunRecipe:
     config: Any  # LocalizerConfig
     seed: int
     sensor_offset: tuple[float, float]
+    #: Recorded parameters this version does not have (the log came from another version), left out.
+    ignored_params: tuple[str, ...] = ()
 
 
 def recipe_from_run_info(info: Any, extra_overrides: tuple[str, ...] | list[str] = ()) -> RunRecipe:
@@ -186,7 +188,7 @@ def recipe_from_run_info(info: Any, extra_overrides: tuple[str, ...] | list[str]
     A missing or damaged field is a SettingsError naming it, so a damaged log is refused before a replay
     starts publishing or plotting.
     """
-    from antnav.localization.config import apply_overrides, config_from_dict
+    from antnav.localization.config import apply_overrides, config_from_dict, drop_keys, unknown_keys
 
     if not isinstance(info, dict):
         raise SettingsError("the log's metadata is not a JSON object: it was not written by `antnav run`")
@@ -208,11 +210,18 @@ def recipe_from_run_info(info: Any, extra_overrides: tuple[str, ...] | list[str]
         raise SettingsError(f"the log's sensor_offset {offset!r} is damaged: expected two finite numbers")
     if not isinstance(info["params"], dict):
         raise SettingsError("the log's params are damaged: expected a JSON object of localizer parameters")
+    params = info["params"]
+    ignored: list[str] = []
+    if info.get("package_version") != package_version():
+        # Another version recorded it: its parameters that this version no longer has are left out (the
+        # replay then shows what this version makes of the recorded inputs, and says it is not identical).
+        ignored = unknown_keys(params)
+        params = drop_keys(params, ignored)
     try:
-        config = apply_overrides(config_from_dict(info["params"]), list(extra_overrides))
+        config = apply_overrides(config_from_dict(params), list(extra_overrides))
     except ValueError as exc:
         raise SettingsError(f"the log's params do not rebuild a localizer: {_one_line(exc)}") from None
-    return RunRecipe(boundary, config, seed, (float(offset[0]), float(offset[1])))
+    return RunRecipe(boundary, config, seed, (float(offset[0]), float(offset[1])), tuple(ignored))
 
 
 def localizer_from_run_info(

@@ -514,3 +514,24 @@ def config_from_dict(data: Mapping[str, Any]) -> LocalizerConfig:
     """Rebuild a configuration written by :func:`config_to_dict` (unknown keys are errors)."""
     method = data.get("method", Method.ANTNAV)
     return apply_overrides(make_config(method), data)
+
+
+def unknown_keys(data: Mapping[str, Any]) -> list[str]:
+    """The dotted keys of a parameter mapping that this version's configuration does not have (a log
+    recorded by another version of antnav: its parameters that were renamed or removed since)."""
+    known = {key for key, _ in _flatten(config_to_dict(LocalizerConfig()))}
+    return sorted(key for key, _ in _flatten(data) if key not in known)
+
+
+def drop_keys(data: Mapping[str, Any], keys: Iterable[str]) -> dict[str, Any]:
+    """A copy of a nested parameter mapping without the dotted ``keys``."""
+    out: dict[str, Any] = {}
+    drop = set(keys)
+    for key, value in _flatten(data):
+        if key not in drop:
+            node = out
+            *sections, name = key.split(".")
+            for section in sections:
+                node = node.setdefault(section, {})
+            node[name] = value
+    return out

@@ -33,7 +33,7 @@ from antnav.localization.turning import (
     Priors,
     Ring,
     RingFit,
-    fit_ring,
+    fit_ring_batch,
     make_ring,
     path_cells,
     self_match_cost,
@@ -184,17 +184,14 @@ class PlaceMatcher:
     def fit(self, points: NDArray[np.float64], ring: Ring, priors: Priors) -> RingFit:
         """The path fitted on ``ring`` at every offset, summed over the stretches: the evidence of an offset is
         the sum over stretches (uniform prior), its drift, scale and cost those of its best stretch."""
-        fits = [fit_ring(self.path_cells(points, ring, s), ring, priors) for s in self.config.stretches]
-        evidence = np.stack([f.log_evidence for f in fits])
+        stretches = self.config.stretches
+        fits = fit_ring_batch([self.path_cells(points, ring, s) for s in stretches], ring, priors)
+        evidence = fits.log_evidence
         best = np.argmax(evidence, axis=0)
         cells = np.arange(ring.cells)
         top = evidence[best, cells]
-        log_evidence = top + np.log(np.exp(evidence - top).sum(axis=0) / len(fits))
-
-        def pick(name: str) -> NDArray[np.float64]:
-            return np.stack([getattr(f, name) for f in fits])[best, cells]
-
-        return RingFit(ring, pick("cost"), log_evidence, pick("drift"), pick("scale"))
+        log_evidence = top + np.log(np.exp(evidence - top).sum(axis=0) / len(stretches))
+        return RingFit(ring, fits.cost[best, cells], log_evidence, fits.drift[best, cells], fits.scale[best, cells])
 
     def posterior(
         self, points: NDArray[np.float64], priors: Priors | None = None
@@ -291,13 +288,11 @@ class PlaceMatcher:
         radius = round(cfg.place_radius / ring.step)
         sides = []
         for direction in (1, -1):
-            k = 0
-            while k < reach:
-                here, there = probability[(peak + direction * k) % n], probability[(peak + direction * (k + 1)) % n]
-                if k >= radius and there > here and there > tail:
-                    break
-                k += 1
-            sides.append(k)
+            walk = probability[(peak + direction * np.arange(reach + 1)) % n]
+            rising = (walk[1:] > walk[:-1]) & (walk[1:] > tail)
+            rising[:radius] = False
+            stops = np.flatnonzero(rising)
+            sides.append(int(stops[0]) if len(stops) else reach)
         return np.unique((peak + np.arange(-sides[1], sides[0] + 1)) % n)
 
     def _twins(self, a: Place, b: Place) -> bool:

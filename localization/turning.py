@@ -238,17 +238,6 @@ class RingFit:
     scale: NDArray[np.float64]
 
 
-def _correlate(ring: Ring, spectrum: NDArray[np.complex128], weights: NDArray[np.float64]) -> NDArray[np.float64]:
-    """sum_j weights[j] * f[(i - 1 - j) mod N] for every end cell i, with f the signal of ``spectrum``.
-
-    Path cell j lies in ring cell i - 1 - j when the path ends at the start of ring cell i; a path longer
-    than the ring is folded onto it (it went round more than once).
-    """
-    n = ring.cells
-    folded = np.bincount(np.arange(len(weights)) % n, weights=weights, minlength=n)
-    return np.roll(np.fft.irfft(spectrum * np.fft.rfft(folded), n), 1)
-
-
 def fit_ring(path: PathCells, ring: Ring, priors: Priors) -> RingFit:
     """Fit the path at every offset of ``ring`` (see the module docstring for the model).
 
@@ -258,15 +247,39 @@ def fit_ring(path: PathCells, ring: Ring, priors: Priors) -> RingFit:
     every sum over the path that involves psi is an FFT correlation. The drift reported is a' (the
     prior's small coupling k * g is neglected: k g < 0.01 rad/m for fields over 20 m).
     """
-    _check_step(path, ring)
-    u, theta, w = _path_terms(path, ring)
-    psi_sums = (
-        _correlate(ring, ring.spectrum, w),
-        _correlate(ring, ring.spectrum, w * u),
-        _correlate(ring, ring.spectrum_squared, w),
-        _correlate(ring, ring.spectrum, w * theta),
+    fit = fit_ring_batch([path], ring, priors)
+    return RingFit(ring, fit.cost[0], fit.log_evidence[0], fit.drift[0], fit.scale[0])
+
+
+def fit_ring_batch(paths: list[PathCells], ring: Ring, priors: Priors) -> RingFit:
+    """:func:`fit_ring` for several paths at once (rows of the result's arrays), in one set of FFTs.
+
+    Path cell j lies in ring cell i - 1 - j when the path ends at the start of ring cell i, so every sum
+    over the path involving psi is the circular convolution of a path signal with psi (or psi^2), read one
+    cell on; a path longer than the ring is folded onto it (it went round more than once).
+    """
+    n = ring.cells
+    rows = len(paths)
+    folded = np.zeros((3, rows, n))
+    path_sums = np.zeros((6, rows, 1))
+    for row, path in enumerate(paths):
+        _check_step(path, ring)
+        u, theta, w = _path_terms(path, ring)
+        cells = np.arange(len(u)) % n
+        for k, signal in enumerate((w, w * u, w * theta)):
+            folded[k, row] = np.bincount(cells, weights=signal, minlength=n)
+        path_sums[:, row, 0] = _path_sums(u, theta, w)
+    spectra = np.fft.rfft(folded, axis=-1)
+    products = np.stack(
+        [
+            ring.spectrum * spectra[0],
+            ring.spectrum * spectra[1],
+            ring.spectrum_squared * spectra[0],
+            ring.spectrum * spectra[2],
+        ]
     )
-    return _solve(ring, u, theta, w, psi_sums, priors)
+    psi_sums = np.roll(np.fft.irfft(products, n, axis=-1), 1, axis=-1)
+    return _solve(ring, path_sums, psi_sums, priors)
 
 
 def fit_at(path: PathCells, ring: Ring, arc: float, priors: Priors) -> RingFit:
@@ -275,8 +288,8 @@ def fit_at(path: PathCells, ring: Ring, arc: float, priors: Priors) -> RingFit:
     u, theta, w = _path_terms(path, ring)
     end = round(arc / ring.step) % ring.cells
     psi = ring.residual[(end - 1 - np.arange(len(u))) % ring.cells]
-    sums = (np.array([w @ psi]), np.array([(w * u) @ psi]), np.array([w @ (psi * psi)]), np.array([(w * theta) @ psi]))
-    return _solve(ring, u, theta, w, sums, priors)
+    psi_sums = np.array([[w @ psi], [(w * u) @ psi], [w @ (psi * psi)], [(w * theta) @ psi]])
+    return _solve(ring, np.array(_path_sums(u, theta, w))[:, None], psi_sums, priors)
 
 
 def _check_step(path: PathCells, ring: Ring) -> None:
@@ -290,19 +303,16 @@ def _path_terms(path: PathCells, ring: Ring) -> tuple[NDArray[np.float64], NDArr
     return u, path.headings + ring.turn_rate * u, np.full(len(u), ring.step)
 
 
-def _solve(
-    ring: Ring,
-    u: NDArray[np.float64],
-    theta: NDArray[np.float64],
-    w: NDArray[np.float64],
-    psi_sums: tuple[NDArray[np.float64], ...],
-    priors: Priors,
-) -> RingFit:
-    """The ridge least-squares fit from the sums: (w psi, w u psi, w psi^2, w theta' psi) per offset."""
+def _path_sums(u: NDArray[np.float64], theta: NDArray[np.float64], w: NDArray[np.float64]) -> tuple[float, ...]:
+    """The sums over the path alone: w, w u, w u^2, w theta', w u theta', w theta'^2."""
+    return w.sum(), w @ u, w @ (u * u), w @ theta, w @ (u * theta), w @ (theta * theta)
+
+
+def _solve(ring: Ring, path_sums: NDArray[np.float64], psi_sums: NDArray[np.float64], priors: Priors) -> RingFit:
+    """The ridge least-squares fit from the path's own sums and those with psi: (w psi, w u psi, w psi^2,
+    w theta' psi) per offset (any shape the path sums broadcast against)."""
+    s1, su, suu, st, sut, stt = path_sums
     s_psi, su_psi, s_psipsi, st_psi = psi_sums
-    s1 = w.sum()
-    su, suu = w @ u, w @ (u * u)
-    st, sut, stt = w @ theta, w @ (u * theta), w @ (theta * theta)
     # y = theta' - psi, regressors (1, u, psi); the free constant is eliminated by centring.
     sy = st - s_psi
     syy = stt - 2.0 * st_psi + s_psipsi

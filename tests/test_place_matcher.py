@@ -151,11 +151,15 @@ def test_a_path_longer_than_the_ring_is_folded_onto_it():
 
 def test_self_match_finds_the_symmetry_of_a_rectangle_and_none_of_an_l():
     rectangle = make_ring([[0, 0], [4, 0], [4, 2], [0, 2]], 0, 1, 0.1)
-    cost = self_match_cost(rectangle)
-    assert cost[0] == pytest.approx(0.0, abs=1e-9) and cost[60] == pytest.approx(0.0, abs=1e-9)  # half a lap
-    assert cost[20] > 1.0  # a quarter lap: a long edge onto a short one
+    cost = self_match_cost(rectangle, upsample=8)  # entry k: a shift of k / 8 cells
+    assert cost[0] == pytest.approx(0.0, abs=1e-9) and cost[60 * 8] == pytest.approx(0.0, abs=1e-9)  # half a lap
+    assert cost[20 * 8] > 1.0  # a quarter lap: a long edge onto a short one
+    odd = make_ring([[0, 0], [4.05, 0], [4.05, 2], [0, 2]], 0, 1, 0.1, blur=0.25)  # 121 cells: half a lap between two
+    assert odd.cells % 2 == 1 and self_match_cost(odd, upsample=8).reshape(-1)[odd.cells * 4] < 0.05
     l_shape = make_ring(load_map("paper-map-1").vertices, 0, 1, 0.1)
-    assert np.sort(self_match_cost(l_shape))[1:].min() > 1.0
+    shifts = np.arange(l_shape.cells * 8) * l_shape.step / 8
+    away = np.minimum(shifts, l_shape.circumference - shifts) > 1.0
+    assert self_match_cost(l_shape)[away].min() > 1.0
 
 
 def matcher(boundary, **kw):

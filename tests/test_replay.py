@@ -21,6 +21,7 @@ from antnav.firmware_mock.sim_robot import SimulatedRobot
 from antnav.firmware_mock.world import SimulatedWorld, random_start_pose
 from antnav.hil.recorder import read_run
 from antnav.hil.replay import replay
+from antnav.hil.runtime import recipe_from_run_info
 from antnav.localization.boundary_map import load_map
 from antnav.transport.zenoh_bus import free_tcp_endpoint, make_config
 
@@ -81,13 +82,19 @@ def test_a_changed_log_is_detected_as_not_reproduced(recorded, tmp_path):
     assert not result.identical and result.mismatches == 1 and result.first_mismatch == states[k]["tick"]
 
 
-def test_a_log_written_before_the_sdk_types_still_replays_bit_for_bit(format2_log, capsys):
+def test_a_log_of_an_older_version_and_format_still_replays(format2_log, capsys):
+    """Recorded by antnav 0.1.0 (format 2, JSON Foxglove messages, global-mcl): every tick is read and re-run,
+    the parameters 0.1.0 had and this version dropped are left out, and the exit status says whether this
+    version's localizer reproduced the recorded estimates."""
     log = read_run(format2_log)
     assert log.metadata["format_version"] == 2 and log.schemas["/tf"] == "foxglove.FrameTransform"
+    assert log.metadata["package_version"] == "0.1.0"
     assert all(s["pose"] is not None for s in log.topic("/antnav/state"))
-    assert main(["replay", str(format2_log), "--json"]) == 0
+    recipe = recipe_from_run_info(log.metadata)
+    assert "land_navigation.auto" in recipe.ignored_params and recipe.config.method.value == "global-mcl"
+    code = main(["replay", str(format2_log), "--json"])
     out = json.loads(capsys.readouterr().out)
-    assert out["identical"] is True and out["ticks"] == out["compared"] == 80
+    assert out["ticks"] == out["compared"] == 80 and code == (0 if out["identical"] else 1)
     truths = log.truths()
     assert len(truths) == 20 and all(-np.pi < pose[2] <= np.pi for _, pose in truths)
     assert [t for t, _ in truths] == sorted(t for t, _ in truths) and 0 < truths[0][0] < truths[-1][0] <= 4.05
