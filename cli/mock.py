@@ -140,7 +140,8 @@ def _serve_until_signalled(mock: MockHandle) -> None:
     "--truth-file",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
-    help="Write the true pose as JSON lines every 50 ms of robot time (robot_time, x, y, theta, wall_time).",
+    help="Write the true pose as JSON lines every 50 ms of robot time (robot_time, x, y, theta, wheel speeds left and "
+    "right in m/s, OI mode, wall_time).",
 )
 @click.option(
     "--can", "can_config", type=CanSpec(), default=None, help="Also send a CAN line sensor, e.g. virtual:antnav."

@@ -14,7 +14,7 @@ import click
 
 from antnav.cli.common import POSITIVE, json_option, map_option, robot_id_option, seed_option, zenoh_config_option
 from antnav.driver.interface import Robot
-from antnav.hil.loop import Loop, LoopConfig, LoopResult, RemoteControl, Terminated, raise_on_sigterm
+from antnav.hil.loop import Loop, LoopConfig, LoopResult, RemoteControl, Terminated, raise_on_termination
 from antnav.hil.recorder import Recorder, RecorderError
 from antnav.hil.runtime import (
     DEFAULT_FLOOR_SPEC,
@@ -122,7 +122,7 @@ def execute(
                 truth=truth,
                 on_tick=status,
             )
-            with raise_on_sigterm():
+            with raise_on_termination():
                 return loop.run()
     finally:
         if status is not None:
@@ -165,9 +165,9 @@ def run_guarded(body: Callable[[], int]) -> int:
         return body()
     except (SettingsError, BusError, RecorderError) as exc:
         raise click.ClickException(str(exc)) from None
-    except Terminated:
-        click.echo("antnav: terminated (SIGTERM); wheels stopped", err=True)
-        return 143
+    except Terminated as exc:
+        click.echo(f"antnav: terminated ({exc.signal_name}); wheels stopped", err=True)
+        return 128 + exc.signum
 
 
 def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:

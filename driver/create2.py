@@ -17,9 +17,13 @@ reader thread, for every frame (see :class:`SafetyConfig`):
   come back, driving works again.
 - no ``drive`` call for ``command_timeout`` while moving (the loop hung): the wheels are stopped.
 
-Exit of the context manager, :meth:`close`, any exception through ``with``, Ctrl-C, SIGTERM (turned into
-``SystemExit`` while a Create2 is open in the main thread) and interpreter exit all stop the wheels,
-pause the stream and leave the robot in Passive (Start, 128) so it charges.
+Exit of the context manager, :meth:`close`, any exception through ``with``, Ctrl-C, SIGTERM, SIGHUP and
+SIGQUIT (turned into ``SystemExit`` while a Create2 is open in the main thread) and interpreter exit all
+stop the wheels, pause the stream and leave the robot in Passive (Start, 128) so it charges. Deaths no
+handler sees (SIGKILL, the OOM killer, a native crash) and freezes (SIGSTOP, Ctrl-Z) are covered by the
+dead man (:mod:`antnav.driver.dead_man`), a watcher process started with the port that sends the same stop
+(:data:`DEAD_MAN_STOP`) the moment this process is gone; when the watcher dies instead, the driver stops
+the wheels and latches a :class:`SafetyStop`, so the run ends and the robot is left in Passive.
 
 Robot time: stream slots of 15 ms counted since the stream started, from the frames themselves (each
 good frame is one slot; slots lost to damaged frames are estimated from the garbage bytes between good
@@ -42,6 +46,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from types import FrameType, TracebackType
 
+from antnav.driver.dead_man import DeadMan, DeadManError
 from antnav.driver.errors import PortClosed, RobotModeError, RobotNotAnswering, StreamTooLarge, WrongBaud
 from antnav.driver.floor_signal import FloorSignal, parse_floor_spec
 from antnav.driver.interface import RobotError, RobotSample, RobotTimeout, SafetyStop
@@ -69,6 +74,12 @@ CONNECT_WAIT = 1.0
 MODE_SETTLE = 0.05
 #: close(): how long to wait for a frame that confirms the wheels stopped.
 STOP_CONFIRM_WAIT = 0.2
+#: What the dead man writes when this process is gone or frozen: complete any half-written command, stop
+#: the wheels and Start, which leaves the robot in Passive so it charges. The stream goes on: a frozen
+#: driver that wakes up reads Passive in the next frame and ends the run instead of driving on.
+DEAD_MAN_STOP = RESYNC + codec.drive_direct(left=0, right=0) + codec.start()
+#: Signals that end a run like Ctrl-C: the service manager's stop, a closed terminal or SSH link, Ctrl-\.
+TERMINATION_SIGNALS = (signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
 
 
 @dataclass(frozen=True)
@@ -140,20 +151,42 @@ class Create2:
         self._moving = False
         self._last_drive_wall = time.monotonic()
         self._closed = False
-        self._previous_sigterm: Callable[[int, FrameType | None], object] | int | None = None
+        self._previous_handlers: dict[int, Callable[[int, FrameType | None], object] | int | None] = {}
+        self._dead_man: DeadMan | None = None
         try:
             self.session = SerialSession(port, baud, self, reopen_interval=self.safety.recovery_interval)
         except BaseException:
             self.floor.close()
             raise
         try:
+            self._dead_man = self._start_dead_man()
             self.session.start()
             self._connect()
         except BaseException:
             self._release()
             raise
         _OPEN_ROBOTS.add(self)
-        self._install_sigterm()
+        self._install_signal_handlers()
+
+    def _start_dead_man(self) -> DeadMan:
+        """The watcher that stops the robot when this process dies or freezes (before any mode command)."""
+        fd = self.session.fileno()
+        if fd is None:
+            raise RobotError(
+                f"port {self.port!r} has no file descriptor, so nothing could stop the wheels if this process died: "
+                "use a device path, a pty or socket://host:port"
+            )
+        try:
+            return DeadMan(fd, DEAD_MAN_STOP, self._dead_man_died)
+        except DeadManError as exc:
+            raise RobotError(f"{exc}: refusing to drive without it") from None
+
+    def _dead_man_died(self) -> None:
+        """The watcher is gone (killed?): nothing would stop the robot if this process died now; end the run."""
+        if self._closed:
+            return
+        pid = self._dead_man.pid if self._dead_man is not None else "?"
+        self._trip(f"the dead man process (pid {pid}) that stops the wheels if this process dies is gone")
 
     # -- connecting ----------------------------------------------------------------------------------------
     def _send_mode_and_stream(self) -> None:
@@ -261,8 +294,7 @@ class Create2:
         elif values[35] != self._expected_mode and wall_time > self._mode_grace_until:
             self._trip(
                 f"the robot left {_mode_name(self._expected_mode)} mode on its own (now {_mode_name(values[35])}): "
-                "a button "
-                "press, the dock, or a low battery",
+                "a button press, the dock, a low battery, or the dead man stopped this process while it was frozen",
                 leave_passive=True,
             )
         elif values[26] > 0 and values[25] < self.safety.low_battery_fraction * values[26]:
@@ -293,6 +325,8 @@ class Create2:
             self._cond.notify_all()
 
     def on_idle(self, wall_time: float) -> None:
+        if self._dead_man is not None:
+            self._dead_man.beat()
         if not self._armed:
             return
         silent = wall_time - self._last_frame_wall
@@ -315,8 +349,15 @@ class Create2:
 
     def on_disconnect(self, error: Exception) -> None:
         self._last_recovery = -math.inf  # recover as soon as the port is back
+        if self._dead_man is not None:
+            with contextlib.suppress(DeadManError):  # a dead watcher has been reported by its monitor
+                self._dead_man.forget_port()
 
     def on_reconnect(self) -> None:
+        fd = self.session.fileno()
+        if self._dead_man is not None and fd is not None:
+            with contextlib.suppress(DeadManError):
+                self._dead_man.use_port(fd)
         now = time.monotonic()
         for frame in self.parser.flush():  # bytes of the old connection are not the start of new frames
             self._on_frame(frame.values, frame.raw, frame.slot * SLOT_MS / 1000.0, now)
@@ -409,7 +450,7 @@ class Create2:
         self._closed = True
         self._armed = False
         _OPEN_ROBOTS.discard(self)
-        self._restore_sigterm()
+        self._restore_signal_handlers()
         try:
             self._stop_and_confirm()
             self.session.write(codec.pause_resume_stream(False) + codec.start())
@@ -432,6 +473,8 @@ class Create2:
                     self._cond.wait(deadline - time.monotonic())
 
     def _release(self) -> None:
+        if self._dead_man is not None:
+            self._dead_man.disarm()  # before the port closes: the watcher lets go of its copy
         self.session.close()
         self.floor.close()
 
@@ -443,17 +486,19 @@ class Create2:
     ) -> None:
         self.close()
 
-    def _install_sigterm(self) -> None:
+    def _install_signal_handlers(self) -> None:
         if threading.current_thread() is not threading.main_thread():
             return
-        self._previous_sigterm = signal.signal(signal.SIGTERM, _sigterm_to_exit)
+        for signum in TERMINATION_SIGNALS:
+            self._previous_handlers[signum] = signal.signal(signum, _signal_to_exit)
 
-    def _restore_sigterm(self) -> None:
-        if self._previous_sigterm is None or threading.current_thread() is not threading.main_thread():
+    def _restore_signal_handlers(self) -> None:
+        if not self._previous_handlers or threading.current_thread() is not threading.main_thread():
             return
-        if signal.getsignal(signal.SIGTERM) is _sigterm_to_exit:
-            signal.signal(signal.SIGTERM, self._previous_sigterm)
-        self._previous_sigterm = None
+        for signum, previous in self._previous_handlers.items():
+            if signal.getsignal(signum) is _signal_to_exit and previous is not None:
+                signal.signal(signum, previous)
+        self._previous_handlers.clear()
 
 
 def _mode_name(value: int) -> str:
@@ -463,6 +508,7 @@ def _mode_name(value: int) -> str:
         return f"unknown ({value})"
 
 
-def _sigterm_to_exit(signum: int, frame: FrameType | None) -> None:
-    """SIGTERM while a Create2 is open: unwind like Ctrl-C, so ``with`` and ``finally`` stop the wheels."""
+def _signal_to_exit(signum: int, frame: FrameType | None) -> None:
+    """SIGTERM, SIGHUP or SIGQUIT while a Create2 is open: unwind like Ctrl-C, so ``with`` and ``finally``
+    stop the wheels."""
     raise SystemExit(128 + signum)

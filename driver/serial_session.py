@@ -119,6 +119,16 @@ class SerialSession:
     def is_open(self) -> bool:
         return self._port is not None
 
+    def fileno(self) -> int | None:
+        """The open port's file descriptor (None while it is closed, or for a URL without one, like loop://)."""
+        port = self._port
+        if port is None:
+            return None
+        try:
+            return port.fileno()
+        except (AttributeError, OSError, ValueError):  # pyserial's loop:// and friends have none
+            return None
+
     def start(self) -> None:
         self._thread.start()
 

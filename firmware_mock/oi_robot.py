@@ -140,6 +140,11 @@ class OIRobot:
         return self._substeps * SUBSTEP
 
     @property
+    def wheel_speeds(self) -> tuple[float, float]:
+        """(left, right) wheel speeds in m/s the motors are driven at now (0 after a stop or in Passive)."""
+        return self._wheels
+
+    @property
     def streaming(self) -> bool:
         """True while stream frames go out every slot."""
         return bool(self.stream_ids) and not self.stream_paused and self.mode != OIMode.OFF

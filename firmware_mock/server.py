@@ -367,11 +367,17 @@ class MockHandle:
     def _write_truth(self, robot_time: float, pose: NDArray[np.float64]) -> None:
         if self._truth_out is None:
             return
+        left, right = self.oi.wheel_speeds
         line = {
             "robot_time": round(robot_time, 6),
             "x": float(pose[0]),
             "y": float(pose[1]),
             "theta": float(pose[2]),
+            # What the motors do and the OI mode: how a test sees that the wheels stopped and the robot
+            # was left in Passive (0 Off, 1 Passive, 2 Safe, 3 Full), whoever sent the stop.
+            "left": float(left),
+            "right": float(right),
+            "mode": int(self.oi.mode),
             # CLOCK_MONOTONIC is one clock for every process on the machine: a reader in another process
             # pairs its samples (RobotSample.wall_time) with the truth of the same moment.
             "wall_time": time.monotonic(),

@@ -5,12 +5,14 @@ robot time even though a Create 2 streams every 15 ms, so a mock running N times
 N times faster and a slow laptop never changes the maths. The loop talks to :class:`antnav.driver.interface.Robot`
 only and never knows whether a serial Create 2 or the in-process simulator is behind it.
 
-Safety: every exit of :meth:`Loop.run` (localized, timeout, remote stop, an exception, Ctrl-C, SIGTERM via
-:func:`raise_on_sigterm`) stops the wheels in ``finally``. A stream that goes quiet for ``stall_after``
-robot seconds (converted to wall time at the pace the robot has been streaming, so a mock at speed 20 is
-caught as early in robot time as a real robot) stops the wheels at once (a Create 2 keeps its last
-velocity otherwise), and after ``lost_timeout`` wall seconds the run ends with :class:`RobotTimeout`.
-The checks run on every tick, overrun or not; an overrun only defers the optional extras (particles).
+Safety: every exit of :meth:`Loop.run` (localized, timeout, remote stop, an exception, Ctrl-C, SIGTERM,
+SIGHUP or SIGQUIT via :func:`raise_on_termination`) stops the wheels in ``finally``; deaths that no
+handler sees are the serial driver's dead man's business (:mod:`antnav.driver.dead_man`). A stream that
+goes quiet for ``stall_after`` robot seconds (converted to wall time at the pace the robot has been
+streaming, so a mock at speed 20 is caught as early in robot time as a real robot) stops the wheels at
+once (a Create 2 keeps its last velocity otherwise), and after ``lost_timeout`` wall seconds the run ends
+with :class:`RobotTimeout`. The checks run on every tick, overrun or not; an overrun only defers the
+optional extras (particles).
 
 The hot path is lean: one small JSON state message per tick on the bus; records are handed to the
 recorder's own thread; particles go out at most every ``particle_period`` of robot time.
@@ -54,25 +56,35 @@ PACE_WINDOW = 40
 MIN_STALL_WALL = 0.02
 
 
+#: Handled like SIGTERM: a closed terminal or dropped SSH link (SIGHUP) and Ctrl-\ (SIGQUIT) end the run too.
+TERMINATION_SIGNALS = (signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
+
+
 class Terminated(Exception):
-    """SIGTERM arrived; raised inside the loop so ``finally`` stops the wheels."""
+    """SIGTERM, SIGHUP or SIGQUIT arrived; raised inside the loop so ``finally`` stops the wheels."""
+
+    def __init__(self, signum: int) -> None:
+        self.signum = signum
+        self.signal_name = signal.Signals(signum).name
+        super().__init__(f"terminated by {self.signal_name}")
 
 
 @contextlib.contextmanager
-def raise_on_sigterm() -> Iterator[None]:
-    """Turn SIGTERM into :class:`Terminated` in the main thread for the duration (restored afterwards)."""
+def raise_on_termination() -> Iterator[None]:
+    """Turn the :data:`TERMINATION_SIGNALS` into :class:`Terminated` in the main thread for the duration."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def handler(signum: int, frame: Any) -> None:
-        raise Terminated("terminated by SIGTERM")
+        raise Terminated(signum)
 
-    previous = signal.signal(signal.SIGTERM, handler)
+    previous = {signum: signal.signal(signum, handler) for signum in TERMINATION_SIGNALS}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for signum, old in previous.items():
+            signal.signal(signum, old)
 
 
 class Command(Protocol):

@@ -18,7 +18,7 @@ from antnav.driver.interface import RobotSample, RobotTimeout, SafetyStop
 from antnav.driver.odometry import wheel_increment
 from antnav.firmware_mock.sim_robot import SimulatedRobot
 from antnav.firmware_mock.world import SimulatedWorld
-from antnav.hil.loop import TICK_PERIOD, Loop, LoopConfig, RemoteControl, Terminated, raise_on_sigterm
+from antnav.hil.loop import TICK_PERIOD, Loop, LoopConfig, RemoteControl, Terminated, raise_on_termination
 from antnav.hil.recorder import Recorder, read_run
 from antnav.hil.zenoh_bus import Bus, free_tcp_endpoint, make_config
 from antnav.localization.boundary_map import load_map
@@ -203,17 +203,19 @@ def test_a_localizer_crash_stops_the_wheels(boundary):
     assert robot.calls[-1] == ("stop",)
 
 
-def test_sigterm_raises_inside_the_loop_and_stops_the_wheels(boundary):
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT])
+def test_termination_signals_raise_inside_the_loop_and_stop_the_wheels(boundary, signum):
     robot = StreamRobot()
 
-    def send_sigterm(loc):
+    def send_signal(loc):
         if loc.steps == 5:
-            os.kill(os.getpid(), signal.SIGTERM)
+            os.kill(os.getpid(), signum)
 
-    previous = signal.getsignal(signal.SIGTERM)
-    with raise_on_sigterm(), pytest.raises(Terminated):
-        Loop(robot, ScriptedLocalizer(localize_after=None, on_step=send_sigterm), boundary).run()
-    assert signal.getsignal(signal.SIGTERM) is previous
+    previous = signal.getsignal(signum)
+    with raise_on_termination(), pytest.raises(Terminated) as raised:
+        Loop(robot, ScriptedLocalizer(localize_after=None, on_step=send_signal), boundary).run()
+    assert raised.value.signum == signum and raised.value.signal_name == signal.Signals(signum).name
+    assert signal.getsignal(signum) is previous
     assert robot.calls[-1] == ("stop",)
 
 
