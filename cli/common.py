@@ -51,3 +51,14 @@ def robot_id_option(default: str) -> Any:
     return click.option(
         "--robot-id", default=default, show_default=True, help="Zenoh keys live under antnav/<robot-id>/."
     )
+
+
+overwrite_option = click.option("--overwrite", is_flag=True, help="Replace the --record file if it exists.")
+
+
+def refuse_existing_record(path: Path | None, overwrite: bool) -> None:
+    """``--record`` never silently replaces a log: checked before any port is opened."""
+    from antnav.hil.recorder import existing_log_message
+
+    if path is not None and path.exists() and not overwrite:
+        raise click.BadParameter(existing_log_message(path), param_hint="--record")

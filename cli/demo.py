@@ -16,7 +16,15 @@ from typing import Any
 import click
 import numpy as np
 
-from antnav.cli.common import POSITIVE, json_option, map_option, robot_id_option, zenoh_config_option
+from antnav.cli.common import (
+    POSITIVE,
+    json_option,
+    map_option,
+    overwrite_option,
+    refuse_existing_record,
+    robot_id_option,
+    zenoh_config_option,
+)
 from antnav.cli.run import RunOptions, execute, result_json, result_text, run_guarded
 from antnav.hil.loop import LoopResult
 from antnav.localization.boundary_map import BoundaryMap
@@ -117,6 +125,7 @@ def errors(result: LoopResult, truth_pose: Any) -> dict[str, Any]:
     default=None,
     help="MCAP log path (default: antnav-runs/demo-<map>-<time>.mcap).",
 )
+@overwrite_option
 @zenoh_config_option
 @robot_id_option("demo")
 @click.option(
@@ -133,6 +142,7 @@ def command(
     seed: int,
     faults: str | None,
     record: Path | None,
+    overwrite: bool,
     zenoh_config: Path | None,
     robot_id: str,
     timeout: float,
@@ -145,11 +155,13 @@ def command(
         from antnav.firmware_mock.server import serve_mock
 
         record_path = record or default_record_path(boundary.name)
+        refuse_existing_record(record_path, overwrite)
         options = RunOptions(
             boundary=boundary,
             robot_id=robot_id,
             seed=seed,
             record=record_path,
+            overwrite=overwrite,
             zenoh_config=zenoh_config,
             until="localized",
             timeout=timeout,

@@ -10,26 +10,31 @@ from typing import Any
 import click
 
 from antnav.cli.common import json_option, zenoh_config_option
+from antnav.hil.log_reader import LogFormatError, LogReader, open_log
 from antnav.hil.loop import PARTICLE_PERIOD
-from antnav.hil.recorder import LogFormatError, RunLog, read_run
 from antnav.hil.replay import ReplayedTick, ReplayResult, replay
 from antnav.hil.runtime import SettingsError
 from antnav.hil.state import particles_message, pose_array, pose_dict
 from antnav.hil.zenoh_bus import Bus, BusError, open_bus
 
+#: Exit status of a log with ticks missing inside it (damaged chunks, recorder drops) whose remaining
+#: estimates reproduce (0: reproduced, 1: NOT reproduced, 2: not an antnav log or bad options).
+EXIT_DAMAGED = 3
+#: Points kept per path for --plot: a whole run at any length, thinned evenly (every 2nd, 4th, ... point).
+PLOT_POINTS = 20_000
+
 
 class Publisher:
     """Streams a replay to Zenoh at ``rate`` times robot time (0: as fast as possible), like a live loop."""
 
-    def __init__(self, bus: Bus, log: RunLog, rate: float) -> None:
+    def __init__(self, bus: Bus, log: LogReader, rate: float) -> None:
         self.bus = bus
         self.rate = rate
-        self.truths = log.truths()
-        self._truth_index = 0
         self._started: float | None = None
         self._t0 = 0.0
         self._last_particles = -1e9
-        bus.declare_queryable("map", lambda: log.metadata["map_geojson"])
+        geojson = log.metadata["map_geojson"]
+        bus.declare_queryable("map", lambda: geojson)
         bus.liveliness_token()
 
     def __call__(self, tick: ReplayedTick, localizer: Any) -> None:
@@ -47,18 +52,49 @@ class Publisher:
             if particles is not None:
                 weights = getattr(localizer, "weights", None)
                 self.bus.publish("particles", particles_message(tick.robot_time, particles, weights))
-            truth = self._truth_at(tick.robot_time)
-            if truth is not None:
-                self.bus.publish("truth", {"robot_time": tick.robot_time, "pose": pose_dict(truth)})
-
-    def _truth_at(self, robot_time: float) -> Any:
-        """The last recorded truth at or before ``robot_time`` (truth is recorded at 5 Hz)."""
-        while self._truth_index + 1 < len(self.truths) and self.truths[self._truth_index + 1][0] <= robot_time:
-            self._truth_index += 1
-        return self.truths[self._truth_index][1] if self.truths else None
+            if tick.truth is not None:
+                self.bus.publish("truth", {"robot_time": tick.robot_time, "pose": pose_dict(tick.truth)})
 
 
-def plot_run(path: Path, result: ReplayResult, log: RunLog, particles: Any) -> None:
+class ThinnedPath:
+    """At most ``limit`` points of a path of any length, evenly spaced: when full, every other point goes
+    and only every 2nd (4th, ...) new one is kept (bounded memory for a plot of a whole day of log)."""
+
+    def __init__(self, limit: int = PLOT_POINTS) -> None:
+        self.limit = limit
+        self.points: list[Any] = []
+        self._stride = 1
+        self._seen = 0
+
+    def add(self, point: Any) -> None:
+        if self._seen % self._stride == 0:
+            self.points.append(point)
+            if len(self.points) > self.limit:
+                self.points = self.points[::2]
+                self._stride *= 2
+        self._seen += 1
+
+
+class PlotData:
+    """What --plot draws, gathered tick by tick: thinned paths and the last particle set."""
+
+    def __init__(self) -> None:
+        self.estimates = ThinnedPath()
+        self.truths = ThinnedPath()
+        self.particles: Any = None
+        self._last_truth: Any = None
+
+    def __call__(self, tick: ReplayedTick, localizer: Any) -> None:
+        self.particles = getattr(localizer, "particles", None)
+        pose = tick.state.get("pose")
+        if pose is not None:
+            self.estimates.add(pose_array(pose))
+        if tick.truth is not None and tick.truth is not self._last_truth:
+            self._last_truth = tick.truth
+            self.truths.add(tick.truth)
+
+
+def plot_run(path: Path, result: ReplayResult, log: LogReader, data: PlotData) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -68,11 +104,9 @@ def plot_run(path: Path, result: ReplayResult, log: RunLog, particles: Any) -> N
 
     fig, ax = plt.subplots(figsize=(8, 7))
     artists = RunArtists(ax, result.boundary)
-    estimates = [pose_array(s["pose"]) for s in result.states if s.get("pose") is not None]
-    truths = [pose for _, pose in log.truths()]
     final = result.final or {}
     title = f"{log.path.name}: {final.get('phase', '?')} after {final.get('robot_time', 0.0):.1f} s"
-    artists.update(estimates=estimates, truths=truths, particles=particles, title=title)
+    artists.update(estimates=data.estimates.points, truths=data.truths.points, particles=data.particles, title=title)
     fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
 
@@ -108,34 +142,35 @@ def command(
     zenoh_config: Path | None,
     as_json: bool,
 ) -> int:
-    """Re-run the localizer on FILE's recorded inputs; exit 1 if the recorded estimates are not reproduced."""
+    """Re-run the localizer on FILE's recorded inputs; exit 1 if the recorded estimates are not reproduced,
+    3 if the log is damaged (ticks lost inside it) but what remains reproduces."""
     try:
-        log = read_run(file)
+        log = open_log(file)
     except LogFormatError as exc:
         raise click.BadParameter(str(exc), param_hint="FILE") from None
-    if log.truncated:
-        click.echo(f"warning: {file} is truncated ({log.truncation_reason}); replaying up to the cut", err=True)
-    last_particles: dict[str, Any] = {}
+    with log:
+        plot_data = PlotData() if plot is not None else None
+        try:
+            if publish:
+                with open_bus(robot_id or str(log.metadata.get("robot_id", "robot")), zenoh_config) as bus:
+                    publisher = Publisher(bus, log, rate)
 
-    def keep_particles(tick: ReplayedTick, localizer: Any) -> None:
-        last_particles["p"] = getattr(localizer, "particles", None)
+                    def both(tick: ReplayedTick, localizer: Any) -> None:
+                        publisher(tick, localizer)
+                        if plot_data is not None:
+                            plot_data(tick, localizer)
 
-    try:
-        if publish:
-            with open_bus(robot_id or str(log.metadata.get("robot_id", "robot")), zenoh_config) as bus:
-                publisher = Publisher(bus, log, rate)
-
-                def both(tick: ReplayedTick, localizer: Any) -> None:
-                    publisher(tick, localizer)
-                    keep_particles(tick, localizer)
-
-                result = replay(log, overrides, on_tick=both)
-        else:
-            result = replay(log, overrides, on_tick=keep_particles if plot else None)
-    except (SettingsError, BusError) as exc:
-        raise click.ClickException(str(exc)) from None
-    if plot is not None:
-        plot_run(plot, result, log, last_particles.get("p"))
+                    result = replay(log, overrides, on_tick=both)
+            else:
+                result = replay(log, overrides, on_tick=plot_data)
+        except (SettingsError, BusError) as exc:
+            raise click.ClickException(str(exc)) from None
+        if log.truncated:
+            click.echo(f"warning: {file} is truncated ({log.truncation_reason}); replayed up to the cut", err=True)
+        if result.damaged:
+            click.echo(f"warning: {file} is damaged: {_damage_text(result)}", err=True)
+        if plot is not None and plot_data is not None:
+            plot_run(plot, result, log, plot_data)
     summary = {
         "identical": result.identical,
         "mismatches": result.mismatches,
@@ -144,6 +179,11 @@ def command(
         "compared": result.compared,
         "localized": result.localized,
         "truncated": result.truncated,
+        "damaged": result.damaged,
+        "ticks_lost": result.ticks_lost,
+        "damaged_chunks": result.damaged_chunks,
+        "bytes_skipped": result.bytes_skipped,
+        "uncompared": result.uncompared,
         "overrides": list(overrides),
         "final": result.final,
         "plot": str(plot) if plot else None,
@@ -152,13 +192,24 @@ def command(
         click.echo(json.dumps(summary))
     else:
         click.echo(_text(result, overrides))
-    return 0 if result.identical or overrides else 1
+    if not (result.identical or overrides):
+        return 1
+    return EXIT_DAMAGED if result.damaged else 0
+
+
+def _damage_text(result: ReplayResult) -> str:
+    return (
+        f"{result.ticks_lost} ticks lost ({result.damaged_chunks} damaged regions, {result.bytes_skipped} bytes "
+        f"skipped); the {result.uncompared} ticks after the first loss were re-run without the lost inputs and "
+        "not compared"
+    )
 
 
 def _text(result: ReplayResult, overrides: tuple[str, ...]) -> str:
     verdict = "localized" if result.localized else "not localized"
     if result.identical:
-        head = f"replayed {result.ticks} ticks: identical to the recorded estimates (bit for bit)"
+        upto = " up to the first lost tick" if result.damaged else ""
+        head = f"replayed {result.ticks} ticks: identical to the recorded estimates{upto} (bit for bit)"
     elif overrides:
         head = (
             f"replayed {result.ticks} ticks with {', '.join(overrides)}: {result.mismatches} ticks differ from the log"

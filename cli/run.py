@@ -12,7 +12,16 @@ from typing import Any, TextIO
 
 import click
 
-from antnav.cli.common import POSITIVE, json_option, map_option, robot_id_option, seed_option, zenoh_config_option
+from antnav.cli.common import (
+    POSITIVE,
+    json_option,
+    map_option,
+    overwrite_option,
+    refuse_existing_record,
+    robot_id_option,
+    seed_option,
+    zenoh_config_option,
+)
 from antnav.driver.interface import Robot
 from antnav.hil.loop import Loop, LoopConfig, LoopResult, RemoteControl, Terminated, raise_on_termination
 from antnav.hil.recorder import Recorder, RecorderError
@@ -70,6 +79,7 @@ class RunOptions:
     overrides: tuple[str, ...] = ()
     seed: int = 0
     record: Path | None = None
+    overwrite: bool = False
     zenoh_config: Path | None = None
     until: str = "localized"
     timeout: float | None = None
@@ -108,7 +118,9 @@ def execute(
                 where = ", ".join(bus.listen_endpoints) or "as configured"
                 click.echo(f"zenoh: antnav/{options.robot_id}/... on {where} (antnav view --connect ...)", err=True)
             if options.record is not None:
-                recorder = Recorder(options.record, info, options.boundary, robot_id=options.robot_id)
+                recorder = Recorder(
+                    options.record, info, options.boundary, robot_id=options.robot_id, overwrite=options.overwrite
+                )
             remote = RemoteControl() if options.allow_remote_control else None
             config = LoopConfig(robot_id=options.robot_id, until=options.until, timeout=options.timeout)
             loop = Loop(
@@ -193,6 +205,7 @@ def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
     help="TOML settings: [floor] spec = ... (from `antnav calibrate`), [localizer] overrides.",
 )
 @click.option("--record", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write an MCAP log.")
+@overwrite_option
 @robot_id_option("robot")
 @zenoh_config_option
 @click.option("--until", type=click.Choice(["localized", "forever"]), default="localized", show_default=True)
@@ -212,6 +225,7 @@ def command(
     sensor: str | None,
     config_file: Path | None,
     record: Path | None,
+    overwrite: bool,
     robot_id: str,
     zenoh_config: Path | None,
     until: str,
@@ -227,6 +241,7 @@ def command(
     def body() -> int:
         from antnav.driver.create2 import Create2
 
+        refuse_existing_record(record, overwrite)
         settings = load_settings(config_file)
         floor_spec = sensor or settings.floor_spec or DEFAULT_FLOOR_SPEC
         options = RunOptions(
@@ -236,6 +251,7 @@ def command(
             overrides=(*settings.overrides, *overrides),
             seed=seed,
             record=record,
+            overwrite=overwrite,
             zenoh_config=zenoh_config,
             until=until,
             timeout=timeout,

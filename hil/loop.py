@@ -448,6 +448,7 @@ class Loop:
             frames_bad=sample.frames_bad,
             compute_time=compute,
             overruns=self.stats.overruns,
+            recorder_dropped=self.recorder.dropped if self.recorder is not None else 0,
         )
         if not paused:  # tick numbers count localizer steps: the index replay uses
             self._tick += 1

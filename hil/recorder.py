@@ -1,9 +1,15 @@
-"""MCAP recording of a run, crash-safe, and reading it back (also from a truncated file).
+"""MCAP recording of a run, crash-safe and bounded (reading it back: :mod:`antnav.hil.log_reader`).
 
 The loop hands every record to :class:`Recorder` without waiting: a single writer thread (mcap's Writer
 is not thread-safe, mcap#1137) encodes the JSON, writes it and flushes about once a second with an
 fsync, so a killed process or a power cut loses at most about a second of log while complete files keep
-mcap's chunking, compression and index.
+mcap's chunking, compression and index. Each flushed chunk carries a CRC, so a reader can tell a damaged
+chunk from a sound one and skip only that.
+
+The queue between the loop and the writer is bounded (:data:`QUEUE_LIMIT` records): a disk slower than
+the loop costs records, never the loop's memory or time. What is dropped is counted
+(:attr:`Recorder.dropped`, the ``recorder_dropped`` field of every state message) and said in the log
+itself (a ``/antnav/log`` warning at the next flush); replay reports the ticks it lacks.
 
 Topics (JSON messages; the visual ones use the official Foxglove schemas so the log opens in the
 Foxglove app):
@@ -39,30 +45,28 @@ import os
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.records import Channel, DataEnd, Footer, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from numpy.typing import ArrayLike
 
 from antnav.driver.interface import RobotSample
 from antnav.hil import foxglove
+from antnav.hil.log_reader import METADATA_NAME, PROFILE
 from antnav.hil.state import TickRecord, particles_message
 from antnav.localization.boundary_map import BoundaryMap
 
-PROFILE = "antnav"
-METADATA_NAME = "antnav"
-FORMAT_VERSION = 2  # 2: particle columns as base64 float32
+#: 2: particle columns as base64 float32; 3: the channel table in the metadata, recorder_dropped in states.
+FORMAT_VERSION = 3
+#: Records the writer thread may lag behind (about 25 s of robot time at real time, 1 s of wall time at
+#: speed 20); beyond that new records are dropped and counted. A particle set is the largest (~40 KB).
+QUEUE_LIMIT = 4096
 #: At most this many particles go into the foxglove.PosesInFrame topic: arrows get slow in the app, and
 #: encoding 500 took ~2 ms of GIL per set (100 ms per wall second at speed 20), 100 take 0.4 ms.
 MAX_PARTICLE_POSES = 100
-#: Largest record the reader accepts (a corrupted length must not allocate gigabytes).
-RECORD_SIZE_LIMIT = 256 * 2**20
 
 TOPICS: dict[str, str] = {
     "/antnav/input": "antnav.TickInput",
@@ -85,10 +89,6 @@ class RecorderError(RuntimeError):
     """The log cannot be written (disk full, path not writable); the message names the file."""
 
 
-class LogFormatError(ValueError):
-    """The file is not an antnav MCAP log; the message says why in one line."""
-
-
 #: What the writer thread sees when nothing arrived before the next flush is due.
 _IDLE = (lambda: None, ())
 
@@ -101,8 +101,9 @@ class Recorder:
     """Writes one run to an MCAP file from a background thread; every method returns at once.
 
     ``run_info`` is the run's metadata (JSON-able values); ``boundary`` is drawn once at the start.
-    A failure of the writer thread is raised as :class:`RecorderError` by the next call, so the loop
-    stops (and stops the wheels) instead of driving on without the log the user asked for.
+    An existing file is refused unless ``overwrite``. A failure of the writer thread is raised as
+    :class:`RecorderError` by the next call, so the loop stops (and stops the wheels) instead of driving
+    on without the log the user asked for.
     """
 
     def __init__(
@@ -114,25 +115,41 @@ class Recorder:
         robot_id: str = "robot",
         flush_interval: float = 1.0,
         time_base_ns: int | None = None,
+        overwrite: bool = False,
+        queue_limit: int = QUEUE_LIMIT,
     ) -> None:
         self.path = Path(path)
         self.robot_id = robot_id
         self.flush_interval = float(flush_interval)
         self.time_base_ns = time.time_ns() if time_base_ns is None else int(time_base_ns)
+        #: Records refused because the writer thread was :data:`QUEUE_LIMIT` records behind.
+        self.dropped = 0
+        self._dropped_logged = 0
+        self._last_log_time = self.time_base_ns
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(self.path, "wb")  # noqa: SIM115 - closed by the writer thread
+            try:
+                self._file = open(self.path, "wb" if overwrite else "xb")  # noqa: SIM115 - the writer thread closes it
+            except FileExistsError:
+                raise RecorderError(existing_log_message(self.path)) from None
         except OSError as exc:
             raise RecorderError(f"cannot write the log {str(self.path)!r}: {exc.strerror or exc}") from exc
         self._writer = Writer(self._file, compression=CompressionType.ZSTD)
         self._writer.start(profile=PROFILE, library=f"antnav {run_info.get('package_version', '')}".strip())
         self._channels = self._register_channels()
         self._sequence = dict.fromkeys(self._channels, 0)
-        metadata = {"format_version": FORMAT_VERSION, "time_base_ns": self.time_base_ns, **run_info}
+        metadata = {
+            "format_version": FORMAT_VERSION,
+            "time_base_ns": self.time_base_ns,
+            # The channel table again, outside any chunk: messages decode even if the chunk holding the
+            # Channel records is the one a damaged disk lost.
+            "channels": {str(channel_id): topic for topic, channel_id in self._channels.items()},
+            **run_info,
+        }
         self._writer.add_metadata(METADATA_NAME, {k: json.dumps(v) for k, v in metadata.items()})
         self._write_json("/antnav/boundary", self.time_base_ns, foxglove.boundary_scene(self.time_base_ns, boundary))
         self._flush()
-        self._queue: queue.SimpleQueue[tuple[Callable[..., None], tuple[Any, ...]] | None] = queue.SimpleQueue()
+        self._queue: queue.Queue[tuple[Callable[..., None], tuple[Any, ...]] | None] = queue.Queue(queue_limit)
         self._error: BaseException | None = None
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="antnav-mcap-writer", daemon=True)
@@ -171,7 +188,12 @@ class Recorder:
         if self._closed:
             return
         self._closed = True
-        self._queue.put(None)
+        while self._thread.is_alive():  # a writer that failed no longer drains a full queue
+            try:
+                self._queue.put(None, timeout=0.1)
+                break
+            except queue.Full:
+                continue
         self._thread.join()
         if self._error is not None:
             raise RecorderError(f"writing the log {str(self.path)!r} failed: {self._error}") from self._error
@@ -186,7 +208,10 @@ class Recorder:
         if self._error is not None:
             raise RecorderError(f"writing the log {str(self.path)!r} failed: {self._error}") from self._error
         if not self._closed:
-            self._queue.put((fn, args))
+            try:
+                self._queue.put_nowait((fn, args))
+            except queue.Full:  # the disk is slower than the loop: lose this record, not the loop's pace
+                self.dropped += 1
 
     # -- the writer thread ----------------------------------------------------------------------------
     def _run(self) -> None:
@@ -203,8 +228,10 @@ class Recorder:
                     fn, args = item
                     fn(*args)
                 if time.monotonic() >= next_flush:
+                    self._log_drops()
                     self._flush()
                     next_flush = time.monotonic() + self.flush_interval
+            self._log_drops()
             self._writer.finish()
         except BaseException as exc:  # reported to the loop by the next call or by close()
             self._error = exc
@@ -214,6 +241,18 @@ class Recorder:
     def _flush(self) -> None:
         self._writer.flush()
         os.fsync(self._file.fileno())
+
+    def _log_drops(self) -> None:
+        """Say in the log itself that records are missing (once per flush while it goes on)."""
+        dropped = self.dropped
+        if dropped > self._dropped_logged:
+            message = (
+                f"recorder queue full: {dropped - self._dropped_logged} records dropped since the last report, "
+                f"{dropped} in all (the disk is slower than the loop)"
+            )
+            self._dropped_logged = dropped
+            log_time = self._last_log_time
+            self._write_json("/antnav/log", log_time, foxglove.log(log_time, foxglove.LOG_WARNING, message))
 
     def _register_channels(self) -> dict[str, int]:
         schema_ids: dict[str, int] = {}
@@ -229,6 +268,7 @@ class Recorder:
         return self.time_base_ns + round(robot_time * 1e9)
 
     def _write_json(self, topic: str, log_time: int, message: dict[str, Any]) -> None:
+        self._last_log_time = max(self._last_log_time, log_time)
         self._sequence[topic] += 1
         self._writer.add_message(self._channels[topic], log_time, _dumps(message), log_time, self._sequence[topic])
 
@@ -282,78 +322,6 @@ class Recorder:
         self._write_json("/antnav/log", log_time, foxglove.log(log_time, level, message))
 
 
-# -- reading ------------------------------------------------------------------------------------------
-@dataclass
-class RunLog:
-    """An antnav MCAP log read back: metadata and the decoded messages of every topic, in file order."""
-
-    path: Path
-    metadata: dict[str, Any]
-    messages: dict[str, list[tuple[int, dict[str, Any]]]] = field(default_factory=dict)
-    schemas: dict[str, str] = field(default_factory=dict)  # topic -> schema name
-    #: The file ended before mcap's footer (crash, SIGKILL, power loss): messages up to the cut only.
-    truncated: bool = False
-    #: Why reading stopped early, for the warning.
-    truncation_reason: str = ""
-
-    def topic(self, name: str) -> list[dict[str, Any]]:
-        return [message for _, message in self.messages.get(name, [])]
-
-    def robot_time(self, log_time: int) -> float:
-        """Robot seconds of a message's log time (log times are the time base plus the robot time)."""
-        return (log_time - int(self.metadata.get("time_base_ns", 0))) / 1e9
-
-    def truths(self) -> list[tuple[float, np.ndarray]]:
-        """The mock's ground truth as (robot time, planar pose) pairs."""
-        return [
-            (self.robot_time(t), foxglove.planar_pose(m["pose"])) for t, m in self.messages.get("/antnav/truth", [])
-        ]
-
-
-def read_run(path: str | Path) -> RunLog:
-    """Read an antnav log linearly; a truncated file yields what was flushed before the cut.
-
-    ``make_reader`` cannot be used: it reads the footer first and fails on every truncated file.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise LogFormatError(f"{str(path)!r} not found: pass the path of an MCAP log written by antnav")
-    with open(path, "rb") as f:
-        if f.read(8) != b"\x89MCAP0\r\n":
-            raise LogFormatError(f"{str(path)!r} is not an MCAP file (wrong magic bytes)")
-        f.seek(0)
-        metadata: dict[str, Any] | None = None
-        channels: dict[int, Channel] = {}
-        schema_names: dict[int, str] = {}
-        messages: dict[str, list[tuple[int, dict[str, Any]]]] = {}
-        complete = False
-        reason = ""
-        profile = None
-        try:
-            for record in _records(f):
-                if isinstance(record, Header):
-                    profile = record.profile
-                elif isinstance(record, Metadata) and record.name == METADATA_NAME and metadata is None:
-                    metadata = {k: json.loads(v) for k, v in record.metadata.items()}
-                elif isinstance(record, Schema):
-                    schema_names[record.id] = record.name
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                elif isinstance(record, Message):
-                    channel = channels[record.channel_id]
-                    messages.setdefault(channel.topic, []).append((record.log_time, json.loads(record.data)))
-                elif isinstance(record, DataEnd | Footer):
-                    complete = True
-                    break
-        except Exception as exc:  # the stream reader's error type on a cut record varies
-            reason = f"{type(exc).__name__}: {exc}".splitlines()[0]
-    if profile != PROFILE or metadata is None:
-        raise LogFormatError(f"{str(path)!r} is an MCAP file but not an antnav log (no antnav metadata)")
-    if not complete and not reason:
-        reason = "the file ends before the MCAP footer"
-    topics = {ch.topic: schema_names.get(ch.schema_id, "") for ch in channels.values()}
-    return RunLog(path, metadata, messages, topics, truncated=not complete, truncation_reason=reason)
-
-
-def _records(f: Any) -> Iterator[Any]:
-    yield from StreamReader(f, record_size_limit=RECORD_SIZE_LIMIT).records
+def existing_log_message(path: Path) -> str:
+    """The one line for a ``--record`` path that exists (checked before the robot is touched, too)."""
+    return f"the log {str(path)!r} exists: pass --overwrite to replace it, or choose another --record path"

@@ -4,18 +4,24 @@ The localizer is pure and seeded, and the log stores its exact inputs (JSON floa
 so with the recorded parameters and seed the replay must reproduce every recorded estimate exactly; any
 difference is a determinism bug and is reported tick by tick. With extra overrides the same inputs show
 what other parameters would have done on a real log.
+
+The log is streamed (:mod:`antnav.hil.log_reader`): memory stays that of one chunk whatever the log's
+length. Ticks missing from the log (a damaged chunk skipped by the reader, records the recorder dropped)
+are counted as ``ticks_lost``; the localizer cannot know what it missed, so from the first loss on it
+goes on with the inputs that are there and its estimates are no longer compared with the recorded ones.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 
+from antnav.hil.foxglove import planar_pose
+from antnav.hil.log_reader import Damage
 from antnav.hil.loop import phase_name
-from antnav.hil.recorder import RunLog
 from antnav.hil.runtime import localizer_from_run_info
 from antnav.hil.state import pose_dict
 from antnav.localization.boundary_map import BoundaryMap
@@ -30,24 +36,35 @@ class ReplayedTick:
     state: dict[str, Any]  # the recorded state message with the replayed estimate, phase and command
     recorded: dict[str, Any] | None
     matches: bool
+    truth: Any = None  # the last recorded true pose at or before this tick (a mock's), or None
 
 
 @dataclass
 class ReplayResult:
     ticks: int
     mismatches: int
-    compared: int  # ticks that had a recorded state to compare with
+    compared: int  # ticks before the first loss that had a recorded state to compare with
     first_mismatch: int | None
     localized: bool
     truncated: bool
     boundary: BoundaryMap
     final: dict[str, Any] | None
-    states: list[dict[str, Any]] = field(default_factory=list)
+    #: Ticks missing from the log (damaged chunks, records the recorder dropped).
+    ticks_lost: int = 0
+    #: Damaged regions the reader skipped, and their bytes.
+    damaged_chunks: int = 0
+    bytes_skipped: int = 0
+    #: Ticks re-run after the first loss: their estimates cannot be compared with the log.
+    uncompared: int = 0
+
+    @property
+    def damaged(self) -> bool:
+        return self.ticks_lost > 0 or self.damaged_chunks > 0
 
     @property
     def identical(self) -> bool:
-        """Every recorded estimate reproduced; a cut log may lack the state of its very last input."""
-        missing = self.ticks - self.compared
+        """Every recorded estimate before the first loss reproduced; a cut log may lack its last state."""
+        missing = self.ticks - self.uncompared - self.compared
         return self.ticks > 0 and self.mismatches == 0 and missing <= (1 if self.truncated else 0)
 
 
@@ -65,45 +82,100 @@ def _outputs(localizer: Any, command: Any, estimate: Any) -> dict[str, Any]:
     }
 
 
+class RecordedRun(Protocol):
+    """A log to replay: :class:`antnav.hil.log_reader.LogReader` (streamed) or ``RunLog`` (in memory)."""
+
+    metadata: dict[str, Any]
+    truncated: bool
+    damage: list[Damage]
+
+    @property
+    def bytes_skipped(self) -> int: ...
+
+    def stream(self) -> Iterator[tuple[str, int, dict[str, Any]]]: ...
+
+
+class _Comparison:
+    """Pairs each re-run step with its recorded state, which the log holds right after the step's input."""
+
+    def __init__(self, on_tick: Callable[[ReplayedTick, Any], None] | None) -> None:
+        self.on_tick = on_tick
+        self.ticks = self.compared = self.mismatches = self.lost = self.uncompared = 0
+        self.first_mismatch: int | None = None
+        self.final: dict[str, Any] | None = None
+        self.truth: Any = None
+        self._expected_tick = 0  # a run's inputs count from tick 0
+        self._pending: tuple[dict[str, Any], dict[str, Any]] | None = None  # (input, outputs) awaiting its state
+
+    def stepped(self, message: dict[str, Any], outputs: dict[str, Any], localizer: Any) -> None:
+        self.finish(localizer)
+        tick = int(message["tick"])
+        if tick > self._expected_tick:
+            self.lost += tick - self._expected_tick
+        self._expected_tick = tick + 1
+        self.ticks += 1
+        if self.lost:
+            self.uncompared += 1
+        self._pending = (message, outputs)
+
+    def recorded(self, state: dict[str, Any], localizer: Any) -> None:
+        if self._pending is not None and self._pending[0]["tick"] == state.get("tick"):
+            self.finish(localizer, state)
+
+    def finish(self, localizer: Any, before: dict[str, Any] | None = None) -> None:
+        """Close the pending step (with its recorded state, or without when the log lost it)."""
+        if self._pending is None:
+            return
+        message, outputs = self._pending
+        self._pending = None
+        matches = True
+        if before is not None and not self.lost:
+            self.compared += 1
+            matches = all(before.get(k) == v for k, v in outputs.items())
+            if not matches:
+                self.mismatches += 1
+                if self.first_mismatch is None:
+                    self.first_mismatch = message["tick"]
+        base = before or {"tick": message["tick"], "robot_time": message["robot_time"], "floor": message["floor"]}
+        self.final = {**base, **outputs}
+        if self.on_tick is not None:
+            replayed = ReplayedTick(message["tick"], message["robot_time"], self.final, before, matches, self.truth)
+            self.on_tick(replayed, localizer)
+
+
 def replay(
-    log: RunLog,
+    log: RecordedRun,
     overrides: tuple[str, ...] = (),
     on_tick: Callable[[ReplayedTick, Any], None] | None = None,
 ) -> ReplayResult:
-    """Step a freshly built localizer through every recorded input; ``on_tick(tick, localizer)`` each step."""
+    """Step a freshly built localizer through every recorded input; ``on_tick(tick, localizer)`` each step.
+
+    ``log`` is read once, message by message (:func:`antnav.hil.log_reader.open_log` streams a file).
+    """
     localizer, boundary, _ = localizer_from_run_info(log.metadata, overrides)
-    recorded = {m["tick"]: m for m in log.topic("/antnav/state")}
-    mismatches = compared = 0
-    first_mismatch = None
-    final = None
-    states = []
-    inputs = log.topic("/antnav/input")
-    for message in inputs:
-        dx, dy, dtheta = message["odometry_delta"]
-        command, estimate = localizer.step((dx, dy, dtheta), bool(message["floor"]))
-        outputs = _outputs(localizer, command, estimate)
-        before = recorded.get(message["tick"])
-        matches = True
-        if before is not None:
-            compared += 1
-            matches = all(before.get(k) == v for k, v in outputs.items())
-            if not matches:
-                mismatches += 1
-                if first_mismatch is None:
-                    first_mismatch = message["tick"]
-        base = before or {"tick": message["tick"], "robot_time": message["robot_time"], "floor": message["floor"]}
-        final = {**base, **outputs}
-        states.append(final)
-        if on_tick is not None:
-            on_tick(ReplayedTick(message["tick"], message["robot_time"], final, before, matches), localizer)
+    comparison = _Comparison(on_tick)
+    for topic, _, message in log.stream():
+        if topic == "/antnav/input":
+            dx, dy, dtheta = message["odometry_delta"]
+            command, estimate = localizer.step((dx, dy, dtheta), bool(message["floor"]))
+            comparison.stepped(message, _outputs(localizer, command, estimate), localizer)
+        elif topic == "/antnav/state":
+            comparison.recorded(message, localizer)
+        elif topic == "/antnav/truth":
+            comparison.truth = planar_pose(message["pose"])
+    comparison.finish(localizer)
+    final = comparison.final
     return ReplayResult(
-        ticks=len(inputs),
-        mismatches=mismatches,
-        compared=compared,
-        first_mismatch=first_mismatch,
+        ticks=comparison.ticks,
+        mismatches=comparison.mismatches,
+        compared=comparison.compared,
+        first_mismatch=comparison.first_mismatch,
         localized=bool(final["localized"]) if final else False,
         truncated=log.truncated,
         boundary=boundary,
         final=final,
-        states=states,
+        ticks_lost=comparison.lost,
+        damaged_chunks=len(log.damage),
+        bytes_skipped=log.bytes_skipped,
+        uncompared=comparison.uncompared,
     )

@@ -52,6 +52,7 @@ class TickRecord:
     frames_bad: int
     compute_time: float  # s of wall time from the closing sample to the command sent
     overruns: int  # ticks so far whose work took longer than a tick period
+    recorder_dropped: int = 0  # records the log lost so far because the disk could not keep up
 
     def input_message(self) -> dict[str, Any]:
         """The per-tick localizer input: everything replay needs to re-run the step."""
@@ -79,6 +80,7 @@ class TickRecord:
             "frames_bad": self.frames_bad,
             "compute_ms": round(self.compute_time * 1e3, 3),
             "overruns": self.overruns,
+            "recorder_dropped": self.recorder_dropped,
         }
 
 

@@ -25,7 +25,7 @@ from antnav.cli.main import main
 from antnav.cli.run import RunOptions, execute
 from antnav.driver.create2 import Create2
 from antnav.firmware_mock.server import serve_mock
-from antnav.hil.recorder import read_run
+from antnav.hil.log_reader import read_run
 from antnav.hil.zenoh_bus import free_tcp_endpoint, make_config
 from antnav.localization.boundary_map import load_map
 

@@ -18,8 +18,9 @@ from antnav.driver.interface import RobotSample, RobotTimeout, SafetyStop
 from antnav.driver.odometry import wheel_increment
 from antnav.firmware_mock.sim_robot import SimulatedRobot
 from antnav.firmware_mock.world import SimulatedWorld
+from antnav.hil.log_reader import read_run
 from antnav.hil.loop import TICK_PERIOD, Loop, LoopConfig, RemoteControl, Terminated, raise_on_termination
-from antnav.hil.recorder import Recorder, read_run
+from antnav.hil.recorder import Recorder
 from antnav.hil.zenoh_bus import Bus, free_tcp_endpoint, make_config
 from antnav.localization.boundary_map import load_map
 from antnav.localization.geometry import compose

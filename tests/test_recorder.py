@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 
 import jsonschema
@@ -20,7 +21,8 @@ from mcap.writer import Writer
 
 from antnav.driver.interface import RobotSample
 from antnav.hil import foxglove
-from antnav.hil.recorder import TOPICS, LogFormatError, Recorder, RecorderError, read_run
+from antnav.hil.log_reader import LogFormatError, read_run
+from antnav.hil.recorder import TOPICS, Recorder, RecorderError
 from antnav.hil.state import TickRecord, particles_from_message
 from antnav.localization.boundary_map import load_map
 
@@ -160,6 +162,115 @@ def test_a_log_cut_anywhere_reads_up_to_the_cut(tmp_path, boundary):
         recovered.append(len(ticks))
     assert recovered == sorted(recovered) and recovered[-1] == 60
     assert len({n for n in recovered if 0 < n < 60}) >= 5  # many cut points inside the data section
+
+
+@pytest.fixture
+def chunked_log(tmp_path, boundary):
+    """300 ticks, a chunk per record (flush_interval 0): many chunks to damage."""
+    path = tmp_path / "chunked.mcap"
+    with Recorder(path, RUN_INFO, boundary, flush_interval=0.0) as rec:
+        for i in range(300):
+            rec.tick(tick_record(i))
+    with open(path, "rb") as f:
+        chunks = sorted((c.chunk_start_offset, c.chunk_length) for c in make_reader(f).get_summary().chunk_indexes)
+    return path, chunks
+
+
+def _input_ticks(path) -> list[int]:
+    return [m["tick"] for m in read_run(path).topic("/antnav/input")]
+
+
+def test_a_flipped_byte_in_a_chunk_costs_that_chunk_only(tmp_path, chunked_log):
+    path, chunks = chunked_log
+    data = bytearray(path.read_bytes())
+    offset, length = chunks[len(chunks) // 2]
+    data[offset + length // 2] ^= 0x10  # inside the compressed data of a chunk in the middle
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(data))
+    log = read_run(damaged)
+    ticks = [m["tick"] for m in log.topic("/antnav/input")]
+    lost = sorted(set(range(300)) - set(ticks))
+    assert ticks == sorted(ticks) and ticks[-1] == 299 and not log.truncated  # it goes on to the end
+    assert 1 <= len(lost) <= 2 and lost == list(range(lost[0], lost[-1] + 1))  # one chunk's worth, contiguous
+    assert len(log.damage) == 1 and log.damage[0].offset == offset and "chunk" in log.damage[0].reason
+
+
+#: Offsets in a chunk record: opcode, record length (low and high bytes), uncompressed size, CRC, compression
+#: string length. (Its message start and end times, at 9 and 17, are not needed to read it.)
+@pytest.mark.parametrize("field_offset", [0, 1, 4, 25, 33, 37])
+def test_damaged_chunk_framing_is_skipped_by_finding_the_next_sound_chunk(tmp_path, chunked_log, field_offset):
+    path, chunks = chunked_log
+    data = bytearray(path.read_bytes())
+    offset, _ = chunks[100]
+    data[offset + field_offset] ^= 0xFF
+    damaged = tmp_path / "framing.mcap"
+    damaged.write_bytes(bytes(data))
+    log = read_run(damaged)
+    ticks = [m["tick"] for m in log.topic("/antnav/input")]
+    lost = set(range(300)) - set(ticks)
+    assert ticks == sorted(ticks) and ticks[-1] == 299 and not log.truncated
+    assert 1 <= len(lost) <= 2 and log.damage
+
+
+def test_flipped_bits_anywhere_cost_at_most_one_chunk(tmp_path, chunked_log):
+    """One bit flipped at 100 places across the file (every record type, every field): a one-line error
+    when it hit the header or the metadata, else every tick but those of at most one chunk, in order, and
+    the reading reaches the end of the data (a damaged length must not swallow the chunks after it)."""
+    path, _ = chunked_log
+    data = path.read_bytes()
+    damaged = tmp_path / "flipped.mcap"
+    for k, position in enumerate(np.linspace(len(b"\x89MCAP0\r\n"), len(data) - 1, 100).astype(int)):
+        flipped = bytearray(data)
+        flipped[position] ^= 1 << (k % 8)
+        damaged.write_bytes(bytes(flipped))
+        try:
+            log = read_run(damaged)
+        except LogFormatError as exc:  # the header or metadata record itself
+            assert "damaged" in str(exc) and "\n" not in str(exc)
+            continue
+        ticks = [m["tick"] for m in log.topic("/antnav/input")]
+        assert ticks == sorted(set(ticks)) and len(ticks) >= 299 and not log.truncated, (position, len(ticks))
+
+
+def test_the_channel_table_in_the_metadata_decodes_messages_whose_channel_chunk_was_lost(tmp_path, chunked_log):
+    path, chunks = chunked_log
+    data = bytearray(path.read_bytes())
+    offset, length = chunks[0]  # the chunk with every Schema and Channel record (and the boundary)
+    data[offset + length - 10] ^= 0x40
+    damaged = tmp_path / "first-chunk.mcap"
+    damaged.write_bytes(bytes(data))
+    log = read_run(damaged)
+    assert len(log.damage) == 1 and log.topic("/antnav/boundary") == []
+    assert [m["tick"] for m in log.topic("/antnav/input")][-1] == 299
+    assert log.metadata["channels"]["1"] == "/antnav/input" and log.metadata["format_version"] == 3
+
+
+def test_an_existing_log_is_refused_unless_overwrite(tmp_path, boundary):
+    path = tmp_path / "run.mcap"
+    path.write_bytes(b"precious")
+    with pytest.raises(RecorderError, match="exists: pass --overwrite"):
+        Recorder(path, RUN_INFO, boundary)
+    assert path.read_bytes() == b"precious"
+    with Recorder(path, RUN_INFO, boundary, overwrite=True) as rec:
+        rec.tick(tick_record(0))
+    assert _input_ticks(path) == [0]
+
+
+def test_a_full_queue_drops_records_counts_them_and_says_so_in_the_log(tmp_path, boundary):
+    path = tmp_path / "slow-disk.mcap"
+    gate = threading.Event()
+    rec = Recorder(path, RUN_INFO, boundary, queue_limit=10)
+    rec._put(gate.wait)  # a disk that hangs: the writer thread blocks on the first record
+    for i in range(50):
+        rec.tick(tick_record(i))
+    assert rec.dropped >= 40  # 10 fit the queue (one may already be taken by the writer)
+    gate.set()
+    rec.close()
+    log = read_run(path)
+    ticks = [m["tick"] for m in log.topic("/antnav/input")]
+    assert len(ticks) == 50 - rec.dropped and ticks == list(range(len(ticks)))
+    (warning,) = [m["message"] for m in log.topic("/antnav/log") if "dropped" in m["message"]]
+    assert f"{rec.dropped} in all" in warning
 
 
 def test_not_mcap_and_foreign_mcap_give_one_line_errors(tmp_path):

@@ -19,7 +19,7 @@ from antnav.cli.main import main
 from antnav.cli.run import RunOptions, execute
 from antnav.firmware_mock.sim_robot import SimulatedRobot
 from antnav.firmware_mock.world import SimulatedWorld, random_start_pose
-from antnav.hil.recorder import read_run
+from antnav.hil.log_reader import read_run
 from antnav.hil.replay import replay
 from antnav.hil.zenoh_bus import free_tcp_endpoint, make_config
 from antnav.localization.boundary_map import load_map
@@ -128,6 +128,45 @@ def test_a_truncated_log_replays_up_to_the_cut_with_a_warning(recorded, tmp_path
     captured = capsys.readouterr()
     assert captured.err.startswith("warning:") and "truncated" in captured.err and "up to the cut" in captured.err
     assert "identical to the recorded estimates (bit for bit)" in captured.out
+
+
+def _flip_in_middle_chunk(recorded: Path, out: Path) -> None:
+    """One byte flipped in the compressed data of the chunk in the middle of the file."""
+    from mcap.reader import make_reader
+
+    with open(recorded, "rb") as f:
+        chunks = sorted((c.chunk_start_offset, c.chunk_length) for c in make_reader(f).get_summary().chunk_indexes)
+    offset, length = chunks[len(chunks) // 2]
+    data = bytearray(recorded.read_bytes())
+    data[offset + length // 2] ^= 0x01
+    out.write_bytes(bytes(data))
+
+
+def test_a_damaged_chunk_costs_its_ticks_only_and_the_exit_status_says_damaged(recorded, tmp_path, capsys):
+    damaged = tmp_path / "damaged.mcap"
+    _flip_in_middle_chunk(recorded, damaged)
+    assert main(["replay", str(damaged), "--json"]) == 3
+    captured = capsys.readouterr()
+    out = json.loads(captured.out)
+    total = len(read_run(recorded).topic("/antnav/input"))
+    assert out["damaged"] is True and out["damaged_chunks"] == 1 and out["bytes_skipped"] > 0
+    assert 0 < out["ticks_lost"] < total / 4 and out["ticks"] + out["ticks_lost"] == total  # the rest is read
+    assert out["identical"] is True and out["truncated"] is False  # reproduced up to the loss
+    assert 0 < out["uncompared"] < out["ticks"] and out["compared"] == out["ticks"] - out["uncompared"]
+    assert f"{out['ticks_lost']} ticks lost" in captured.err and captured.err.startswith("warning:")
+    assert main(["replay", str(damaged)]) == 3
+    assert "identical to the recorded estimates up to the first lost tick" in capsys.readouterr().out
+
+
+def test_an_existing_record_file_is_refused_before_any_port_is_opened(tmp_path, capsys):
+    existing = tmp_path / "run.mcap"
+    existing.write_bytes(b"an earlier run")
+    missing_port = str(tmp_path / "no-such-port")  # the run would fail on it (exit 1) if it got that far
+    assert main(["run", "--port", missing_port, "--record", str(existing)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--overwrite" in err[0] and str(existing) in err[0]
+    assert main(["demo", "--record", str(existing)]) == 2
+    assert "--overwrite" in capsys.readouterr().err and existing.read_bytes() == b"an earlier run"
 
 
 @pytest.mark.parametrize("content", [b"not an mcap file", None])
