@@ -27,11 +27,12 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 from typing import Any, Protocol
 
 import numpy as np
+from ddsketch import LogCollapsingLowestDenseDDSketch
 from numpy.typing import NDArray
 
 from antnav.driver.interface import Robot, RobotSample, RobotTimeout
@@ -51,6 +52,9 @@ PARTICLE_PERIOD = 0.2
 GRID_EPSILON = 1e-6
 #: Ticks over which the robot's streaming pace is measured (2 robot seconds).
 PACE_WINDOW = 40
+#: Loop statistics: quantiles within 1 % in at most this many bins (a few tens of KB per distribution).
+SKETCH_ACCURACY = 0.01
+SKETCH_BINS = 2048
 #: The stall watchdog never waits less than this (wall seconds): a loaded laptop deschedules a process
 #: for 10-20 ms now and then, which must not count as a stalled robot.
 MIN_STALL_WALL = 0.02
@@ -140,67 +144,103 @@ class RemoteControl:
             self.rejected += 1
 
 
-@dataclass
+class Distribution:
+    """Quantiles of a stream of non-negative numbers in bounded memory: a DDSketch (values within 1 %,
+    at most :data:`SKETCH_BINS` bins whatever the run's length) and the exact maximum."""
+
+    def __init__(self) -> None:
+        self._sketch = LogCollapsingLowestDenseDDSketch(relative_accuracy=SKETCH_ACCURACY, bin_limit=SKETCH_BINS)
+        self.count = 0
+        self.max = -math.inf
+
+    def add(self, value: float) -> None:
+        self._sketch.add(max(value, 0.0))
+        self.count += 1
+        self.max = max(self.max, value)
+
+    def quantile(self, q: float) -> float | None:
+        """The ``q`` quantile (0..1; 1 is the exact maximum); None when empty."""
+        if not self.count:
+            return None
+        return self.max if q >= 1.0 else min(float(self._sketch.get_quantile_value(q)), self.max)
+
+
 class LoopStats:
-    """Per-tick timing on the loop's wall clock: when each tick started, its robot time, how long it took."""
+    """Timing of the loop on its wall clock, streamed: counters, first and last tick, and distributions.
 
-    tick_wall: list[float] = field(default_factory=list)
-    tick_robot: list[float] = field(default_factory=list)
-    compute: list[float] = field(default_factory=list)  # closing sample -> command sent
-    busy: list[float] = field(default_factory=list)  # the whole tick, publishing and recording included
-    latency: list[float] = field(default_factory=list)  # closing sample received -> tick started (lag)
-    sample_wall: list[float] = field(default_factory=list)  # when the closing sample arrived (driver clock)
-    overruns: int = 0  # ticks whose work took longer than a tick period of the stream
-    missed_ticks: int = 0  # grid points skipped because no sample fell into them (stream gaps)
-    stalls: int = 0  # times the stream went quiet and the wheels were stopped
+    Memory stays the same for a run of any length (``--until forever``): nothing is kept per tick.
+    Jitter is the lateness of a tick: |wall interval since the previous tick - robot interval scaled to
+    wall|, where the scale is the robot's streaming pace over the previous :data:`PACE_WINDOW` ticks (the
+    mock's speed-up, 1 for a real robot; ticks before the window is full are not counted). Scaling removes
+    both the mock's speed-up and the 15 ms frame grid of the Create 2 (ticks close on frames 45 or 60 ms
+    apart). What remains comes from the loop itself (``latency``) and from the stream (``stream_jitter``,
+    the same measure on the arrival times of the samples that closed the ticks: the robot's side, serial
+    link and a mock competing for the CPU, which the loop cannot make better).
+    """
 
-    def jitter(self) -> NDArray[np.float64]:
-        """|wall interval between ticks - robot interval scaled to wall|, seconds, per tick after the first.
+    def __init__(self) -> None:
+        self.ticks = 0
+        self.overruns = 0  # ticks whose work took longer than a tick period of the stream
+        self.missed_ticks = 0  # grid points skipped because no sample fell into them (stream gaps)
+        self.stalls = 0  # times the stream went quiet and the wheels were stopped
+        self.compute = Distribution()  # closing sample -> command sent
+        self.busy = Distribution()  # the whole tick, publishing and recording included
+        self.latency = Distribution()  # closing sample received -> tick started (lag)
+        self.jitter = Distribution()
+        self.stream_jitter = Distribution()
+        self._first: tuple[float, float] | None = None  # (robot, wall) of the first tick
+        self._last: tuple[float, float, float] | None = None  # (robot, wall, sample wall) of the last tick
 
-        Scaling by the run's wall-per-robot ratio removes both the mock's speed-up and the 15 ms frame
-        grid of the Create 2 (ticks close on frames 45 or 60 ms apart). What remains is the lateness of the
-        tick, from the loop itself (``latency``) and from the stream (see :meth:`stream_jitter`).
-        """
-        return self._jitter(self.tick_wall)
-
-    def stream_jitter(self) -> NDArray[np.float64]:
-        """The same measure on the arrival times of the samples that closed the ticks: the robot's side
-        (serial link, a mock competing for the CPU), which the loop cannot make better."""
-        return self._jitter(self.sample_wall)
-
-    def _jitter(self, wall: list[float]) -> NDArray[np.float64]:
-        if len(wall) < 3:
-            return np.zeros(0)
-        ratio = (wall[-1] - wall[0]) / (self.tick_robot[-1] - self.tick_robot[0])
-        return np.abs(np.diff(wall) - ratio * np.diff(self.tick_robot))
+    def add_tick(
+        self,
+        robot_time: float,
+        started: float,
+        sample_wall: float,
+        compute: float,
+        busy: float,
+        wall_per_robot: float | None,
+    ) -> None:
+        """One tick's numbers; ``wall_per_robot`` is the streaming pace (None while it is not known yet)."""
+        self.ticks += 1
+        self.compute.add(compute)
+        self.busy.add(busy)
+        self.latency.add(started - sample_wall)
+        if self._first is None:
+            self._first = (robot_time, started)
+        elif wall_per_robot is not None and self._last is not None:
+            last_robot, last_wall, last_sample_wall = self._last
+            expected = wall_per_robot * (robot_time - last_robot)
+            self.jitter.add(abs(started - last_wall - expected))
+            self.stream_jitter.add(abs(sample_wall - last_sample_wall - expected))
+        self._last = (robot_time, started, sample_wall)
 
     def summary(self) -> dict[str, Any]:
         """Numbers for reports: milliseconds, percentiles over the run."""
 
-        def pct(values: Any, q: float, scale: float = 1e3) -> float | None:
-            a = np.asarray(values, dtype=float)
-            return round(float(np.percentile(a, q)) * scale, 3) if a.size else None
+        def ms(distribution: Distribution, q: float) -> float | None:
+            value = distribution.quantile(q)
+            return round(value * 1e3, 3) if value is not None else None
 
-        jitter = self.jitter()
-        robot_span = self.tick_robot[-1] - self.tick_robot[0] if len(self.tick_robot) > 1 else 0.0
-        wall_span = self.tick_wall[-1] - self.tick_wall[0] if len(self.tick_wall) > 1 else 0.0
+        realtime_factor = None
+        if self._first is not None and self._last is not None and self._last[1] > self._first[1]:
+            realtime_factor = round((self._last[0] - self._first[0]) / (self._last[1] - self._first[1]), 3)
         return {
-            "ticks": len(self.tick_robot),
+            "ticks": self.ticks,
             "overruns": self.overruns,
             "missed_ticks": self.missed_ticks,
             "stalls": self.stalls,
-            "jitter_ms_p50": pct(jitter, 50),
-            "jitter_ms_p99": pct(jitter, 99),
-            "jitter_ms_max": pct(jitter, 100),
-            "stream_jitter_ms_p99": pct(self.stream_jitter(), 99),
-            "compute_ms_p50": pct(self.compute, 50),
-            "compute_ms_p99": pct(self.compute, 99),
-            "busy_ms_p50": pct(self.busy, 50),
-            "busy_ms_p99": pct(self.busy, 99),
-            "busy_ms_max": pct(self.busy, 100),
-            "latency_ms_p50": pct(self.latency, 50),
-            "latency_ms_p99": pct(self.latency, 99),
-            "realtime_factor": round(robot_span / wall_span, 3) if wall_span > 0 else None,
+            "jitter_ms_p50": ms(self.jitter, 0.5),
+            "jitter_ms_p99": ms(self.jitter, 0.99),
+            "jitter_ms_max": ms(self.jitter, 1.0),
+            "stream_jitter_ms_p99": ms(self.stream_jitter, 0.99),
+            "compute_ms_p50": ms(self.compute, 0.5),
+            "compute_ms_p99": ms(self.compute, 0.99),
+            "busy_ms_p50": ms(self.busy, 0.5),
+            "busy_ms_p99": ms(self.busy, 0.99),
+            "busy_ms_max": ms(self.busy, 1.0),
+            "latency_ms_p50": ms(self.latency, 0.5),
+            "latency_ms_p99": ms(self.latency, 0.99),
+            "realtime_factor": realtime_factor,
         }
 
 
@@ -401,14 +441,9 @@ class Loop:
         period = TICK_PERIOD * self._wall_per_robot_second()
         self._publish(record, extras_allowed=self.clock() - started < 0.5 * period)
         busy = self.clock() - started
-        stats = self.stats
-        stats.tick_wall.append(started)
-        stats.tick_robot.append(sample.robot_time)
-        stats.compute.append(compute)
-        stats.busy.append(busy)
-        stats.latency.append(started - sample.wall_time)
-        stats.sample_wall.append(sample.wall_time)
-        stats.overruns += busy > period
+        pace = self._wall_per_robot_second() if len(self._pace) == PACE_WINDOW else None
+        self.stats.add_tick(sample.robot_time, started, sample.wall_time, compute, busy, pace)
+        self.stats.overruns += busy > period
         return record
 
     def _odometry_increment(self, sample: RobotSample) -> tuple[float, float, float]:

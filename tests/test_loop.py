@@ -19,7 +19,16 @@ from antnav.driver.odometry import wheel_increment
 from antnav.firmware_mock.sim_robot import SimulatedRobot
 from antnav.firmware_mock.world import SimulatedWorld
 from antnav.hil.log_reader import read_run
-from antnav.hil.loop import TICK_PERIOD, Loop, LoopConfig, RemoteControl, Terminated, raise_on_termination
+from antnav.hil.loop import (
+    PACE_WINDOW,
+    TICK_PERIOD,
+    Loop,
+    LoopConfig,
+    LoopStats,
+    RemoteControl,
+    Terminated,
+    raise_on_termination,
+)
 from antnav.hil.recorder import Recorder
 from antnav.hil.zenoh_bus import Bus, free_tcp_endpoint, make_config
 from antnav.localization.boundary_map import load_map
@@ -143,11 +152,12 @@ def sim_robot(boundary, seed=0):
 def test_ticks_fall_on_the_50ms_grid_of_robot_time_and_odometry_spans_the_tick(boundary):
     robot = StreamRobot()
     localizer = ScriptedLocalizer(localize_after=6)
-    result = Loop(robot, localizer, boundary).run()
+    ticks = []
+    result = Loop(robot, localizer, boundary, on_tick=ticks.append).run()
     assert result.reason == "localized" and result.localized
     # Frames every 15 ms from 0.015; the first sets the reference; ticks close on the first frame at or
     # after each 50 ms grid point: 0.06, 0.105, 0.15, 0.21, 0.255, 0.3.
-    times = result.stats.tick_robot
+    times = [record.robot_time for record in ticks]
     assert times == pytest.approx([0.06, 0.105, 0.15, 0.21, 0.255, 0.3])
     frames_per_tick = [3, 3, 3, 4, 3, 3]  # frames since the previous tick (the first: since frame 1)
     expected = [wheel_increment(3 * n, 5 * n) for n in frames_per_tick]  # the left wrap is invisible
@@ -389,7 +399,31 @@ def test_stats_report_jitter_compute_and_realtime_factor(boundary):
     summary = result.stats.summary()
     assert summary["ticks"] == 100 and summary["overruns"] == 0 and summary["missed_ticks"] == 0
     assert summary["compute_ms_p50"] > 0 and summary["realtime_factor"] > 1  # the simulator is not real time
-    assert result.stats.jitter().shape == (99,)
+    # Jitter counts once the pace of 40 ticks is known: from the 40th tick on, against the tick before it.
+    assert result.stats.jitter.count == 100 - PACE_WINDOW + 1
+    assert 0 <= summary["jitter_ms_p50"] <= summary["jitter_ms_p99"] <= summary["jitter_ms_max"]
+
+
+def test_stats_memory_does_not_grow_with_the_run(boundary):
+    """Ten times the ticks take no more memory (a list per tick grew by MBs); quantiles stay within 1 %."""
+    import tracemalloc
+
+    stats = LoopStats()
+    rng = np.random.default_rng(0)
+    compute = rng.lognormal(np.log(2e-3), 0.5, 40_000)
+    tracemalloc.start()
+    try:
+        for i, c in enumerate(compute):
+            stats.add_tick(0.05 * i, 0.05 * i + c, 0.05 * i, c, c, 1.0)
+            if i == 4_000:
+                after_200_s = tracemalloc.get_traced_memory()[0]
+        after_2000_s = tracemalloc.get_traced_memory()[0]
+    finally:
+        tracemalloc.stop()
+    assert after_2000_s - after_200_s < 64 * 1024 and stats.compute.count == 40_000
+    assert stats.summary()["compute_ms_p99"] == pytest.approx(np.percentile(compute, 99) * 1e3, rel=0.02)
+    assert stats.summary()["busy_ms_p50"] == pytest.approx(np.median(compute) * 1e3, rel=0.02)
+    assert stats.busy.quantile(1.0) == compute.max()
 
 
 def test_machine_timer_lateness_measures_the_floor_under_the_jitter():
