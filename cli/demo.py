@@ -27,6 +27,7 @@ from antnav.cli.common import (
 )
 from antnav.cli.run import RunOptions, execute, result_json, result_text, run_guarded
 from antnav.hil.loop import LoopResult
+from antnav.hil.zenoh_bus import open_loop_bus
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.geometry import wrap_angle
 
@@ -167,6 +168,7 @@ def command(
             timeout=timeout,
         )
         with contextlib.ExitStack() as stack:
+            bus = stack.enter_context(open_loop_bus(robot_id, zenoh_config, "antnav demo"))  # before the robot
             try:
                 handle = stack.enter_context(
                     serve_mock(boundary, transport="pty", speed=speed, noise=0.1, seed=seed, faults=faults)
@@ -177,7 +179,7 @@ def command(
             handle.add_truth_listener(track)
             robot = stack.enter_context(Create2(handle.port, floor=DEMO_FLOOR_SPEC))
             info = {"mock": {"speed": speed, "faults": faults, "seed": seed}, "floor": DEMO_FLOOR_SPEC}
-            result = execute(robot, options, backend="mock-pty", truth=track.at, extra_info=info)
+            result = execute(robot, options, backend="mock-pty", truth=track.at, extra_info=info, bus=bus)
         # The truth when the sample of the final estimate was sent, not after the loop stopped.
         _, truth_pose = track.at(result.last.wall_time) if result.last is not None else handle.truth()
         report = {**result_json(result), **errors(result, np.asarray(truth_pose)), "record": str(record_path)}

@@ -15,7 +15,7 @@ from antnav.hil.loop import PARTICLE_PERIOD
 from antnav.hil.replay import ReplayedTick, ReplayResult, replay
 from antnav.hil.runtime import SettingsError
 from antnav.hil.state import particles_message, pose_array, pose_dict
-from antnav.hil.zenoh_bus import Bus, BusError, open_bus
+from antnav.hil.zenoh_bus import Bus, BusError, RobotIdInUse, open_loop_bus
 
 #: Exit status of a log with ticks missing inside it (damaged chunks, recorder drops) whose remaining
 #: estimates reproduce (0: reproduced, 1: NOT reproduced, 2: not an antnav log or bad options).
@@ -152,7 +152,8 @@ def command(
         plot_data = PlotData() if plot is not None else None
         try:
             if publish:
-                with open_bus(robot_id or str(log.metadata.get("robot_id", "robot")), zenoh_config) as bus:
+                publish_id = robot_id or str(log.metadata.get("robot_id", "robot"))
+                with open_loop_bus(publish_id, zenoh_config, "antnav replay --publish") as bus:
                     publisher = Publisher(bus, log, rate)
 
                     def both(tick: ReplayedTick, localizer: Any) -> None:
@@ -163,6 +164,8 @@ def command(
                     result = replay(log, overrides, on_tick=both)
             else:
                 result = replay(log, overrides, on_tick=plot_data)
+        except RobotIdInUse as exc:
+            raise click.BadParameter(str(exc), param_hint="--robot-id") from None
         except (SettingsError, BusError) as exc:
             raise click.ClickException(str(exc)) from None
         if log.truncated:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import time
@@ -34,7 +35,7 @@ from antnav.hil.runtime import (
     run_info,
 )
 from antnav.hil.state import TickRecord
-from antnav.hil.zenoh_bus import BusError, open_bus
+from antnav.hil.zenoh_bus import Bus, BusError, RobotIdInUse, open_loop_bus, remote_control_problem
 from antnav.localization.boundary_map import BoundaryMap
 
 #: The live status line is redrawn at most this often (wall seconds).
@@ -94,8 +95,11 @@ def execute(
     backend: str,
     truth: Callable[[float], tuple[float, Any]] | None = None,
     extra_info: dict[str, Any] | None = None,
+    bus: Bus | None = None,
 ) -> LoopResult:
-    """Build the localizer for ``robot``, open Zenoh and the log, run the loop; every exit stops the wheels."""
+    """Build the localizer for ``robot``, open Zenoh (unless the caller opened ``bus`` with
+    :func:`open_loop_bus` before the robot, as the commands do) and the log, run the loop; every exit
+    stops the wheels."""
     localizer, params = build_localizer(
         options.boundary, options.method, options.overrides, options.seed, tuple(robot.sensor_offset)
     )
@@ -113,10 +117,12 @@ def execute(
     status = StatusLine() if options.status else None
     recorder = None
     try:
-        with open_bus(options.robot_id, options.zenoh_config) as bus:
+        with contextlib.ExitStack() as stack:
+            if bus is None:
+                bus = stack.enter_context(open_loop_bus(options.robot_id, options.zenoh_config, backend))
             if options.status:
                 where = ", ".join(bus.listen_endpoints) or "as configured"
-                click.echo(f"zenoh: antnav/{options.robot_id}/... on {where} (antnav view --connect ...)", err=True)
+                click.echo(f"zenoh: antnav/{options.robot_id}/... on {where} (`antnav view` finds it here)", err=True)
             if options.record is not None:
                 recorder = Recorder(
                     options.record, info, options.boundary, robot_id=options.robot_id, overwrite=options.overwrite
@@ -175,6 +181,8 @@ def run_guarded(body: Callable[[], int]) -> int:
     """One-line errors for the failures a run can meet that are not RobotError/MapError."""
     try:
         return body()
+    except RobotIdInUse as exc:
+        raise click.BadParameter(str(exc), param_hint="--robot-id") from None
     except (SettingsError, BusError, RecorderError) as exc:
         raise click.ClickException(str(exc)) from None
     except Terminated as exc:
@@ -216,7 +224,8 @@ def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
 @click.option(
     "--allow-remote-control",
     is_flag=True,
-    help="Accept pause/resume/stop on antnav/<robot-id>/command (stop is always honoured then).",
+    help="Accept pause/resume/stop on antnav/<robot-id>/command (stop is always honoured then); needs a "
+    "--zenoh-config that authenticates peers and denies by default (docs/remote-control.md).",
 )
 @json_option
 def command(
@@ -242,6 +251,8 @@ def command(
         from antnav.driver.create2 import Create2
 
         refuse_existing_record(record, overwrite)
+        if allow_remote_control and (problem := remote_control_problem(zenoh_config)) is not None:
+            raise click.BadParameter(problem, param_hint="--allow-remote-control")
         settings = load_settings(config_file)
         floor_spec = sensor or settings.floor_spec or DEFAULT_FLOOR_SPEC
         options = RunOptions(
@@ -257,8 +268,9 @@ def command(
             timeout=timeout,
             allow_remote_control=allow_remote_control,
         )
-        with Create2(port, floor=floor_spec) as robot:
-            result = execute(robot, options, backend="create2", extra_info={"port": port, "floor": floor_spec})
+        with open_loop_bus(robot_id, zenoh_config, "antnav run") as bus, Create2(port, floor=floor_spec) as robot:
+            info = {"port": port, "floor": floor_spec}
+            result = execute(robot, options, backend="create2", extra_info=info, bus=bus)
         click.echo(json.dumps(result_json(result)) if as_json else result_text(result))
         return 0 if result.localized else 1
 

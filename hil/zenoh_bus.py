@@ -7,7 +7,14 @@ Measured traps this module exists to avoid (see the project's libraries notes):
 - ``put`` with BLOCK congestion control stalls the caller behind a slow subscriber, so every publisher
   here uses DROP + express: a slow or absent viewer loses samples instead of slowing the 20 Hz loop;
 - zenoh's defaults suit a lab, not a robot (multicast scouting, gossip, listening on every interface),
-  so :func:`make_config` starts from a closed setup: peer mode on loopback only.
+  so :func:`make_config` starts from a closed setup: peer mode on loopback only;
+- a loop's port is not fixed (7447 may be taken), so :func:`open_loop_bus` registers where it listens
+  (:mod:`antnav.hil.discovery`) and `antnav view` reads it; the same step refuses a second loop with the
+  same robot id, on this laptop (the registry's lock) and on whatever the session reaches (a liveliness
+  query for ``antnav/<robot-id>/alive``);
+- on a loopback peer any local process of any user can publish, so remote control
+  (``antnav/<robot-id>/command``) is only accepted from a Zenoh config that authenticates peers and
+  denies by default (:func:`remote_control_problem`; see docs/remote-control.md).
 """
 
 from __future__ import annotations
@@ -16,12 +23,14 @@ import contextlib
 import json
 import re
 import socket
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 import zenoh
+
+from antnav.hil.discovery import DiscoveryError, DuplicateRobot, Registration
 
 #: Prefix of every key expression antnav uses.
 KEY_PREFIX = "antnav"
@@ -29,12 +38,20 @@ KEY_PREFIX = "antnav"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 #: Listen endpoint of :func:`make_config` when none is given: loopback, any free port.
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
+#: How long a starting loop waits for other loops' answers to "does robot id X run?" (wall seconds).
+PRESENCE_QUERY_TIMEOUT = 1.0
+#: The shipped example configs for remote control (a starting point; see docs/remote-control.md).
+REMOTE_CONTROL_DOC = "docs/remote-control.md"
 
 _ROBOT_ID = re.compile(r"^[A-Za-z0-9_.-]+$")
 
 
 class BusError(RuntimeError):
     """Zenoh could not be set up as asked; the message says what to change."""
+
+
+class RobotIdInUse(BusError):
+    """Another loop runs with this robot id (here or where Zenoh reaches): a usage error, before the robot."""
 
 
 def validate_robot_id(robot_id: str) -> str:
@@ -237,3 +254,69 @@ def open_bus(
         if not fallback_listen:
             raise
         return Bus(robot_id, make_config(listen=[free_tcp_endpoint()], connect=connect))
+
+
+def check_robot_id_free(bus: Bus, timeout: float = PRESENCE_QUERY_TIMEOUT) -> None:
+    """:class:`DuplicateRobot` when a live ``antnav/<robot-id>/alive`` token answers (a loop elsewhere)."""
+    for reply in bus.session.liveliness().get(bus.key("alive"), timeout=timeout):
+        if reply.ok is not None:
+            raise DuplicateRobot(
+                f"robot id {bus.robot_id!r} is already in use by a loop Zenoh reaches ({reply.ok.key_expr}): stop it "
+                "first or choose another --robot-id"
+            )
+
+
+@contextlib.contextmanager
+def open_loop_bus(robot_id: str, config_file: str | Path | None, command: str) -> Iterator[Bus]:
+    """The bus of a loop, registered for `antnav view` and refused when the robot id is taken.
+
+    Call it before the robot is opened: a duplicate robot id is an error before any wheel turns.
+    """
+    validate_robot_id(robot_id)
+    try:
+        registration = Registration(robot_id, command)
+    except DuplicateRobot as exc:
+        raise RobotIdInUse(str(exc)) from None
+    except DiscoveryError as exc:
+        raise BusError(str(exc)) from None
+    with registration:
+        bus = open_bus(robot_id, config_file)
+        with bus:
+            try:
+                check_robot_id_free(bus)
+            except DuplicateRobot as exc:
+                raise RobotIdInUse(str(exc)) from None
+            registration.publish(bus.listen_endpoints)
+            yield bus
+
+
+def remote_control_problem(config_file: str | Path | None) -> str | None:
+    """Why a Zenoh config may not carry remote commands, or None when it authenticates and denies by default.
+
+    Required: peers authenticate (``transport.auth.usrpwd`` with a ``dictionary_file``, or TLS with
+    ``enable_mtls``) and ``access_control`` is enabled with ``default_permission: "deny"`` (so only the
+    rules the owner wrote let an operator put on ``antnav/<robot-id>/command``).
+    """
+    fix = f"see {REMOTE_CONTROL_DOC} and its example configs"
+    if config_file is None:
+        return (
+            "--allow-remote-control needs an authenticated Zenoh session: pass --zenoh-config with user/password "
+            f"or TLS client certificates and access control ({fix})"
+        )
+    config = make_config(config_file)
+
+    def get(key: str) -> Any:
+        return json.loads(config.get_json(key) or "null")
+
+    authenticated = bool(get("transport/auth/usrpwd/dictionary_file")) or get("transport/link/tls/enable_mtls") is True
+    if not authenticated:
+        return (
+            f"zenoh config {str(config_file)!r} does not authenticate peers (transport.auth.usrpwd.dictionary_file "
+            f"or transport.link.tls.enable_mtls): remote control would obey anybody ({fix})"
+        )
+    if get("access_control/enabled") is not True or get("access_control/default_permission") != "deny":
+        return (
+            f'zenoh config {str(config_file)!r} needs access_control enabled with default_permission "deny" and a '
+            f"rule that lets only operators put on antnav/<robot-id>/command ({fix})"
+        )
+    return None

@@ -44,10 +44,18 @@ def mock(tmp_path):
         yield port, truth
 
 
-@pytest.mark.parametrize(("signum", "exit_status"), [(signal.SIGKILL, -signal.SIGKILL), (signal.SIGHUP, 128 + 1)])
-def test_killing_antnav_run_stops_the_wheels_within_100_ms_and_leaves_passive(mock, signum, exit_status):
+@pytest.mark.parametrize(
+    ("signum", "exit_status", "kills"),
+    [
+        (signal.SIGKILL, -signal.SIGKILL, KILLS_PER_SIGNAL),  # no handler runs: the dead man stops the robot
+        (signal.SIGHUP, 128 + signal.SIGHUP, KILLS_PER_SIGNAL),  # the terminal closed: handled like SIGTERM
+        (signal.SIGTERM, 128 + signal.SIGTERM, 1),
+        (signal.SIGQUIT, 128 + signal.SIGQUIT, 1),
+    ],
+)
+def test_killing_antnav_run_stops_the_wheels_within_100_ms_and_leaves_passive(mock, signum, exit_status, kills):
     port, truth = mock
-    runs = [kill_and_measure(port, truth, signum, f"dead-man-{signum}-{i}") for i in range(KILLS_PER_SIGNAL)]
+    runs = [kill_and_measure(port, truth, signum, f"dead-man-{signum}-{i}") for i in range(kills)]
     assert all(r["returncode"] == exit_status for r in runs), [r["stderr"] for r in runs]
     assert all(r["mode"] == OIMode.PASSIVE for r in runs)
     assert max(r["latency"] for r in runs) < STOP_LATENCY, [r["latency"] for r in runs]

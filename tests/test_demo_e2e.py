@@ -8,11 +8,9 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import signal
-import subprocess
-import sys
 import threading
 import time
+from pathlib import Path
 
 import jsonschema
 import numpy as np
@@ -25,6 +23,7 @@ from antnav.cli.main import main
 from antnav.cli.run import RunOptions, execute
 from antnav.driver.create2 import Create2
 from antnav.firmware_mock.server import serve_mock
+from antnav.hil.discovery import running_loops
 from antnav.hil.log_reader import read_run
 from antnav.hil.zenoh_bus import free_tcp_endpoint, make_config
 from antnav.localization.boundary_map import load_map
@@ -121,57 +120,142 @@ def test_run_on_a_port_times_out_in_robot_seconds_with_the_json_fields(tmp_path,
     assert meta["params"]["particle_filter"]["n_particles"] == 500 and meta["floor"] == "cliff:right"
 
 
-def test_sigterm_stops_the_wheels_of_antnav_run(tmp_path):
-    """The robot owner's Ctrl-C / SIGTERM: `antnav run` stops the wheels and exits with 143."""
-    truth_file = tmp_path / "truth.jsonl"
-    mock = subprocess.Popen(
-        [sys.executable, "-m", "antnav.cli.main", "mock", "--pty", "--speed", "5", "--truth-file", str(truth_file)],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        port = mock.stdout.readline().removeprefix("port: ").strip()
-        run = subprocess.Popen(
-            [sys.executable, "-m", "antnav.cli.main", "run", "--port", port, "--until", "forever", "--robot-id", "sig"],
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        time.sleep(4.0)  # connected and driving (20 robot seconds)
-        run.send_signal(signal.SIGTERM)
-        _, err = run.communicate(timeout=20)
-        assert run.returncode == 143 and "wheels stopped" in err, err
-        time.sleep(1.5)  # 7.5 robot seconds later the robot has not moved
-        lines = [json.loads(line) for line in truth_file.read_text().splitlines() if line.strip()]
-        path = np.array([(p["x"], p["y"]) for p in lines])
-        assert np.ptp(path, axis=0).max() > 0.5  # it was driving ...
-        assert lines[-1]["robot_time"] - lines[-60]["robot_time"] > 2.5
-        assert np.ptp(path[-60:], axis=0).max() < 1e-6  # ... and stands still since the SIGTERM
-    finally:
-        mock.send_signal(signal.SIGINT)
-        mock.wait(10)
+DOCS = Path(__file__).parents[1] / "docs" / "zenoh"
 
 
-def test_remote_stop_over_zenoh_only_with_allow_remote_control(tmp_path, capsys):
+def docs_configs(tmp_path: Path, endpoint: str) -> dict[str, Path]:
+    """The shipped example configs, pointed at a free loopback port and a copy of the users file."""
+    users = tmp_path / "zenoh-users.txt"
+    users.write_text((DOCS / "zenoh-users.txt").read_text())
+    out = {}
+    for name in ("robot", "operator", "viewer"):
+        text = (DOCS / f"{name}.json5").read_text()
+        text = text.replace("tcp/0.0.0.0:7447", endpoint).replace("tcp/ROBOT-LAPTOP:7447", endpoint)
+        out[name] = tmp_path / f"{name}.json5"
+        out[name].write_text(text.replace("/etc/antnav/zenoh-users.txt", str(users)))
+    return out
+
+
+class StateWatch:
+    """The states a viewer session receives, with conditions to wait on (robot time, phase)."""
+
+    def __init__(self, session: zenoh.Session, robot_id: str) -> None:
+        self.states: list[dict] = []
+        self._lock = threading.Lock()
+        self.subscriber = session.declare_subscriber(f"antnav/{robot_id}/state", self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        with self._lock:
+            self.states.append(json.loads(sample.payload.to_bytes()))
+
+    def latest(self) -> dict | None:
+        with self._lock:
+            return self.states[-1] if self.states else None
+
+    def since(self, robot_time: float) -> list[dict]:
+        with self._lock:
+            return [s for s in self.states if s["robot_time"] > robot_time]
+
+    def wait(self, predicate, what: str, timeout: float = 30.0) -> dict:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            latest = self.latest()
+            if latest is not None and predicate(latest):
+                return latest
+            time.sleep(0.005)
+        raise AssertionError(f"no state {what} within {timeout} s (last: {self.latest()})")
+
+
+def put_command(session: zenoh.Session, robot_id: str, command: str) -> None:
+    session.put(f"antnav/{robot_id}/command", json.dumps({"command": command}))
+
+
+def run_in_main_thread_with(control, args: list[str]) -> int:
+    """`antnav run ...` in this (the main) thread, ``control()`` on another; its failure fails the test."""
+    failure: list[BaseException] = []
+
+    def guarded() -> None:
+        try:
+            control()
+        except BaseException as exc:
+            failure.append(exc)
+
+    worker = threading.Thread(target=guarded, daemon=True)
+    worker.start()
+    code = main(args)
+    worker.join(30)
+    if failure:
+        raise failure[0]
+    return code
+
+
+def test_remote_control_obeys_authenticated_operators_only(tmp_path, capsys):
+    """The shipped configs on loopback: a peer without a login and a logged-in viewer can neither resume
+    nor stop the robot; the operator can pause, resume and stop it."""
     endpoint = free_tcp_endpoint()
-    config = tmp_path / "zenoh.json5"
-    config.write_text(
-        json.dumps({"mode": "peer", "listen": {"endpoints": [endpoint]}, "scouting": {"multicast": {"enabled": False}}})
-    )
-    boundary = load_map("paper-map-1")
-    with zenoh.open(make_config(connect=[endpoint])) as operator:
-        publisher = operator.declare_publisher("antnav/remote/command")
+    configs = docs_configs(tmp_path, endpoint)
+    anonymous = make_config(connect=[endpoint])
+    forged_window = 5.0  # robot seconds the forged commands get to take effect (0.25 s of wall time at 20x)
 
-        def send_stop_when_running():
-            deadline = time.monotonic() + 20
-            while time.monotonic() < deadline and not publisher.matching_status.matching:
-                time.sleep(0.01)
-            publisher.put(json.dumps({"command": "stop"}))
+    def control() -> None:
+        with (
+            zenoh.open(zenoh.Config.from_file(str(configs["operator"]))) as operator,
+            zenoh.open(zenoh.Config.from_file(str(configs["viewer"]))) as viewer,
+            zenoh.open(anonymous) as stranger,
+        ):
+            watch = StateWatch(viewer, "guarded")
+            watch.wait(lambda s: s["phase"] != "paused", "from the running loop")
+            put_command(operator, "guarded", "pause")
+            paused = watch.wait(lambda s: s["phase"] == "paused", "paused by the operator")
+            for session in (stranger, viewer):
+                put_command(session, "guarded", "resume")
+                put_command(session, "guarded", "stop")
+            watch.wait(lambda s: s["robot_time"] > paused["robot_time"] + forged_window, "after the forged commands")
+            assert {s["phase"] for s in watch.since(paused["robot_time"])} == {"paused"}  # neither obeyed
+            put_command(operator, "guarded", "resume")
+            watch.wait(lambda s: s["phase"] != "paused", "resumed by the operator")
+            put_command(operator, "guarded", "stop")
 
-        with serve_mock(boundary, transport="pty", speed=SPEED, seed=4) as mock:
-            sender = threading.Thread(target=send_stop_when_running, daemon=True)
-            sender.start()
-            args = ["run", "--port", mock.port, "--until", "forever", "--robot-id", "remote", "--json"]
-            code = main([*args, "--zenoh-config", str(config), "--allow-remote-control", "--timeout", "600"])
-            sender.join(5)
+    with serve_mock(load_map("paper-map-1"), transport="pty", speed=SPEED, seed=4) as mock:
+        args = ["run", "--port", mock.port, "--until", "forever", "--robot-id", "guarded", "--json"]
+        args += ["--zenoh-config", str(configs["robot"]), "--allow-remote-control", "--timeout", "3000"]
+        code = run_in_main_thread_with(control, args)
     out = json.loads(capsys.readouterr().out)
-    assert code == 1 and out["reason"] == "stopped" and out["robot_time"] < 600
+    assert code == 1 and out["reason"] == "stopped" and out["robot_time"] < 3000
+
+
+def test_remote_commands_are_ignored_without_allow_remote_control(tmp_path, capsys):
+    """The default loopback peer takes no commands at all: a stop put while it runs changes nothing."""
+
+    def control() -> None:
+        loop = wait_for_loop("ignoring")
+        with zenoh.open(make_config(connect=list(loop.endpoints))) as operator:
+            watch = StateWatch(operator, "ignoring")
+            first = watch.wait(lambda s: s["robot_time"] > 1.0, "from the running loop")
+            for command in ("pause", "stop"):
+                put_command(operator, "ignoring", command)
+            later = watch.wait(lambda s: s["robot_time"] > first["robot_time"] + 5.0, "after the stop")
+            assert later["phase"] != "paused"
+
+    with serve_mock(load_map("paper-map-1"), transport="pty", speed=SPEED, seed=4) as mock:
+        args = ["run", "--port", mock.port, "--until", "forever", "--robot-id", "ignoring", "--json"]
+        code = run_in_main_thread_with(control, [*args, "--timeout", "30"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 1 and out["reason"] == "timeout" and out["robot_time"] >= 30
+
+
+def test_allow_remote_control_without_an_authenticating_config_is_refused_first(tmp_path, capsys):
+    missing_port = str(tmp_path / "no-such-port")  # the robot is never reached: it would fail with exit 1
+    assert main(["run", "--port", missing_port, "--allow-remote-control"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "authenticated Zenoh session" in err[0] and "remote-control.md" in err[0]
+
+
+def wait_for_loop(robot_id: str, timeout: float = 30.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for loop in running_loops():
+            if loop.robot_id == robot_id and loop.endpoints:
+                return loop
+        time.sleep(0.01)
+    raise AssertionError(f"loop {robot_id!r} never registered")

@@ -107,9 +107,11 @@ def test_publish_streams_the_replay_to_zenoh(recorded, tmp_path, capsys):
             )
         )
         assert main(["replay", str(recorded), "--publish", "--rate", "0", "--zenoh-config", str(config)]) == 0
-        time.sleep(0.3)
         recorded_states = read_run(recorded).topic("/antnav/state")
         # As fast as possible with DROP congestion control: some states are dropped, never queued or reordered.
+        deadline = time.monotonic() + 10
+        while len(states) <= len(recorded_states) / 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
         ticks = [s["tick"] for s in states]
         assert len(ticks) > len(recorded_states) / 2 and ticks == sorted(set(ticks))
         by_tick = {s["tick"]: s for s in recorded_states}

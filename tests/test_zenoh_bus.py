@@ -8,11 +8,23 @@ import sys
 import textwrap
 import threading
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
 
-from antnav.hil.zenoh_bus import Bus, BusError, free_tcp_endpoint, make_config, open_bus, robot_key
+from antnav.hil.discovery import running_loops
+from antnav.hil.zenoh_bus import (
+    Bus,
+    BusError,
+    RobotIdInUse,
+    free_tcp_endpoint,
+    make_config,
+    open_bus,
+    open_loop_bus,
+    remote_control_problem,
+    robot_key,
+)
 
 
 def wait_for(predicate, timeout: float = 5.0) -> bool:
@@ -168,9 +180,9 @@ def test_remote_samples_reach_a_bus_subscriber_as_decoded_json(pair):
     assert wait_for(lambda: pub.matching_status.matching)
     pub.put(b"not json")
     pub.put('{"command": "pause"}')
-    assert wait_for(lambda: commands)
-    time.sleep(0.05)
-    assert commands == [{"command": "pause"}]
+    pub.put('{"command": "resume"}')
+    assert wait_for(lambda: {"command": "resume"} in commands)  # one publisher's samples arrive in order
+    assert commands == [{"command": "pause"}, {"command": "resume"}]
 
 
 def test_close_is_idempotent_and_context_managed():
@@ -215,3 +227,78 @@ def test_matching_follows_subscribers_coming_and_going(pair):
     assert wait_for(lambda: robot.has_subscribers("state"))
     sub.undeclare()
     assert wait_for(lambda: not robot.has_subscribers("state"))
+
+
+def test_a_loop_bus_registers_where_it_listens_and_withdraws_on_close():
+    with open_loop_bus("r1", None, "test") as bus:
+        (entry,) = running_loops()
+        assert entry.robot_id == "r1" and list(entry.endpoints) == bus.listen_endpoints and entry.command == "test"
+    assert running_loops() == []
+
+
+def test_a_second_loop_with_the_same_robot_id_is_refused_and_another_id_is_not():
+    with open_loop_bus("r1", None, "first"):
+        with pytest.raises(RobotIdInUse, match="'r1' is already in use by the loop 'r1' \\(first, pid"):
+            open_loop_bus("r1", None, "second").__enter__()
+        with open_loop_bus("r2", None, "other"):
+            assert {e.robot_id for e in running_loops()} == {"r1", "r2"}
+    with open_loop_bus("r1", None, "again"):  # free again once the first is gone
+        pass
+
+
+def test_the_entry_of_a_killed_loop_is_stale_and_does_not_block_its_robot_id(tmp_path):
+    script = textwrap.dedent(
+        """
+        import time
+        from antnav.hil.zenoh_bus import open_loop_bus
+        with open_loop_bus("r1", None, "doomed"):
+            print("registered", flush=True)
+            time.sleep(60)
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "registered"
+        assert [e.command for e in running_loops()] == ["doomed"]
+    finally:
+        proc.kill()
+        proc.wait()
+    assert running_loops() == []  # its file is still there, but nobody holds its lock
+    with open_loop_bus("r1", None, "successor"):
+        assert [e.command for e in running_loops()] == ["successor"]
+
+
+def test_a_robot_id_alive_elsewhere_on_zenoh_is_refused(tmp_path):
+    """A loop this laptop's registry does not know (another machine, a router): its liveliness token answers."""
+    endpoint = free_tcp_endpoint()
+    config = tmp_path / "peer.json5"
+    config.write_text(
+        json.dumps(
+            {
+                "mode": "peer",
+                "connect": {"endpoints": [endpoint]},
+                "listen": {"endpoints": [free_tcp_endpoint()]},
+                "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+            }
+        )
+    )
+    with Bus("far", make_config(listen=[endpoint])) as elsewhere:
+        elsewhere.liveliness_token()
+        with pytest.raises(RobotIdInUse, match="already in use by a loop Zenoh reaches"):
+            open_loop_bus("far", config, "here").__enter__()
+        assert running_loops() == []
+
+
+def test_remote_control_needs_authentication_and_deny_by_default(tmp_path):
+    assert "--zenoh-config" in remote_control_problem(None)
+    plain = tmp_path / "plain.json5"
+    plain.write_text('{ mode: "peer" }')
+    assert "does not authenticate peers" in remote_control_problem(plain)
+    allow_all = tmp_path / "allow.json5"
+    allow_all.write_text(
+        '{ transport: { auth: { usrpwd: { user: "r", password: "p", dictionary_file: "/x" } } },'
+        ' access_control: { enabled: true, default_permission: "allow" } }'
+    )
+    assert "default_permission" in remote_control_problem(allow_all)
+    shipped = Path(__file__).parents[1] / "docs" / "zenoh" / "robot.json5"
+    assert remote_control_problem(shipped) is None
