@@ -25,6 +25,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from antnav.driver.oi.spec import OIMode
+from antnav.evaluation.loop_bench import antnav_mock
 
 #: The mock's robot time runs this much faster than real time: a truth line every 5 ms of wall time.
 SPEED = 10
@@ -80,20 +81,8 @@ def stop_latency(truth: TruthTail, killed_at: float, settle: float = 0.3) -> flo
 @contextlib.contextmanager
 def mock_process(truth_file: Path, speed: float = SPEED) -> Iterator[tuple[str, TruthTail]]:
     """`antnav mock --pty` in a process of its own: its port and the tail of its truth file."""
-    cmd = [sys.executable, "-m", "antnav.cli.main", "mock", "--pty", "--speed", str(speed)]
-    mock = subprocess.Popen([*cmd, "--truth-file", str(truth_file)], stdout=subprocess.PIPE, text=True)
-    try:
-        line = mock.stdout.readline() if mock.stdout else ""
-        if not line.startswith("port: "):
-            raise RuntimeError(f"antnav mock did not start (printed {line!r})")
-        yield line.removeprefix("port: ").strip(), TruthTail(truth_file)
-    finally:
-        mock.send_signal(signal.SIGINT)
-        try:
-            mock.wait(10)
-        except subprocess.TimeoutExpired:
-            mock.kill()
-            mock.wait()
+    with antnav_mock(["--speed", str(speed), "--truth-file", str(truth_file)]) as port:
+        yield port, TruthTail(truth_file)
 
 
 def start_driving_run(port: str, truth: TruthTail, robot_id: str) -> subprocess.Popen[str]:

@@ -34,20 +34,15 @@ from antnav.localization.boundary_map import load_map
 
 
 @contextlib.contextmanager
-def mock_process(map_name: str, speed: float, seed: int, truth_file: Path) -> Iterator[tuple[str, TruthTrack]]:
-    """`antnav mock --pty` in a subprocess: yields its port and its true poses, tailed from its truth file."""
-    cmd = [sys.executable, "-m", "antnav.cli.main", "mock", "--map", map_name, "--pty", "--speed", str(speed)]
-    cmd += ["--seed", str(seed), "--truth-file", str(truth_file)]
+def antnav_mock(args: list[str]) -> Iterator[str]:
+    """`antnav mock --pty ARGS` in a process of its own: yields its port; stopped with Ctrl-C (killed if stuck)."""
+    cmd = [sys.executable, "-m", "antnav.cli.main", "mock", "--pty", *args]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
-    track = TruthTrack(history=1 << 16)
-    stop = threading.Event()
-    tail = threading.Thread(target=_tail_truth, args=(truth_file, track, stop), name="antnav-truth-tail", daemon=True)
     try:
         line = proc.stdout.readline() if proc.stdout else ""
         if not line.startswith("port: "):
             raise RuntimeError(f"antnav mock did not start (printed {line!r})")
-        tail.start()
-        yield line.removeprefix("port: ").strip(), track
+        yield line.removeprefix("port: ").strip()
     finally:
         proc.send_signal(signal.SIGINT)
         try:
@@ -55,6 +50,20 @@ def mock_process(map_name: str, speed: float, seed: int, truth_file: Path) -> It
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+@contextlib.contextmanager
+def mock_process(map_name: str, speed: float, seed: int, truth_file: Path) -> Iterator[tuple[str, TruthTrack]]:
+    """`antnav mock --pty` in a subprocess: yields its port and its true poses, tailed from its truth file."""
+    track = TruthTrack(history=1 << 16)
+    stop = threading.Event()
+    tail = threading.Thread(target=_tail_truth, args=(truth_file, track, stop), name="antnav-truth-tail", daemon=True)
+    args = ["--map", map_name, "--speed", str(speed), "--seed", str(seed), "--truth-file", str(truth_file)]
+    try:
+        with antnav_mock(args) as port:
+            tail.start()
+            yield port, track
+    finally:
         stop.set()
         if tail.is_alive():
             tail.join()

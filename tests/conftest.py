@@ -7,7 +7,11 @@ so no test may share that folder with them (subprocesses inherit the variable).
 
 from __future__ import annotations
 
+import json
+
 import pytest
+
+from antnav.hil.zenoh_bus import free_tcp_endpoint
 
 
 @pytest.fixture(autouse=True)
@@ -16,3 +20,21 @@ def private_runtime_dir(tmp_path_factory, monkeypatch):
     folder.chmod(0o700)
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(folder))
     return folder
+
+
+@pytest.fixture
+def peer_config_file(tmp_path):
+    """Write a standard Zenoh config file: a closed peer on a free loopback port that connects to ``endpoint``."""
+
+    def write(endpoint: str, name: str = "peer.json5"):
+        path = tmp_path / name
+        config = {
+            "mode": "peer",
+            "connect": {"endpoints": [endpoint]},
+            "listen": {"endpoints": [free_tcp_endpoint()]},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        }
+        path.write_text(json.dumps(config))
+        return path
+
+    return write

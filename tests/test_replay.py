@@ -88,24 +88,13 @@ def test_plot_writes_a_png(recorded, tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["plot"] == str(png)
 
 
-def test_publish_streams_the_replay_to_zenoh(recorded, tmp_path, capsys):
+def test_publish_streams_the_replay_to_zenoh(recorded, peer_config_file, capsys):
     endpoint = free_tcp_endpoint()
     viewer = zenoh.open(make_config(listen=[endpoint]))
     states = []
     sub = viewer.declare_subscriber("antnav/robot/state", lambda s: states.append(json.loads(s.payload.to_bytes())))
     try:
-        # A standard zenoh config file for the replay: a peer that connects to the viewer.
-        config = tmp_path / "zenoh.json5"
-        config.write_text(
-            json.dumps(
-                {
-                    "mode": "peer",
-                    "connect": {"endpoints": [endpoint]},
-                    "listen": {"endpoints": [free_tcp_endpoint()]},
-                    "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-                }
-            )
-        )
+        config = peer_config_file(endpoint)  # a standard zenoh config file: a peer that connects to the viewer
         assert main(["replay", str(recorded), "--publish", "--rate", "0", "--zenoh-config", str(config)]) == 0
         recorded_states = read_run(recorded).topic("/antnav/state")
         # As fast as possible with DROP congestion control: some states are dropped, never queued or reordered.

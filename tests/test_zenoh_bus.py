@@ -268,20 +268,10 @@ def test_the_entry_of_a_killed_loop_is_stale_and_does_not_block_its_robot_id(tmp
         assert [e.command for e in running_loops()] == ["successor"]
 
 
-def test_a_robot_id_alive_elsewhere_on_zenoh_is_refused(tmp_path):
+def test_a_robot_id_alive_elsewhere_on_zenoh_is_refused(peer_config_file):
     """A loop this laptop's registry does not know (another machine, a router): its liveliness token answers."""
     endpoint = free_tcp_endpoint()
-    config = tmp_path / "peer.json5"
-    config.write_text(
-        json.dumps(
-            {
-                "mode": "peer",
-                "connect": {"endpoints": [endpoint]},
-                "listen": {"endpoints": [free_tcp_endpoint()]},
-                "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-            }
-        )
-    )
+    config = peer_config_file(endpoint)
     with Bus("far", make_config(listen=[endpoint])) as elsewhere:
         elsewhere.liveliness_token()
         with pytest.raises(RobotIdInUse, match="already in use by a loop Zenoh reaches"):
