@@ -50,7 +50,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 from numpy.typing import ArrayLike
 
 from antnav.driver.interface import RobotSample
@@ -64,6 +64,11 @@ FORMAT_VERSION = 3
 #: Records the writer thread may lag behind (about 25 s of robot time at real time, 1 s of wall time at
 #: speed 20); beyond that new records are dropped and counted. A particle set is the largest (~40 KB).
 QUEUE_LIMIT = 4096
+#: mcap's Writer keeps an index entry (~1.4 KB) per chunk in memory for the file's summary: a flush a second
+#: for a day would be ~120 MB. Past this many chunks (about an hour) the log gives up its chunk index, and
+#: readers read it linearly (mcap's make_reader and the Foxglove app fall back to that; antnav's reader
+#: never uses the index). Shorter logs keep it.
+CHUNK_INDEX_LIMIT = 3600
 #: At most this many particles go into the foxglove.PosesInFrame topic: arrows get slow in the app, and
 #: encoding 500 took ~2 ms of GIL per set (100 ms per wall second at speed 20), 100 take 0.4 ms.
 MAX_PARTICLE_POSES = 100
@@ -124,6 +129,8 @@ class Recorder:
         self.time_base_ns = time.time_ns() if time_base_ns is None else int(time_base_ns)
         #: Records refused because the writer thread was :data:`QUEUE_LIMIT` records behind.
         self.dropped = 0
+        #: The log grew past :data:`CHUNK_INDEX_LIMIT` chunks and is written without a chunk index.
+        self.chunk_index_dropped = False
         self._dropped_logged = 0
         self._last_log_time = self.time_base_ns
         try:
@@ -241,6 +248,21 @@ class Recorder:
     def _flush(self) -> None:
         self._writer.flush()
         os.fsync(self._file.fileno())
+        self._bound_chunk_index()
+
+    def _bound_chunk_index(self) -> None:
+        """Drop the in-memory chunk index past :data:`CHUNK_INDEX_LIMIT` chunks, and with it the summary's.
+
+        mcap's Writer offers no public switch for this (it appends an entry per chunk whatever its index
+        types), so its two private fields are used, guarded: if a future mcap renames them, nothing is
+        dropped and memory grows as before.
+        """
+        indexes = getattr(self._writer, "_Writer__chunk_indices", None)
+        index_types = getattr(self._writer, "_Writer__index_types", None)
+        if isinstance(indexes, list) and isinstance(index_types, IndexType) and len(indexes) > CHUNK_INDEX_LIMIT:
+            self._writer._Writer__index_types = index_types & ~IndexType.CHUNK  # type: ignore[attr-defined]
+            indexes.clear()
+            self.chunk_index_dropped = True
 
     def _log_drops(self) -> None:
         """Say in the log itself that records are missing (once per flush while it goes on)."""

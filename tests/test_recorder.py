@@ -245,6 +245,28 @@ def test_the_channel_table_in_the_metadata_decodes_messages_whose_channel_chunk_
     assert log.metadata["channels"]["1"] == "/antnav/input" and log.metadata["format_version"] == 3
 
 
+def test_a_long_log_gives_up_its_chunk_index_instead_of_growing_memory(tmp_path, boundary, monkeypatch):
+    """Past CHUNK_INDEX_LIMIT chunks the writer holds no index entries; the file stays readable by mcap's own
+    reader (linearly) and ours, every message there."""
+    import antnav.hil.recorder as recorder_module
+
+    monkeypatch.setattr(recorder_module, "CHUNK_INDEX_LIMIT", 20)
+    path = tmp_path / "long.mcap"
+    with Recorder(path, RUN_INFO, boundary, flush_interval=0.0) as rec:
+        for i in range(100):
+            rec.tick(tick_record(i))
+        deadline = time.monotonic() + 10
+        while not rec.chunk_index_dropped and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert rec.chunk_index_dropped
+    assert len(rec._writer._Writer__chunk_indices) <= 20
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary().chunk_indexes == []
+        ticks = [json.loads(m.data)["tick"] for _, c, m in reader.iter_messages() if c.topic == "/antnav/input"]
+    assert ticks == list(range(100)) == _input_ticks(path)
+
+
 def test_an_existing_log_is_refused_unless_overwrite(tmp_path, boundary):
     path = tmp_path / "run.mcap"
     path.write_bytes(b"precious")
