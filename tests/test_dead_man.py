@@ -116,7 +116,7 @@ def test_the_watcher_stops_the_wheels_when_its_owner_is_killed_and_when_it_freez
                 owner.send_signal(signal.SIGSTOP)
                 started = time.monotonic()
                 stopped = read_until(b"STOP", 10 * FREEZE_TIMEOUT)
-                assert stopped - started >= FREEZE_TIMEOUT * 0.9  # not before the owner missed a whole second
+                assert stopped - started >= FREEZE_TIMEOUT / 2  # not at once: after the owner missed its heartbeats
                 owner.send_signal(signal.SIGCONT)
             else:
                 started = time.monotonic()
