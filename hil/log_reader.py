@@ -27,7 +27,7 @@ import os
 import re
 import struct
 import zlib
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -37,7 +37,7 @@ import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
-from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, Chunk, Header, Metadata, Schema
 
 MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "antnav"
@@ -47,6 +47,7 @@ RECORD_SIZE_LIMIT = 256 * 2**20
 #: Bytes read at a time while scanning for the next sound record after damage.
 SCAN_BLOCK = 1 << 20
 _RECORD_HEADER = 9  # opcode (1) + length (8)
+_MESSAGE_HEADER = 22  # a Message record's fields before its data
 _DATA_OPCODES = frozenset(
     {
         Opcode.HEADER,
@@ -131,8 +132,12 @@ class LogReader:
         return (log_time - int(self.metadata.get("time_base_ns", 0))) / 1e9
 
     # -- messages ---------------------------------------------------------------------------------------
-    def stream(self) -> Iterator[tuple[str, int, dict[str, Any]]]:
-        """(topic, log time, decoded message) in file order, to the end of the data section or the cut."""
+    def stream(self, topics: Collection[str] | None = None) -> Iterator[tuple[str, int, dict[str, Any]]]:
+        """(topic, log time, decoded message) in file order, to the end of the data section or the cut.
+
+        ``topics`` limits the messages decoded (JSON decoding is most of the reading time; replay needs
+        three topics of thirteen).
+        """
         if self._done:
             raise RuntimeError("LogReader.stream() reads the file once; open the log again to re-read it")
         self._done = True
@@ -148,23 +153,26 @@ class LogReader:
                     self.damage.append(Damage(offset, _RECORD_HEADER + len(body), str(exc)))
                     continue
                 for inner_opcode, inner_body in inner:
-                    yield from self._decode(inner_opcode, inner_body)
+                    yield from self._decode(inner_opcode, inner_body, topics)
             elif opcode in (Opcode.DATA_END, Opcode.FOOTER):
                 return
             else:
-                yield from self._decode(opcode, body)
+                yield from self._decode(opcode, body, topics)
 
-    def _decode(self, opcode: int, body: bytes) -> Iterator[tuple[str, int, dict[str, Any]]]:
-        stream = ReadDataStream(io.BytesIO(body))
+    def _decode(
+        self, opcode: int, body: bytes, topics: Collection[str] | None
+    ) -> Iterator[tuple[str, int, dict[str, Any]]]:
         try:
-            if opcode == Opcode.MESSAGE:
-                message = Message.read(stream, len(body))
-                topic = self._channels.get(message.channel_id)
-                if topic is None:
+            if opcode == Opcode.MESSAGE:  # channel id (2), sequence (4), log time (8), publish time (8), data
+                topic = self._channels.get(int.from_bytes(body[0:2], "little"))
+                if topic is None or len(body) < _MESSAGE_HEADER:
                     self.undecodable += 1
                     return
-                yield topic, message.log_time, json.loads(message.data)
-            elif opcode == Opcode.CHANNEL:
+                if topics is None or topic in topics:
+                    yield topic, int.from_bytes(body[6:14], "little"), json.loads(body[_MESSAGE_HEADER:])
+                return
+            stream = ReadDataStream(io.BytesIO(body))
+            if opcode == Opcode.CHANNEL:
                 channel = Channel.read(stream)
                 self._channels[channel.id] = channel.topic
                 self._channel_schema[channel.id] = channel.schema_id
@@ -259,7 +267,7 @@ def _consistent(opcode: int, body: bytes) -> bool:
         if opcode == Opcode.FOOTER:
             return len(body) == 20
         if opcode == Opcode.MESSAGE:
-            return len(body) >= 22
+            return len(body) >= _MESSAGE_HEADER
         reader = {
             Opcode.HEADER: Header.read,
             Opcode.SCHEMA: Schema.read,
@@ -381,9 +389,9 @@ class RunLog:
     def bytes_skipped(self) -> int:
         return sum(d.length for d in self.damage)
 
-    def stream(self) -> Iterator[tuple[str, int, dict[str, Any]]]:
+    def stream(self, topics: Collection[str] | None = None) -> Iterator[tuple[str, int, dict[str, Any]]]:
         """The messages in file order, like :meth:`LogReader.stream` (replay takes either)."""
-        return iter(self.ordered)
+        return (m for m in self.ordered if topics is None or m[0] in topics)
 
     def topic(self, name: str) -> list[dict[str, Any]]:
         return [message for _, message in self.messages.get(name, [])]

@@ -13,7 +13,7 @@ goes on with the inputs that are there and its estimates are no longer compared 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -82,6 +82,10 @@ def _outputs(localizer: Any, command: Any, estimate: Any) -> dict[str, Any]:
     }
 
 
+#: What replay reads of a log: the localizer's inputs, the recorded states, a mock's truth.
+REPLAY_TOPICS = frozenset({"/antnav/input", "/antnav/state", "/antnav/truth"})
+
+
 class RecordedRun(Protocol):
     """A log to replay: :class:`antnav.hil.log_reader.LogReader` (streamed) or ``RunLog`` (in memory)."""
 
@@ -92,7 +96,7 @@ class RecordedRun(Protocol):
     @property
     def bytes_skipped(self) -> int: ...
 
-    def stream(self) -> Iterator[tuple[str, int, dict[str, Any]]]: ...
+    def stream(self, topics: Collection[str] | None = None) -> Iterator[tuple[str, int, dict[str, Any]]]: ...
 
 
 class _Comparison:
@@ -154,7 +158,7 @@ def replay(
     """
     localizer, boundary, _ = localizer_from_run_info(log.metadata, overrides)
     comparison = _Comparison(on_tick)
-    for topic, _, message in log.stream():
+    for topic, _, message in log.stream(REPLAY_TOPICS):
         if topic == "/antnav/input":
             dx, dy, dtheta = message["odometry_delta"]
             command, estimate = localizer.step((dx, dy, dtheta), bool(message["floor"]))
