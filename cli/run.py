@@ -6,7 +6,7 @@ import contextlib
 import json
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
@@ -14,29 +14,37 @@ from typing import Any, TextIO
 import click
 
 from antnav.cli.common import (
+    FLOOR_SENSOR,
+    OUTPUT_FILE,
     POSITIVE,
+    SETTINGS_FILE,
+    foxglove_option,
     json_option,
     map_option,
+    overrides_option,
     overwrite_option,
     refuse_existing_record,
     robot_id_option,
     seed_option,
     zenoh_config_option,
 )
+from antnav.driver.floor_signal import FloorSpec, parse_floor_spec
 from antnav.driver.interface import Robot
 from antnav.hil.loop import Loop, LoopConfig, LoopResult, RemoteControl, Terminated, raise_on_termination
 from antnav.hil.recorder import Recorder, RecorderError
 from antnav.hil.runtime import (
     DEFAULT_FLOOR_SPEC,
     DEFAULT_METHOD,
+    RunSettings,
     SettingsError,
     build_localizer,
-    load_settings,
     run_info,
 )
 from antnav.hil.state import TickRecord
-from antnav.hil.zenoh_bus import Bus, BusError, RobotIdInUse, open_loop_bus, remote_control_problem
 from antnav.localization.boundary_map import BoundaryMap
+from antnav.localization.config import ConfigError, Method, make_config
+from antnav.transport.foxglove_live import LiveServer, LiveServerError
+from antnav.transport.zenoh_bus import Bus, BusError, RobotIdInUse, open_loop_bus, remote_control_problem
 
 #: The live status line is redrawn at most this often (wall seconds).
 STATUS_PERIOD = 0.1
@@ -88,6 +96,40 @@ class RunOptions:
     status: bool = True
 
 
+def check_options(options: RunOptions) -> None:
+    """Check what the options mean together now, before any port is opened: an existing --record without
+    --overwrite, --allow-remote-control without a config that authenticates peers, and the localizer
+    configuration (a bad method, override or combination of them) are usage errors (exit 2), not failures
+    after the robot was put in Full mode."""
+    refuse_existing_record(options.record, options.overwrite)
+    if options.allow_remote_control and (problem := remote_control_problem(options.zenoh_config)) is not None:
+        raise click.BadParameter(problem, param_hint="--allow-remote-control")
+    try:
+        make_config(options.method, list(options.overrides), map_name=options.boundary.name)
+    except ConfigError as exc:
+        raise click.UsageError(str(exc)) from None
+
+
+@contextlib.contextmanager
+def live_server(
+    address: tuple[str, int] | None, boundary: BoundaryMap, robot_id: str, **kwargs: Any
+) -> Iterator[LiveServer | None]:
+    """The Foxglove live server of ``--foxglove`` (None without it), started before any robot is touched.
+
+    A taken port or a host that is not this machine's is a usage error (exit 2) naming the address.
+    """
+    if address is None:
+        yield None
+        return
+    try:
+        server = LiveServer(*address, boundary, robot_id=robot_id, **kwargs)
+    except LiveServerError as exc:
+        raise click.BadParameter(str(exc), param_hint="--foxglove") from None
+    with server:
+        click.echo(f"foxglove: {server.url} (Foxglove app: Open connection > Foxglove WebSocket)", err=True)
+        yield server
+
+
 def execute(
     robot: Robot,
     options: RunOptions,
@@ -96,10 +138,16 @@ def execute(
     truth: Callable[[float], tuple[float, Any]] | None = None,
     extra_info: dict[str, Any] | None = None,
     bus: Bus | None = None,
+    live: LiveServer | None = None,
 ) -> LoopResult:
     """Build the localizer for ``robot``, open Zenoh (unless the caller opened ``bus`` with
     :func:`open_loop_bus` before the robot, as the commands do) and the log, run the loop; every exit
-    stops the wheels."""
+    stops the wheels.
+
+    ``live`` (from :func:`live_server`) serves the run to the Foxglove app. With a log, the recorder's writer
+    thread forwards what it encodes anyway (the log shares the server's time base) and the loop has nothing
+    more to do; without one, the loop hands its records to the server's own thread.
+    """
     localizer, params = build_localizer(
         options.boundary, options.method, options.overrides, options.seed, tuple(robot.sensor_offset)
     )
@@ -125,7 +173,13 @@ def execute(
                 click.echo(f"zenoh: antnav/{options.robot_id}/... on {where} (`antnav view` finds it here)", err=True)
             if options.record is not None:
                 recorder = Recorder(
-                    options.record, info, options.boundary, robot_id=options.robot_id, overwrite=options.overwrite
+                    options.record,
+                    info,
+                    options.boundary,
+                    robot_id=options.robot_id,
+                    overwrite=options.overwrite,
+                    time_base_ns=live.time_base_ns if live is not None else None,
+                    forward=live.send if live is not None else None,
                 )
             remote = RemoteControl() if options.allow_remote_control else None
             config = LoopConfig(robot_id=options.robot_id, until=options.until, timeout=options.timeout)
@@ -136,6 +190,7 @@ def execute(
                 config,
                 bus=bus,
                 recorder=recorder,
+                live=live if recorder is None else None,
                 remote=remote,
                 truth=truth,
                 on_tick=status,
@@ -193,6 +248,7 @@ def run_guarded(body: Callable[[], int]) -> int:
 def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
     return click.option(
         "--sensor",
+        type=FLOOR_SENSOR,
         default=None,
         help=f"Binary floor sensor: cliff:<left|front-left|front-right|right>[:threshold=N][:field=bright|dark] "
         f"or can:... (default: the config file's [floor] spec, else {DEFAULT_FLOOR_SPEC}).",
@@ -207,19 +263,24 @@ def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
 @sensor_option
 @click.option(
     "--config",
-    "config_file",
-    type=click.Path(dir_okay=False, path_type=Path),
+    "settings",
+    type=SETTINGS_FILE,
     default=None,
     help="TOML settings: [floor] spec = ... (from `antnav calibrate`), [localizer] overrides.",
 )
-@click.option("--record", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write an MCAP log.")
+@click.option("--record", type=OUTPUT_FILE, default=None, help="Write an MCAP log (its folder must exist).")
 @overwrite_option
 @robot_id_option("robot")
 @zenoh_config_option
 @click.option("--until", type=click.Choice(["localized", "forever"]), default="localized", show_default=True)
 @click.option("--timeout", type=POSITIVE, default=None, help="Robot seconds.")
-@click.option("--method", default=None, help="Localizer method: antnav, paper or global-mcl (default antnav).")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Localizer parameter override.")
+@click.option(
+    "--method",
+    type=click.Choice([m.value for m in Method]),
+    default=None,
+    help="Localizer method (default: the config file's, else antnav).",
+)
+@overrides_option
 @seed_option
 @click.option(
     "--allow-remote-control",
@@ -227,12 +288,13 @@ def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
     help="Accept pause/resume/stop on antnav/<robot-id>/command (stop is always honoured then); needs a "
     "--zenoh-config that authenticates peers and denies by default (docs/remote-control.md).",
 )
+@foxglove_option
 @json_option
 def command(
     port: str,
     boundary: BoundaryMap,
-    sensor: str | None,
-    config_file: Path | None,
+    sensor: FloorSpec | None,
+    settings: RunSettings | None,
     record: Path | None,
     overwrite: bool,
     robot_id: str,
@@ -243,34 +305,37 @@ def command(
     overrides: tuple[str, ...],
     seed: int,
     allow_remote_control: bool,
+    foxglove_address: tuple[str, int] | None,
     as_json: bool,
 ) -> int:
     """Localize a Create 2 on MAP; exit 0 once localized (1 on --timeout with localized: false)."""
+    settings = settings or RunSettings()
+    floor = sensor or parse_floor_spec(settings.floor_spec or DEFAULT_FLOOR_SPEC)  # the file's was checked
+    options = RunOptions(
+        boundary=boundary,
+        robot_id=robot_id,
+        method=method or settings.method or DEFAULT_METHOD,
+        overrides=(*settings.overrides, *overrides),
+        seed=seed,
+        record=record,
+        overwrite=overwrite,
+        zenoh_config=zenoh_config,
+        until=until,
+        timeout=timeout,
+        allow_remote_control=allow_remote_control,
+    )
+    check_options(options)  # everything is checked before the port is opened
 
     def body() -> int:
         from antnav.driver.create2 import Create2
 
-        refuse_existing_record(record, overwrite)
-        if allow_remote_control and (problem := remote_control_problem(zenoh_config)) is not None:
-            raise click.BadParameter(problem, param_hint="--allow-remote-control")
-        settings = load_settings(config_file)
-        floor_spec = sensor or settings.floor_spec or DEFAULT_FLOOR_SPEC
-        options = RunOptions(
-            boundary=boundary,
-            robot_id=robot_id,
-            method=method or settings.method or DEFAULT_METHOD,
-            overrides=(*settings.overrides, *overrides),
-            seed=seed,
-            record=record,
-            overwrite=overwrite,
-            zenoh_config=zenoh_config,
-            until=until,
-            timeout=timeout,
-            allow_remote_control=allow_remote_control,
-        )
-        with open_loop_bus(robot_id, zenoh_config, "antnav run") as bus, Create2(port, floor=floor_spec) as robot:
-            info = {"port": port, "floor": floor_spec}
-            result = execute(robot, options, backend="create2", extra_info=info, bus=bus)
+        with (
+            open_loop_bus(robot_id, zenoh_config, "antnav run") as bus,
+            live_server(foxglove_address, boundary, robot_id) as live,
+            Create2(port, floor=floor) as robot,
+        ):
+            info = {"port": port, "floor": str(floor)}
+            result = execute(robot, options, backend="create2", extra_info=info, bus=bus, live=live)
         click.echo(json.dumps(result_json(result)) if as_json else result_text(result))
         return 0 if result.localized else 1
 

@@ -14,12 +14,12 @@ from typing import Any
 import click
 import numpy as np
 
-from antnav.cli.common import POSITIVE, json_option, zenoh_config_option
+from antnav.cli.common import POSITIVE, ZenohEndpoint, json_option, robot_id_option, zenoh_config_option
 from antnav.hil import foxglove
-from antnav.hil.discovery import running_loops, runtime_dir
 from antnav.hil.state import particles_from_message, pose_array
-from antnav.hil.zenoh_bus import Bus, BusError, make_config, validate_robot_id
 from antnav.localization.boundary_map import BoundaryMap, map_from_geojson
+from antnav.transport.discovery import running_loops, runtime_dir
+from antnav.transport.zenoh_bus import Bus, BusError, make_config
 
 #: How many poses of the estimated and true paths the window keeps (10 minutes at 20 Hz).
 PATH_LENGTH = 12_000
@@ -122,7 +122,7 @@ class Feed:
 def _validator(schema_name: str) -> Any:
     import jsonschema
 
-    schema = foxglove.schema(schema_name)
+    schema = json.loads(foxglove.schema_text(schema_name))
     return jsonschema.validators.validator_for(schema)(schema)
 
 
@@ -153,14 +153,13 @@ def status_text(state: dict[str, Any]) -> str:
 
 
 @click.command("view")
-@click.option(
-    "--robot-id",
-    default=None,
-    help="Which robot to watch (antnav/<robot-id>/...); default: the loop running on this laptop, if just one.",
+@robot_id_option(
+    None, help="Which robot to watch (antnav/<robot-id>/...); default: the loop running on this laptop, if just one."
 )
 @click.option(
     "--connect",
     "endpoint",
+    type=ZenohEndpoint(),
     default=None,
     help="Zenoh endpoint of a loop elsewhere, e.g. tcp/192.168.1.20:7447 (default: find the loops on this laptop).",
 )
@@ -179,8 +178,6 @@ def command(
     `replay --publish` register where they listen in $XDG_RUNTIME_DIR/antnav/).
     """
     try:
-        if robot_id is not None:
-            validate_robot_id(robot_id)
         if endpoint is None and zenoh_config is None:
             robot_id, endpoints = _find_loop(robot_id, wait)
             where = ", ".join(endpoints)

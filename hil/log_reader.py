@@ -15,8 +15,13 @@ must match. A chunk that fails costs that chunk only:
 Every damaged region is reported (:class:`Damage`: where, how many bytes, why). Messages are yielded in
 file order and never held: replaying an hour of log takes the memory of one chunk (~1 s of log). The
 run's metadata record (written before any chunk) is read when the log is opened; antnav logs since
-format 3 also keep the channel table there, so messages still decode when the chunk that declared their
+format 4 also keep the channel table there, so messages still decode when the chunk that declared their
 channels is the damaged one.
+
+Messages decode by their channel's encoding: JSON (antnav's own topics, and every topic of a format-2
+log) to dicts, which must be objects; protobuf (the ``foxglove.*`` topics since format 3) to the protobuf
+message its schema describes (mcap-protobuf-support), so fields are attributes (``m.pose.position.x``);
+any other encoding stays bytes. A message that does not decode is counted (``undecodable``), not raised.
 """
 
 from __future__ import annotations
@@ -27,17 +32,23 @@ import os
 import re
 import struct
 import zlib
-from collections.abc import Collection, Iterator
+from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass, field
+from functools import cache
 from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO
 
+import numpy as np
 import zstandard
+from google.protobuf.message import DecodeError
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Chunk, Header, Metadata, Schema
+from mcap_protobuf.decoder import DecoderFactory
+
+from antnav.hil import foxglove
 
 MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "antnav"
@@ -67,6 +78,10 @@ _COMPRESSIONS = ("", "zstd", "lz4")
 _RESYNC_OPCODES = re.compile(b"[\x06\x0f]")
 #: What mcap's record parsers raise on bytes that do not parse (json and unicode errors are ValueErrors).
 _PARSE_ERRORS = (McapError, ValueError, struct.error, OverflowError)
+#: What a message's decoder raises on bytes that do not decode (deeply nested JSON: RecursionError).
+_DECODE_ERRORS = (*_PARSE_ERRORS, DecodeError, RecursionError)
+#: A decoder of one channel's message bytes.
+Decoder = Callable[[bytes], Any]
 
 
 class LogFormatError(ValueError):
@@ -100,11 +115,13 @@ class LogReader:
     #: The file ended before the end of its data section (crash, SIGKILL, power loss).
     truncated: bool = False
     truncation_reason: str = ""
-    #: Messages in sound chunks that did not decode (JSON) or named an unknown channel.
+    #: Messages in sound chunks that did not decode (bad JSON or protobuf, a JSON value that is not an object,
+    #: a schema that does not load) or named an unknown channel.
     undecodable: int = 0
-    _channels: dict[int, str] = field(default_factory=dict)
-    _schema_names: dict[int, str] = field(default_factory=dict)
-    _channel_schema: dict[int, int] = field(default_factory=dict)
+    _channels: dict[int, str] = field(default_factory=dict)  # channel id -> topic
+    _decoders: dict[int, Decoder | None] = field(default_factory=dict)  # channel id -> decoder (None: none loads)
+    _schema_records: dict[int, Schema] = field(default_factory=dict)
+    _protobuf: DecoderFactory = field(default_factory=DecoderFactory)
     _position: int = 0
     _done: bool = False
 
@@ -132,11 +149,11 @@ class LogReader:
         return (log_time - int(self.metadata.get("time_base_ns", 0))) / 1e9
 
     # -- messages ---------------------------------------------------------------------------------------
-    def stream(self, topics: Collection[str] | None = None) -> Iterator[tuple[str, int, dict[str, Any]]]:
+    def stream(self, topics: Collection[str] | None = None) -> Iterator[tuple[str, int, Any]]:
         """(topic, log time, decoded message) in file order, to the end of the data section or the cut.
 
-        ``topics`` limits the messages decoded (JSON decoding is most of the reading time; replay needs
-        three topics of thirteen).
+        ``topics`` limits the messages decoded (decoding is most of the reading time; replay needs three
+        topics of thirteen).
         """
         if self._done:
             raise RuntimeError("LogReader.stream() reads the file once; open the log again to re-read it")
@@ -159,35 +176,58 @@ class LogReader:
             else:
                 yield from self._decode(opcode, body, topics)
 
-    def _decode(
-        self, opcode: int, body: bytes, topics: Collection[str] | None
-    ) -> Iterator[tuple[str, int, dict[str, Any]]]:
-        try:
-            if opcode == Opcode.MESSAGE:  # channel id (2), sequence (4), log time (8), publish time (8), data
-                topic = self._channels.get(int.from_bytes(body[0:2], "little"))
-                if topic is None or len(body) < _MESSAGE_HEADER:
-                    self.undecodable += 1
-                    return
-                if topics is None or topic in topics:
-                    yield topic, int.from_bytes(body[6:14], "little"), json.loads(body[_MESSAGE_HEADER:])
+    def _decode(self, opcode: int, body: bytes, topics: Collection[str] | None) -> Iterator[tuple[str, int, Any]]:
+        if opcode == Opcode.MESSAGE:  # channel id (2), sequence (4), log time (8), publish time (8), data
+            channel_id = int.from_bytes(body[0:2], "little")
+            topic = self._channels.get(channel_id)
+            if topic is None or len(body) < _MESSAGE_HEADER:
+                self.undecodable += 1
                 return
+            if topics is not None and topic not in topics:
+                return
+            decoder = self._decoders.get(channel_id)
+            if decoder is None:  # its schema did not load
+                self.undecodable += 1
+                return
+            try:
+                message = decoder(body[_MESSAGE_HEADER:])
+            except _DECODE_ERRORS:
+                self.undecodable += 1
+                return
+            yield topic, int.from_bytes(body[6:14], "little"), message
+            return
+        try:
             stream = ReadDataStream(io.BytesIO(body))
             if opcode == Opcode.CHANNEL:
                 channel = Channel.read(stream)
                 self._channels[channel.id] = channel.topic
-                self._channel_schema[channel.id] = channel.schema_id
-                self._name_schemas()
+                schema = self._schema_records.get(channel.schema_id)
+                self._decoders[channel.id] = _channel_decoder(channel.message_encoding, schema, self._protobuf)
+                if schema is not None:
+                    self.schemas[channel.topic] = schema.name
             elif opcode == Opcode.SCHEMA:
                 schema = Schema.read(stream)
-                self._schema_names[schema.id] = schema.name
-                self._name_schemas()
+                self._schema_records[schema.id] = schema
         except _PARSE_ERRORS:
             self.undecodable += 1
 
-    def _name_schemas(self) -> None:
-        for channel_id, schema_id in self._channel_schema.items():
-            if schema_id in self._schema_names:
-                self.schemas[self._channels[channel_id]] = self._schema_names[schema_id]
+    def _add_channel_table(self, table: Any) -> None:
+        """The metadata's channel table (format 4): channels known before (and without) their Channel records.
+
+        An entry is ``{"topic", "message_encoding", "schema"}``; the schema's own record may be lost with the
+        chunk, so a protobuf topic decodes with foxglove-sdk's schema of that name. Entries that are not
+        well-formed are ignored (the Channel records, when they are there, still declare the channels).
+        """
+        if not isinstance(table, dict):
+            return
+        for channel_id, entry in table.items():
+            if not (str(channel_id).isdigit() and isinstance(entry, dict)):
+                continue
+            topic, encoding, schema_name = (entry.get(k) for k in ("topic", "message_encoding", "schema"))
+            if isinstance(topic, str) and isinstance(encoding, str) and isinstance(schema_name, str):
+                self._channels[int(channel_id)] = topic
+                self._decoders[int(channel_id)] = _known_decoder(encoding, schema_name)
+                self.schemas[topic] = schema_name
 
     # -- framing ----------------------------------------------------------------------------------------
     def _next_record(self) -> tuple[int, bytes, int] | None:
@@ -325,7 +365,8 @@ def open_log(path: str | Path) -> LogReader:
     """Open an antnav log and read its metadata; :class:`LogFormatError` (one line) when it is not one."""
     path = Path(path)
     if not path.is_file():
-        raise LogFormatError(f"{str(path)!r} not found: pass the path of an MCAP log written by antnav")
+        what = "is not a regular file" if path.exists() else "not found"
+        raise LogFormatError(f"{str(path)!r} {what}: pass the path of an MCAP log written by antnav")
     f = open(path, "rb")  # noqa: SIM115 - owned by the LogReader
     try:
         return _read_head(path, f)
@@ -345,72 +386,116 @@ def _read_head(path: Path, f: BinaryIO) -> LogReader:
             break
         opcode, body, _ = record
         stream = ReadDataStream(io.BytesIO(body))
+        metadata = None
         try:
             if opcode == Opcode.HEADER:
                 profile = Header.read(stream).profile
             elif opcode == Opcode.METADATA:
                 metadata = Metadata.read(stream)
-                if metadata.name == METADATA_NAME:
-                    reader.metadata = {k: json.loads(v) for k, v in metadata.metadata.items()}
-                    break
         except _PARSE_ERRORS:
             raise LogFormatError(
                 f"{str(path)!r}: the log's {'header' if opcode == Opcode.HEADER else 'metadata'} record is damaged "
                 "(the run's map, parameters and seed cannot be read back)"
             ) from None
+        if metadata is not None and metadata.name == METADATA_NAME:
+            reader.metadata = _decode_metadata(path, metadata.metadata)
+            break
     if not reader.metadata and reader.damage:
         raise LogFormatError(f"{str(path)!r}: the log's header or metadata record is damaged (it cannot be replayed)")
     if profile != PROFILE or not reader.metadata:
         raise LogFormatError(f"{str(path)!r} is an MCAP file but not an antnav log (no antnav metadata)")
-    channels = reader.metadata.get("channels", {})
-    if isinstance(channels, dict):  # format 3: the channel table, in case the chunk that declared them is lost
-        for channel_id, topic in channels.items():
-            if str(channel_id).isdigit() and isinstance(topic, str):
-                reader._channels[int(channel_id)] = topic
+    reader._add_channel_table(reader.metadata.get("channels"))
     return reader
+
+
+def _decode_metadata(path: Path, raw: dict[str, str]) -> dict[str, Any]:
+    """The metadata record's JSON values; a one-line :class:`LogFormatError` when one does not decode."""
+    try:
+        return {k: json.loads(v) for k, v in raw.items()}
+    except (ValueError, RecursionError) as exc:
+        reason = f"{type(exc).__name__}: {exc}".splitlines()[0]
+        message = f"{str(path)!r}: its antnav metadata is damaged ({reason}); it cannot be replayed"
+        raise LogFormatError(message) from None
+
+
+def _json_object(data: bytes) -> dict[str, Any]:
+    """A JSON message: antnav writes objects only, so anything else is damage."""
+    message = json.loads(data)
+    if not isinstance(message, dict):
+        raise ValueError("a JSON message is not an object")
+    return message
+
+
+def _channel_decoder(encoding: str, schema: Schema | None, protobuf: DecoderFactory) -> Decoder | None:
+    """How a channel's messages decode: JSON to dicts (objects only), protobuf with the schema's own
+    descriptors, any other encoding as bytes; None when the schema does not load (damaged descriptors)."""
+    if encoding == "json":
+        return _json_object
+    try:
+        return protobuf.decoder_for(encoding, schema) or bytes
+    except Exception:  # protobuf raises McapError, DecodeError, TypeError, ... on descriptors that do not load
+        return None
+
+
+@cache
+def _known_decoder(encoding: str, schema_name: str) -> Decoder | None:
+    """The decoder of a channel known only from the channel table: foxglove-sdk's schema by name for protobuf."""
+    if encoding == "json":
+        return _json_object
+    if schema_name not in foxglove.MESSAGE_TYPES:
+        return None
+    _, sdk_schema = foxglove.channel_schema(schema_name)
+    schema = Schema(id=1, name=sdk_schema.name, encoding=sdk_schema.encoding, data=sdk_schema.data)
+    return _channel_decoder(encoding, schema, DecoderFactory())
 
 
 @dataclass
 class RunLog:
     """A whole antnav log in memory: metadata and every topic's messages in file order (tests, small logs;
-    replay streams with :func:`open_log` instead)."""
+    replay streams with :func:`open_log` instead). Messages are as :meth:`LogReader.stream` decodes them:
+    dicts for JSON topics, protobuf messages for the ``foxglove.*`` topics since format 3."""
 
     path: Path
     metadata: dict[str, Any]
-    messages: dict[str, list[tuple[int, dict[str, Any]]]] = field(default_factory=dict)
+    messages: dict[str, list[tuple[int, Any]]] = field(default_factory=dict)
     schemas: dict[str, str] = field(default_factory=dict)  # topic -> schema name
+    #: The file ended before the end of its data section (crash, SIGKILL, power loss): messages up to the cut.
     truncated: bool = False
+    #: Why reading stopped early, for the warning.
     truncation_reason: str = ""
     damage: list[Damage] = field(default_factory=list)
     #: Every (topic, log time, message) in file order (the same message objects as ``messages``).
-    ordered: list[tuple[str, int, dict[str, Any]]] = field(default_factory=list)
+    ordered: list[tuple[str, int, Any]] = field(default_factory=list)
 
     @property
     def bytes_skipped(self) -> int:
         return sum(d.length for d in self.damage)
 
-    def stream(self, topics: Collection[str] | None = None) -> Iterator[tuple[str, int, dict[str, Any]]]:
+    def stream(self, topics: Collection[str] | None = None) -> Iterator[tuple[str, int, Any]]:
         """The messages in file order, like :meth:`LogReader.stream` (replay takes either)."""
         return (m for m in self.ordered if topics is None or m[0] in topics)
 
-    def topic(self, name: str) -> list[dict[str, Any]]:
+    def topic(self, name: str) -> list[Any]:
         return [message for _, message in self.messages.get(name, [])]
 
     def robot_time(self, log_time: int) -> float:
         return (log_time - int(self.metadata.get("time_base_ns", 0))) / 1e9
 
-    def truths(self) -> list[tuple[float, Any]]:
+    def truths(self) -> list[tuple[float, np.ndarray]]:
         """The mock's ground truth as (robot time, planar pose) pairs."""
-        from antnav.hil.foxglove import planar_pose
+        return [(self.robot_time(t), truth_pose(m)) for t, m in self.messages.get("/antnav/truth", [])]
 
-        return [(self.robot_time(t), planar_pose(m["pose"])) for t, m in self.messages.get("/antnav/truth", [])]
+
+def truth_pose(message: Any) -> np.ndarray:
+    """The planar pose of a ``/antnav/truth`` message: protobuf (format 3 on) or the JSON dict of format 2."""
+    return foxglove.planar_pose(message["pose"] if isinstance(message, dict) else message.pose)
 
 
 def read_run(path: str | Path) -> RunLog:
     """Read a whole log into memory (see :class:`RunLog`); damaged chunks are skipped and listed."""
     with open_log(path) as reader:
         ordered = list(reader.stream())
-        messages: dict[str, list[tuple[int, dict[str, Any]]]] = {}
+        messages: dict[str, list[tuple[int, Any]]] = {}
         for topic, log_time, message in ordered:
             messages.setdefault(topic, []).append((log_time, message))
         return RunLog(

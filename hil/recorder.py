@@ -1,18 +1,18 @@
 """MCAP recording of a run, crash-safe and bounded (reading it back: :mod:`antnav.hil.log_reader`).
 
 The loop hands every record to :class:`Recorder` without waiting: a single writer thread (mcap's Writer
-is not thread-safe, mcap#1137) encodes the JSON, writes it and flushes about once a second with an
-fsync, so a killed process or a power cut loses at most about a second of log while complete files keep
-mcap's chunking, compression and index. Each flushed chunk carries a CRC, so a reader can tell a damaged
-chunk from a sound one and skip only that.
+is not thread-safe, mcap#1137) builds and encodes the messages, writes them and flushes about once a
+second with an fsync, so a killed process or a power cut loses at most about a second of log while
+complete files keep mcap's chunking, compression and index. Each flushed chunk carries a CRC, so a reader
+can tell a damaged chunk from a sound one and skip only that.
 
 The queue between the loop and the writer is bounded (:data:`QUEUE_LIMIT` records): a disk slower than
 the loop costs records, never the loop's memory or time. What is dropped is counted
 (:attr:`Recorder.dropped`, the ``recorder_dropped`` field of every state message) and said in the log
 itself (a ``/antnav/log`` warning at the next flush); replay reports the ticks it lacks.
 
-Topics (JSON messages; the visual ones use the official Foxglove schemas so the log opens in the
-Foxglove app):
+Topics (antnav's own are JSON with the schemas in ``hil/schemas/``; the visual ones are foxglove-sdk's
+types and schemas, protobuf, so the log opens in the Foxglove app; see :mod:`antnav.hil.foxglove`):
 
 ================================  =========================  =============================================
 topic                             schema                     content
@@ -26,7 +26,7 @@ topic                             schema                     content
 ``/antnav/localizer``             antnav.LocalizerState      the localizer's state_dict on phase changes
 ``/tf``                           foxglove.FrameTransform    map -> base_link from the estimate
 ``/antnav/pose``                  foxglove.PoseInFrame       the estimate
-``/antnav/particle_poses``        foxglove.PosesInFrame      particles as arrows (subsampled)
+``/antnav/particle_poses``        foxglove.PosesInFrame      particles as arrows (at most 100)
 ``/antnav/truth``                 foxglove.PoseInFrame       ground truth from a mock robot
 ``/antnav/boundary``              foxglove.SceneUpdate       the map as LINE_LOOP primitives
 ``/antnav/log``                   foxglove.Log               events: start, phase changes, stops, faults
@@ -59,8 +59,10 @@ from antnav.hil.log_reader import METADATA_NAME, PROFILE
 from antnav.hil.state import TickRecord, particles_message
 from antnav.localization.boundary_map import BoundaryMap
 
-#: 2: particle columns as base64 float32; 3: the channel table in the metadata, recorder_dropped in states.
-FORMAT_VERSION = 3
+#: 2: particle columns as base64 float32; 3: the foxglove.* topics in protobuf with foxglove-sdk's schemas
+#: (JSON with copied JSON schemas before); 4: the channel table in the metadata, recorder_dropped in states.
+#: :mod:`antnav.hil.log_reader` reads them all.
+FORMAT_VERSION = 4
 #: Records the writer thread may lag behind (about 25 s of robot time at real time, 1 s of wall time at
 #: speed 20); beyond that new records are dropped and counted. A particle set is the largest (~40 KB).
 QUEUE_LIMIT = 4096
@@ -69,9 +71,6 @@ QUEUE_LIMIT = 4096
 #: readers read it linearly (mcap's make_reader and the Foxglove app fall back to that; antnav's reader
 #: never uses the index). Shorter logs keep it.
 CHUNK_INDEX_LIMIT = 3600
-#: At most this many particles go into the foxglove.PosesInFrame topic: arrows get slow in the app, and
-#: encoding 500 took ~2 ms of GIL per set (100 ms per wall second at speed 20), 100 take 0.4 ms.
-MAX_PARTICLE_POSES = 100
 
 TOPICS: dict[str, str] = {
     "/antnav/input": "antnav.TickInput",
@@ -98,10 +97,6 @@ class RecorderError(RuntimeError):
 _IDLE = (lambda: None, ())
 
 
-def _dumps(message: dict[str, Any]) -> bytes:
-    return json.dumps(message, separators=(",", ":")).encode()
-
-
 class Recorder:
     """Writes one run to an MCAP file from a background thread; every method returns at once.
 
@@ -122,8 +117,12 @@ class Recorder:
         time_base_ns: int | None = None,
         overwrite: bool = False,
         queue_limit: int = QUEUE_LIMIT,
+        forward: Callable[[str, int, bytes], None] | None = None,
     ) -> None:
+        """``forward(topic, log_time, data)``, called on the writer thread with every message it writes (encoded
+        once), feeds the Foxglove live server (:meth:`antnav.transport.foxglove_live.LiveServer.send`)."""
         self.path = Path(path)
+        self._forward = forward
         self.robot_id = robot_id
         self.flush_interval = float(flush_interval)
         self.time_base_ns = time.time_ns() if time_base_ns is None else int(time_base_ns)
@@ -149,12 +148,12 @@ class Recorder:
             "format_version": FORMAT_VERSION,
             "time_base_ns": self.time_base_ns,
             # The channel table again, outside any chunk: messages decode even if the chunk holding the
-            # Channel records is the one a damaged disk lost.
-            "channels": {str(channel_id): topic for topic, channel_id in self._channels.items()},
+            # Schema and Channel records is the one a damaged disk lost.
+            "channels": channel_table(self._channels),
             **run_info,
         }
         self._writer.add_metadata(METADATA_NAME, {k: json.dumps(v) for k, v in metadata.items()})
-        self._write_json("/antnav/boundary", self.time_base_ns, foxglove.boundary_scene(self.time_base_ns, boundary))
+        self._write("/antnav/boundary", self.time_base_ns, foxglove.boundary_scene(self.time_base_ns, boundary))
         self._flush()
         self._queue: queue.Queue[tuple[Callable[..., None], tuple[Any, ...]] | None] = queue.Queue(queue_limit)
         self._error: BaseException | None = None
@@ -187,7 +186,7 @@ class Recorder:
             {"robot_time": robot_time, "phase": phase, "state": state},
         )
 
-    def log(self, robot_time: float, level: int, message: str) -> None:
+    def log(self, robot_time: float, level: foxglove.LogLevel, message: str) -> None:
         self._put(self._write_log, robot_time, level, message)
 
     def close(self) -> None:
@@ -274,28 +273,31 @@ class Recorder:
             )
             self._dropped_logged = dropped
             log_time = self._last_log_time
-            self._write_json("/antnav/log", log_time, foxglove.log(log_time, foxglove.LOG_WARNING, message))
+            self._write("/antnav/log", log_time, foxglove.log(log_time, foxglove.LogLevel.Warning, message))
 
     def _register_channels(self) -> dict[str, int]:
         schema_ids: dict[str, int] = {}
         channels = {}
         for topic, schema_name in TOPICS.items():
+            encoding, schema = foxglove.channel_schema(schema_name)
             if schema_name not in schema_ids:
-                data = foxglove.schema_text(schema_name).encode()
-                schema_ids[schema_name] = self._writer.register_schema(schema_name, "jsonschema", data)
-            channels[topic] = self._writer.register_channel(topic, "json", schema_ids[schema_name])
+                schema_ids[schema_name] = self._writer.register_schema(schema.name, schema.encoding, schema.data)
+            channels[topic] = self._writer.register_channel(topic, encoding, schema_ids[schema_name])
         return channels
 
     def _log_time(self, robot_time: float) -> int:
         return self.time_base_ns + round(robot_time * 1e9)
 
-    def _write_json(self, topic: str, log_time: int, message: dict[str, Any]) -> None:
+    def _write(self, topic: str, log_time: int, message: foxglove.Message) -> None:
         self._last_log_time = max(self._last_log_time, log_time)
         self._sequence[topic] += 1
-        self._writer.add_message(self._channels[topic], log_time, _dumps(message), log_time, self._sequence[topic])
+        data = foxglove.encode(message)
+        self._writer.add_message(self._channels[topic], log_time, data, log_time, self._sequence[topic])
+        if self._forward is not None:
+            self._forward(topic, log_time, data)
 
     def _write_message(self, topic: str, robot_time: float, message: dict[str, Any]) -> None:
-        self._write_json(topic, self._log_time(robot_time), message)
+        self._write(topic, self._log_time(robot_time), message)
 
     def _write_samples(self, samples: tuple[RobotSample, ...]) -> None:
         """One columnar message per batch: the sensors of a tick, and their raw bytes when there are some."""
@@ -313,35 +315,47 @@ class Recorder:
             "frames_good": [s.frames_good for s in samples],
             "frames_bad": [s.frames_bad for s in samples],
         }
-        self._write_json("/antnav/sensors", log_time, decoded)
+        self._write("/antnav/sensors", log_time, decoded)
         if any(s.raw for s in samples):
             data = [base64.b64encode(s.raw).decode() for s in samples]
             raw = {"robot_time": robot_times, "wall_time": wall_times, "data": data}
-            self._write_json("/antnav/serial", log_time, raw)
+            self._write("/antnav/serial", log_time, raw)
 
     def _write_tick(self, record: TickRecord) -> None:
         log_time = self._log_time(record.robot_time)
-        self._write_json("/antnav/input", log_time, record.input_message())
-        self._write_json("/antnav/state", log_time, record.state_message(self.robot_id))
+        self._write("/antnav/input", log_time, record.input_message())
+        self._write("/antnav/state", log_time, record.state_message(self.robot_id))
         v, omega = record.command
-        self._write_json("/antnav/command", log_time, {"robot_time": record.robot_time, "v": v, "omega": omega})
+        self._write("/antnav/command", log_time, {"robot_time": record.robot_time, "v": v, "omega": omega})
         if record.pose is not None:
-            self._write_json("/tf", log_time, foxglove.frame_transform(log_time, record.pose))
-            self._write_json("/antnav/pose", log_time, foxglove.pose_in_frame(log_time, record.pose))
+            self._write("/tf", log_time, foxglove.frame_transform(log_time, record.pose))
+            self._write("/antnav/pose", log_time, foxglove.pose_in_frame(log_time, record.pose))
 
     def _write_particles(self, robot_time: float, particles: np.ndarray, weights: np.ndarray | None) -> None:
         log_time = self._log_time(robot_time)
-        self._write_json("/antnav/particles", log_time, particles_message(robot_time, particles, weights))
-        stride = max(1, -(-len(particles) // MAX_PARTICLE_POSES))
-        self._write_json("/antnav/particle_poses", log_time, foxglove.poses_in_frame(log_time, particles[::stride]))
+        self._write("/antnav/particles", log_time, particles_message(robot_time, particles, weights))
+        self._write("/antnav/particle_poses", log_time, foxglove.particle_poses(log_time, particles))
 
     def _write_pose(self, topic: str, robot_time: float, pose: np.ndarray) -> None:
         log_time = self._log_time(robot_time)
-        self._write_json(topic, log_time, foxglove.pose_in_frame(log_time, pose))
+        self._write(topic, log_time, foxglove.pose_in_frame(log_time, pose))
 
-    def _write_log(self, robot_time: float, level: int, message: str) -> None:
+    def _write_log(self, robot_time: float, level: foxglove.LogLevel, message: str) -> None:
         log_time = self._log_time(robot_time)
-        self._write_json("/antnav/log", log_time, foxglove.log(log_time, level, message))
+        self._write("/antnav/log", log_time, foxglove.log(log_time, level, message))
+
+
+def channel_table(channels: dict[str, int]) -> dict[str, dict[str, str]]:
+    """The metadata's copy of the channels (id -> topic, message encoding, schema name), from topic -> id.
+
+    A reader that lost the Channel records decodes a JSON topic by this alone, and a protobuf one with
+    foxglove-sdk's schema of that name (:func:`antnav.hil.foxglove.channel_schema`).
+    """
+    table = {}
+    for topic, channel_id in channels.items():
+        encoding, _ = foxglove.channel_schema(TOPICS[topic])
+        table[str(channel_id)] = {"topic": topic, "message_encoding": encoding, "schema": TOPICS[topic]}
+    return table
 
 
 def existing_log_message(path: Path) -> str:

@@ -19,8 +19,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from antnav.hil.foxglove import planar_pose
-from antnav.hil.log_reader import Damage
+from antnav.hil.log_reader import Damage, truth_pose
 from antnav.hil.loop import phase_name
 from antnav.hil.runtime import localizer_from_run_info
 from antnav.hil.state import pose_dict
@@ -96,7 +95,7 @@ class RecordedRun(Protocol):
     @property
     def bytes_skipped(self) -> int: ...
 
-    def stream(self, topics: Collection[str] | None = None) -> Iterator[tuple[str, int, dict[str, Any]]]: ...
+    def stream(self, topics: Collection[str] | None = None) -> Iterator[tuple[str, int, Any]]: ...
 
 
 class _Comparison:
@@ -166,7 +165,7 @@ def replay(
         elif topic == "/antnav/state":
             comparison.recorded(message, localizer)
         elif topic == "/antnav/truth":
-            comparison.truth = planar_pose(message["pose"])
+            comparison.truth = truth_pose(message)
     comparison.finish(localizer)
     final = comparison.final
     return ReplayResult(

@@ -13,8 +13,8 @@ import pytest
 from antnav.cli.main import main
 from antnav.cli.view import status_text
 from antnav.evaluation.plotting import RunArtists
-from antnav.hil.zenoh_bus import Bus, free_tcp_endpoint, make_config, open_loop_bus
 from antnav.localization.boundary_map import load_map
+from antnav.transport.zenoh_bus import Bus, free_tcp_endpoint, make_config, open_loop_bus
 
 STATE = {
     "robot_id": "r1",
@@ -73,7 +73,7 @@ def test_once_with_nobody_publishing_is_a_one_line_error(capsys):
 
 
 def test_bad_robot_id_is_a_one_line_error(capsys):
-    assert main(["view", "--robot-id", "a/b", "--once", "--wait", "0.1"]) == 1
+    assert main(["view", "--robot-id", "a/b", "--once", "--wait", "0.1"]) == 2  # a usage error
     assert "robot id" in capsys.readouterr().err
 
 

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from antnav.hil.discovery import running_loops
-from antnav.hil.zenoh_bus import (
+from antnav.transport.discovery import running_loops
+from antnav.transport.zenoh_bus import (
     Bus,
     BusError,
     RobotIdInUse,
@@ -207,7 +207,7 @@ def test_a_process_with_callbacks_exits_once_the_bus_closes():
     """zenoh-python#434: callback threads are non-daemon; closing the session must let the process end."""
     script = textwrap.dedent(
         """
-        from antnav.hil.zenoh_bus import Bus, make_config
+        from antnav.transport.zenoh_bus import Bus, make_config
         with Bus("r1", make_config()) as bus:
             bus.declare_queryable("map", lambda: {})
             bus.declare_subscriber("command", lambda v: None)
@@ -250,7 +250,7 @@ def test_the_entry_of_a_killed_loop_is_stale_and_does_not_block_its_robot_id(tmp
     script = textwrap.dedent(
         """
         import time
-        from antnav.hil.zenoh_bus import open_loop_bus
+        from antnav.transport.zenoh_bus import open_loop_bus
         with open_loop_bus("r1", None, "doomed"):
             print("registered", flush=True)
             time.sleep(60)

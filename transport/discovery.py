@@ -7,7 +7,7 @@ XDG_RUNTIME_DIR; the folder is private to the user) with its endpoints, pid and 
 exclusive ``flock`` on it for as long as it runs. The lock is what makes an entry live: the kernel drops it
 when the process dies, however it dies, so a file left by ``kill -9`` is recognised as stale without
 trusting a pid that may have been reused. The same lock refuses a second loop with the same robot id on
-this laptop at once; :func:`antnav.hil.zenoh_bus.check_robot_id_free` asks Zenoh for the same id further
+this laptop at once; :func:`antnav.transport.zenoh_bus.check_robot_id_free` asks Zenoh for the same id further
 away (a router, another laptop).
 """
 

@@ -9,7 +9,7 @@ Measured traps this module exists to avoid (see the project's libraries notes):
 - zenoh's defaults suit a lab, not a robot (multicast scouting, gossip, listening on every interface),
   so :func:`make_config` starts from a closed setup: peer mode on loopback only;
 - a loop's port is not fixed (7447 may be taken), so :func:`open_loop_bus` registers where it listens
-  (:mod:`antnav.hil.discovery`) and `antnav view` reads it; the same step refuses a second loop with the
+  (:mod:`antnav.transport.discovery`) and `antnav view` reads it; the same step refuses a second loop with the
   same robot id, on this laptop (the registry's lock) and on whatever the session reaches (a liveliness
   query for ``antnav/<robot-id>/alive``);
 - on a loopback peer any local process of any user can publish, so remote control
@@ -30,7 +30,7 @@ from typing import Any
 
 import zenoh
 
-from antnav.hil.discovery import DiscoveryError, DuplicateRobot, Registration
+from antnav.transport.discovery import DiscoveryError, DuplicateRobot, Registration
 
 #: Prefix of every key expression antnav uses.
 KEY_PREFIX = "antnav"
