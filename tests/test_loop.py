@@ -346,13 +346,17 @@ def test_state_particles_and_map_over_zenoh(boundary):
 
             loop.on_tick = query_while_running
             result = loop.run()
-            assert wait_until(lambda: len(states) == 40)
+            assert result.stats.summary()["ticks"] == 40
+            # DROP congestion control may drop messages on a busy machine (by design: a slow viewer never
+            # slows the loop), so no count is exact: what arrives arrives in order, once, and the end arrives.
+            assert wait_until(lambda: bool(states) and states[-1]["tick"] == 39)
             assert json.loads(replies[0]) == boundary.to_geojson()
-            assert len(states) == result.stats.summary()["ticks"] == 40
+            ticks = [s["tick"] for s in states]
+            assert ticks == sorted(set(ticks)) and set(ticks) <= set(range(40))
             last = states[-1]
-            assert last["localized"] and last["phase"] == "localized" and last["tick"] == 39
+            assert last["localized"] and last["phase"] == "localized"
             assert set(last) >= {"robot_time", "phase", "pose", "cov", "odom_pose", "floor", "command", "frames_good"}
-            assert len(particles) == 10  # 2 s of robot time at 5 Hz
+            assert 1 <= len(particles) <= 10  # at most 2 s of robot time at 5 Hz
             assert alive_during[-1] == 1  # present while the loop runs ...
             assert wait_until(lambda: not list(viewer.liveliness().get("antnav/r9/**")))  # ... and gone after it
             for sub in subs:
