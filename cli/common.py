@@ -333,3 +333,14 @@ foxglove_option = click.option(
     help="Serve the run live to the Foxglove app at ws://HOST:PORT; usually 127.0.0.1:8765 (loopback: nothing "
     "leaves the laptop; another host's address serves that network). Port 0 picks a free one.",
 )
+
+
+overwrite_option = click.option("--overwrite", is_flag=True, help="Replace the --record file if it exists.")
+
+
+def refuse_existing_record(path: Path | None, overwrite: bool) -> None:
+    """``--record`` never silently replaces a log: checked before any port is opened."""
+    from antnav.hil.recorder import existing_log_message
+
+    if path is not None and path.exists() and not overwrite:
+        raise click.BadParameter(existing_log_message(path), param_hint="--record")

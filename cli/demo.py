@@ -25,6 +25,7 @@ from antnav.cli.common import (
     json_option,
     map_option,
     output_file_problem,
+    overwrite_option,
     robot_id_option,
     zenoh_config_option,
 )
@@ -32,6 +33,7 @@ from antnav.cli.run import RunOptions, check_options, execute, live_server, resu
 from antnav.hil.loop import LoopResult
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.geometry import wrap_angle
+from antnav.transport.zenoh_bus import open_loop_bus
 
 #: Fast enough that a localization (a few hundred robot seconds) takes well under a minute of wall time
 #: (10x: 27-29 s here), slow enough that the loop keeps up on a 2-core laptop with the mock in the same
@@ -139,6 +141,7 @@ def errors(result: LoopResult, truth_pose: Any) -> dict[str, Any]:
     default=None,
     help="MCAP log path (default: antnav-runs/demo-<map>-<time>.mcap).",
 )
+@overwrite_option
 @zenoh_config_option
 @robot_id_option("demo")
 @click.option(
@@ -156,6 +159,7 @@ def command(
     seed: int,
     faults: str | None,
     record: Path | None,
+    overwrite: bool,
     zenoh_config: Path | None,
     robot_id: str,
     timeout: float,
@@ -169,6 +173,7 @@ def command(
         robot_id=robot_id,
         seed=seed,
         record=record_path,
+        overwrite=overwrite,
         zenoh_config=zenoh_config,
         until="localized",
         timeout=timeout,
@@ -180,6 +185,7 @@ def command(
         from antnav.firmware_mock.server import serve_mock
 
         with contextlib.ExitStack() as stack:
+            bus = stack.enter_context(open_loop_bus(robot_id, zenoh_config, "antnav demo"))  # before the robot
             live = stack.enter_context(live_server(foxglove_address, boundary, robot_id))
             handle = stack.enter_context(
                 serve_mock(boundary, transport="pty", speed=speed, noise=0.1, seed=seed, faults=faults)
@@ -188,7 +194,7 @@ def command(
             handle.add_truth_listener(track)
             robot = stack.enter_context(Create2(handle.port, floor=DEMO_FLOOR_SPEC))
             info = {"mock": {"speed": speed, "faults": faults, "seed": seed}, "floor": DEMO_FLOOR_SPEC}
-            result = execute(robot, options, backend="mock-pty", truth=track.at, extra_info=info, live=live)
+            result = execute(robot, options, backend="mock-pty", truth=track.at, extra_info=info, bus=bus, live=live)
         # The truth when the sample of the final estimate was sent, not after the loop stopped.
         _, truth_pose = track.at(result.last.wall_time) if result.last is not None else handle.truth()
         report = {**result_json(result), **errors(result, np.asarray(truth_pose)), "record": str(record_path)}

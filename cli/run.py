@@ -22,13 +22,15 @@ from antnav.cli.common import (
     json_option,
     map_option,
     overrides_option,
+    overwrite_option,
+    refuse_existing_record,
     robot_id_option,
     seed_option,
     zenoh_config_option,
 )
 from antnav.driver.floor_signal import FloorSpec, parse_floor_spec
 from antnav.driver.interface import Robot
-from antnav.hil.loop import Loop, LoopConfig, LoopResult, RemoteControl, Terminated, raise_on_sigterm
+from antnav.hil.loop import Loop, LoopConfig, LoopResult, RemoteControl, Terminated, raise_on_termination
 from antnav.hil.recorder import Recorder, RecorderError
 from antnav.hil.runtime import (
     DEFAULT_FLOOR_SPEC,
@@ -42,7 +44,7 @@ from antnav.hil.state import TickRecord
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.config import ConfigError, Method, make_config
 from antnav.transport.foxglove_live import LiveServer, LiveServerError
-from antnav.transport.zenoh_bus import BusError, open_bus
+from antnav.transport.zenoh_bus import Bus, BusError, RobotIdInUse, open_loop_bus, remote_control_problem
 
 #: The live status line is redrawn at most this often (wall seconds).
 STATUS_PERIOD = 0.1
@@ -86,6 +88,7 @@ class RunOptions:
     overrides: tuple[str, ...] = ()
     seed: int = 0
     record: Path | None = None
+    overwrite: bool = False
     zenoh_config: Path | None = None
     until: str = "localized"
     timeout: float | None = None
@@ -94,8 +97,13 @@ class RunOptions:
 
 
 def check_options(options: RunOptions) -> None:
-    """Build the run's localizer configuration now, before any port is opened: a bad method, override or
-    combination of them is a usage error (exit 2), not a failure after the robot was put in Full mode."""
+    """Check what the options mean together now, before any port is opened: an existing --record without
+    --overwrite, --allow-remote-control without a config that authenticates peers, and the localizer
+    configuration (a bad method, override or combination of them) are usage errors (exit 2), not failures
+    after the robot was put in Full mode."""
+    refuse_existing_record(options.record, options.overwrite)
+    if options.allow_remote_control and (problem := remote_control_problem(options.zenoh_config)) is not None:
+        raise click.BadParameter(problem, param_hint="--allow-remote-control")
     try:
         make_config(options.method, list(options.overrides), map_name=options.boundary.name)
     except ConfigError as exc:
@@ -129,9 +137,12 @@ def execute(
     backend: str,
     truth: Callable[[float], tuple[float, Any]] | None = None,
     extra_info: dict[str, Any] | None = None,
+    bus: Bus | None = None,
     live: LiveServer | None = None,
 ) -> LoopResult:
-    """Build the localizer for ``robot``, open Zenoh and the log, run the loop; every exit stops the wheels.
+    """Build the localizer for ``robot``, open Zenoh (unless the caller opened ``bus`` with
+    :func:`open_loop_bus` before the robot, as the commands do) and the log, run the loop; every exit
+    stops the wheels.
 
     ``live`` (from :func:`live_server`) serves the run to the Foxglove app. With a log, the recorder's writer
     thread forwards what it encodes anyway (the log shares the server's time base) and the loop has nothing
@@ -154,16 +165,19 @@ def execute(
     status = StatusLine() if options.status else None
     recorder = None
     try:
-        with open_bus(options.robot_id, options.zenoh_config) as bus:
+        with contextlib.ExitStack() as stack:
+            if bus is None:
+                bus = stack.enter_context(open_loop_bus(options.robot_id, options.zenoh_config, backend))
             if options.status:
                 where = ", ".join(bus.listen_endpoints) or "as configured"
-                click.echo(f"zenoh: antnav/{options.robot_id}/... on {where} (antnav view --connect ...)", err=True)
+                click.echo(f"zenoh: antnav/{options.robot_id}/... on {where} (`antnav view` finds it here)", err=True)
             if options.record is not None:
                 recorder = Recorder(
                     options.record,
                     info,
                     options.boundary,
                     robot_id=options.robot_id,
+                    overwrite=options.overwrite,
                     time_base_ns=live.time_base_ns if live is not None else None,
                     forward=live.send if live is not None else None,
                 )
@@ -181,7 +195,7 @@ def execute(
                 truth=truth,
                 on_tick=status,
             )
-            with raise_on_sigterm():
+            with raise_on_termination():
                 return loop.run()
     finally:
         if status is not None:
@@ -222,11 +236,13 @@ def run_guarded(body: Callable[[], int]) -> int:
     """One-line errors for the failures a run can meet that are not RobotError/MapError."""
     try:
         return body()
+    except RobotIdInUse as exc:
+        raise click.BadParameter(str(exc), param_hint="--robot-id") from None
     except (SettingsError, BusError, RecorderError) as exc:
         raise click.ClickException(str(exc)) from None
-    except Terminated:
-        click.echo("antnav: terminated (SIGTERM); wheels stopped", err=True)
-        return 143
+    except Terminated as exc:
+        click.echo(f"antnav: terminated ({exc.signal_name}); wheels stopped", err=True)
+        return 128 + exc.signum
 
 
 def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -253,6 +269,7 @@ def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
     help="TOML settings: [floor] spec = ... (from `antnav calibrate`), [localizer] overrides.",
 )
 @click.option("--record", type=OUTPUT_FILE, default=None, help="Write an MCAP log (its folder must exist).")
+@overwrite_option
 @robot_id_option("robot")
 @zenoh_config_option
 @click.option("--until", type=click.Choice(["localized", "forever"]), default="localized", show_default=True)
@@ -268,7 +285,8 @@ def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
 @click.option(
     "--allow-remote-control",
     is_flag=True,
-    help="Accept pause/resume/stop on antnav/<robot-id>/command (stop is always honoured then).",
+    help="Accept pause/resume/stop on antnav/<robot-id>/command (stop is always honoured then); needs a "
+    "--zenoh-config that authenticates peers and denies by default (docs/remote-control.md).",
 )
 @foxglove_option
 @json_option
@@ -278,6 +296,7 @@ def command(
     sensor: FloorSpec | None,
     settings: RunSettings | None,
     record: Path | None,
+    overwrite: bool,
     robot_id: str,
     zenoh_config: Path | None,
     until: str,
@@ -299,6 +318,7 @@ def command(
         overrides=(*settings.overrides, *overrides),
         seed=seed,
         record=record,
+        overwrite=overwrite,
         zenoh_config=zenoh_config,
         until=until,
         timeout=timeout,
@@ -309,9 +329,13 @@ def command(
     def body() -> int:
         from antnav.driver.create2 import Create2
 
-        with live_server(foxglove_address, boundary, robot_id) as live, Create2(port, floor=floor) as robot:
+        with (
+            open_loop_bus(robot_id, zenoh_config, "antnav run") as bus,
+            live_server(foxglove_address, boundary, robot_id) as live,
+            Create2(port, floor=floor) as robot,
+        ):
             info = {"port": port, "floor": str(floor)}
-            result = execute(robot, options, backend="create2", extra_info=info, live=live)
+            result = execute(robot, options, backend="create2", extra_info=info, bus=bus, live=live)
         click.echo(json.dumps(result_json(result)) if as_json else result_text(result))
         return 0 if result.localized else 1
 

@@ -1,9 +1,15 @@
-"""MCAP recording of a run, crash-safe, and reading it back (also from a truncated file).
+"""MCAP recording of a run, crash-safe and bounded (reading it back: :mod:`antnav.hil.log_reader`).
 
 The loop hands every record to :class:`Recorder` without waiting: a single writer thread (mcap's Writer
 is not thread-safe, mcap#1137) builds and encodes the messages, writes them and flushes about once a
 second with an fsync, so a killed process or a power cut loses at most about a second of log while
-complete files keep mcap's chunking, compression and index.
+complete files keep mcap's chunking, compression and index. Each flushed chunk carries a CRC, so a reader
+can tell a damaged chunk from a sound one and skip only that.
+
+The queue between the loop and the writer is bounded (:data:`QUEUE_LIMIT` records): a disk slower than
+the loop costs records, never the loop's memory or time. What is dropped is counted
+(:attr:`Recorder.dropped`, the ``recorder_dropped`` field of every state message) and said in the log
+itself (a ``/antnav/log`` warning at the next flush); replay reports the ticks it lacks.
 
 Topics (antnav's own are JSON with the schemas in ``hil/schemas/``; the visual ones are foxglove-sdk's
 types and schemas, protobuf, so the log opens in the Foxglove app; see :mod:`antnav.hil.foxglove`):
@@ -39,30 +45,32 @@ import os
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.records import Channel, DataEnd, Footer, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
-from mcap_protobuf.decoder import DecoderFactory
+from mcap.writer import CompressionType, IndexType, Writer
 from numpy.typing import ArrayLike
 
 from antnav.driver.interface import RobotSample
 from antnav.hil import foxglove
+from antnav.hil.log_reader import METADATA_NAME, PROFILE
 from antnav.hil.state import TickRecord, particles_message
 from antnav.localization.boundary_map import BoundaryMap
 
-PROFILE = "antnav"
-METADATA_NAME = "antnav"
 #: 2: particle columns as base64 float32; 3: the foxglove.* topics in protobuf with foxglove-sdk's schemas
-#: (JSON with copied JSON schemas before). :func:`read_run` reads both.
-FORMAT_VERSION = 3
-#: Largest record the reader accepts (a corrupted length must not allocate gigabytes).
-RECORD_SIZE_LIMIT = 256 * 2**20
+#: (JSON with copied JSON schemas before); 4: the channel table in the metadata, recorder_dropped in states.
+#: :mod:`antnav.hil.log_reader` reads them all.
+FORMAT_VERSION = 4
+#: Records the writer thread may lag behind (about 25 s of robot time at real time, 1 s of wall time at
+#: speed 20); beyond that new records are dropped and counted. A particle set is the largest (~40 KB).
+QUEUE_LIMIT = 4096
+#: mcap's Writer keeps an index entry (~1.4 KB) per chunk in memory for the file's summary: a flush a second
+#: for a day would be ~120 MB. Past this many chunks (about an hour) the log gives up its chunk index, and
+#: readers read it linearly (mcap's make_reader and the Foxglove app fall back to that; antnav's reader
+#: never uses the index). Shorter logs keep it.
+CHUNK_INDEX_LIMIT = 3600
 
 TOPICS: dict[str, str] = {
     "/antnav/input": "antnav.TickInput",
@@ -85,10 +93,6 @@ class RecorderError(RuntimeError):
     """The log cannot be written (disk full, path not writable); the message names the file."""
 
 
-class LogFormatError(ValueError):
-    """The file is not an antnav MCAP log; the message says why in one line."""
-
-
 #: What the writer thread sees when nothing arrived before the next flush is due.
 _IDLE = (lambda: None, ())
 
@@ -97,8 +101,9 @@ class Recorder:
     """Writes one run to an MCAP file from a background thread; every method returns at once.
 
     ``run_info`` is the run's metadata (JSON-able values); ``boundary`` is drawn once at the start.
-    A failure of the writer thread is raised as :class:`RecorderError` by the next call, so the loop
-    stops (and stops the wheels) instead of driving on without the log the user asked for.
+    An existing file is refused unless ``overwrite``. A failure of the writer thread is raised as
+    :class:`RecorderError` by the next call, so the loop stops (and stops the wheels) instead of driving
+    on without the log the user asked for.
     """
 
     def __init__(
@@ -110,6 +115,8 @@ class Recorder:
         robot_id: str = "robot",
         flush_interval: float = 1.0,
         time_base_ns: int | None = None,
+        overwrite: bool = False,
+        queue_limit: int = QUEUE_LIMIT,
         forward: Callable[[str, int, bytes], None] | None = None,
     ) -> None:
         """``forward(topic, log_time, data)``, called on the writer thread with every message it writes (encoded
@@ -119,20 +126,36 @@ class Recorder:
         self.robot_id = robot_id
         self.flush_interval = float(flush_interval)
         self.time_base_ns = time.time_ns() if time_base_ns is None else int(time_base_ns)
+        #: Records refused because the writer thread was :data:`QUEUE_LIMIT` records behind.
+        self.dropped = 0
+        #: The log grew past :data:`CHUNK_INDEX_LIMIT` chunks and is written without a chunk index.
+        self.chunk_index_dropped = False
+        self._dropped_logged = 0
+        self._last_log_time = self.time_base_ns
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(self.path, "wb")  # noqa: SIM115 - closed by the writer thread
+            try:
+                self._file = open(self.path, "wb" if overwrite else "xb")  # noqa: SIM115 - the writer thread closes it
+            except FileExistsError:
+                raise RecorderError(existing_log_message(self.path)) from None
         except OSError as exc:
             raise RecorderError(f"cannot write the log {str(self.path)!r}: {exc.strerror or exc}") from exc
         self._writer = Writer(self._file, compression=CompressionType.ZSTD)
         self._writer.start(profile=PROFILE, library=f"antnav {run_info.get('package_version', '')}".strip())
         self._channels = self._register_channels()
         self._sequence = dict.fromkeys(self._channels, 0)
-        metadata = {"format_version": FORMAT_VERSION, "time_base_ns": self.time_base_ns, **run_info}
+        metadata = {
+            "format_version": FORMAT_VERSION,
+            "time_base_ns": self.time_base_ns,
+            # The channel table again, outside any chunk: messages decode even if the chunk holding the
+            # Schema and Channel records is the one a damaged disk lost.
+            "channels": channel_table(self._channels),
+            **run_info,
+        }
         self._writer.add_metadata(METADATA_NAME, {k: json.dumps(v) for k, v in metadata.items()})
         self._write("/antnav/boundary", self.time_base_ns, foxglove.boundary_scene(self.time_base_ns, boundary))
         self._flush()
-        self._queue: queue.SimpleQueue[tuple[Callable[..., None], tuple[Any, ...]] | None] = queue.SimpleQueue()
+        self._queue: queue.Queue[tuple[Callable[..., None], tuple[Any, ...]] | None] = queue.Queue(queue_limit)
         self._error: BaseException | None = None
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="antnav-mcap-writer", daemon=True)
@@ -171,7 +194,12 @@ class Recorder:
         if self._closed:
             return
         self._closed = True
-        self._queue.put(None)
+        while self._thread.is_alive():  # a writer that failed no longer drains a full queue
+            try:
+                self._queue.put(None, timeout=0.1)
+                break
+            except queue.Full:
+                continue
         self._thread.join()
         if self._error is not None:
             raise RecorderError(f"writing the log {str(self.path)!r} failed: {self._error}") from self._error
@@ -186,7 +214,10 @@ class Recorder:
         if self._error is not None:
             raise RecorderError(f"writing the log {str(self.path)!r} failed: {self._error}") from self._error
         if not self._closed:
-            self._queue.put((fn, args))
+            try:
+                self._queue.put_nowait((fn, args))
+            except queue.Full:  # the disk is slower than the loop: lose this record, not the loop's pace
+                self.dropped += 1
 
     # -- the writer thread ----------------------------------------------------------------------------
     def _run(self) -> None:
@@ -203,8 +234,10 @@ class Recorder:
                     fn, args = item
                     fn(*args)
                 if time.monotonic() >= next_flush:
+                    self._log_drops()
                     self._flush()
                     next_flush = time.monotonic() + self.flush_interval
+            self._log_drops()
             self._writer.finish()
         except BaseException as exc:  # reported to the loop by the next call or by close()
             self._error = exc
@@ -214,6 +247,33 @@ class Recorder:
     def _flush(self) -> None:
         self._writer.flush()
         os.fsync(self._file.fileno())
+        self._bound_chunk_index()
+
+    def _bound_chunk_index(self) -> None:
+        """Drop the in-memory chunk index past :data:`CHUNK_INDEX_LIMIT` chunks, and with it the summary's.
+
+        mcap's Writer offers no public switch for this (it appends an entry per chunk whatever its index
+        types), so its two private fields are used, guarded: if a future mcap renames them, nothing is
+        dropped and memory grows as before.
+        """
+        indexes = getattr(self._writer, "_Writer__chunk_indices", None)
+        index_types = getattr(self._writer, "_Writer__index_types", None)
+        if isinstance(indexes, list) and isinstance(index_types, IndexType) and len(indexes) > CHUNK_INDEX_LIMIT:
+            self._writer._Writer__index_types = index_types & ~IndexType.CHUNK  # type: ignore[attr-defined]
+            indexes.clear()
+            self.chunk_index_dropped = True
+
+    def _log_drops(self) -> None:
+        """Say in the log itself that records are missing (once per flush while it goes on)."""
+        dropped = self.dropped
+        if dropped > self._dropped_logged:
+            message = (
+                f"recorder queue full: {dropped - self._dropped_logged} records dropped since the last report, "
+                f"{dropped} in all (the disk is slower than the loop)"
+            )
+            self._dropped_logged = dropped
+            log_time = self._last_log_time
+            self._write("/antnav/log", log_time, foxglove.log(log_time, foxglove.LogLevel.Warning, message))
 
     def _register_channels(self) -> dict[str, int]:
         schema_ids: dict[str, int] = {}
@@ -229,6 +289,7 @@ class Recorder:
         return self.time_base_ns + round(robot_time * 1e9)
 
     def _write(self, topic: str, log_time: int, message: foxglove.Message) -> None:
+        self._last_log_time = max(self._last_log_time, log_time)
         self._sequence[topic] += 1
         data = foxglove.encode(message)
         self._writer.add_message(self._channels[topic], log_time, data, log_time, self._sequence[topic])
@@ -284,114 +345,19 @@ class Recorder:
         self._write("/antnav/log", log_time, foxglove.log(log_time, level, message))
 
 
-# -- reading ------------------------------------------------------------------------------------------
-@dataclass
-class RunLog:
-    """An antnav MCAP log read back: metadata and the decoded messages of every topic, in file order.
+def channel_table(channels: dict[str, int]) -> dict[str, dict[str, str]]:
+    """The metadata's copy of the channels (id -> topic, message encoding, schema name), from topic -> id.
 
-    A JSON message reads back as a dict; a protobuf one (the ``foxglove.*`` topics since format 3) as the
-    protobuf message its schema describes, so fields are attributes (``m.pose.position.x``).
+    A reader that lost the Channel records decodes a JSON topic by this alone, and a protobuf one with
+    foxglove-sdk's schema of that name (:func:`antnav.hil.foxglove.channel_schema`).
     """
-
-    path: Path
-    metadata: dict[str, Any]
-    messages: dict[str, list[tuple[int, Any]]] = field(default_factory=dict)
-    schemas: dict[str, str] = field(default_factory=dict)  # topic -> schema name
-    #: The file ended before mcap's footer (crash, SIGKILL, power loss): messages up to the cut only.
-    truncated: bool = False
-    #: Why reading stopped early, for the warning.
-    truncation_reason: str = ""
-
-    def topic(self, name: str) -> list[Any]:
-        return [message for _, message in self.messages.get(name, [])]
-
-    def robot_time(self, log_time: int) -> float:
-        """Robot seconds of a message's log time (log times are the time base plus the robot time)."""
-        return (log_time - int(self.metadata.get("time_base_ns", 0))) / 1e9
-
-    def truths(self) -> list[tuple[float, np.ndarray]]:
-        """The mock's ground truth as (robot time, planar pose) pairs."""
-        return [
-            (self.robot_time(t), foxglove.planar_pose(m["pose"] if isinstance(m, dict) else m.pose))
-            for t, m in self.messages.get("/antnav/truth", [])
-        ]
+    table = {}
+    for topic, channel_id in channels.items():
+        encoding, _ = foxglove.channel_schema(TOPICS[topic])
+        table[str(channel_id)] = {"topic": topic, "message_encoding": encoding, "schema": TOPICS[topic]}
+    return table
 
 
-def read_run(path: str | Path) -> RunLog:
-    """Read an antnav log linearly; a truncated file yields what was flushed before the cut.
-
-    ``make_reader`` cannot be used: it reads the footer first and fails on every truncated file.
-    """
-    path = Path(path)
-    if not path.is_file():
-        what = "is not a regular file" if path.exists() else "not found"
-        raise LogFormatError(f"{str(path)!r} {what}: pass the path of an MCAP log written by antnav")
-    with open(path, "rb") as f:
-        if f.read(8) != b"\x89MCAP0\r\n":
-            raise LogFormatError(f"{str(path)!r} is not an MCAP file (wrong magic bytes)")
-        f.seek(0)
-        metadata: dict[str, Any] | None = None
-        channels: dict[int, Channel] = {}
-        schemas: dict[int, Schema] = {}
-        decoders: dict[int, Callable[[bytes], Any]] = {}  # channel id -> decoder of its messages
-        protobuf = DecoderFactory()
-        messages: dict[str, list[tuple[int, Any]]] = {}
-        complete = False
-        reason = ""
-        profile = None
-        metadata_error = ""
-        try:
-            for record in _records(f):
-                if isinstance(record, Header):
-                    profile = record.profile
-                elif isinstance(record, Metadata) and record.name == METADATA_NAME and metadata is None:
-                    metadata, metadata_error = _decode_metadata(record.metadata)
-                elif isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                    decoders[record.id] = _decoder(record, schemas.get(record.schema_id), protobuf)
-                elif isinstance(record, Message):
-                    channel = channels[record.channel_id]
-                    message = decoders[record.channel_id](record.data)
-                    messages.setdefault(channel.topic, []).append((record.log_time, message))
-                elif isinstance(record, DataEnd | Footer):
-                    complete = True
-                    break
-        except Exception as exc:  # the stream reader's error type on a cut record varies
-            reason = f"{type(exc).__name__}: {exc}".splitlines()[0]
-    if metadata_error:
-        raise LogFormatError(f"{str(path)!r}: its antnav metadata is damaged ({metadata_error}); it cannot be replayed")
-    if profile != PROFILE or metadata is None:
-        raise LogFormatError(f"{str(path)!r} is an MCAP file but not an antnav log (no antnav metadata)")
-    if not complete and not reason:
-        reason = "the file ends before the MCAP footer"
-    topics = {ch.topic: schemas[ch.schema_id].name if ch.schema_id in schemas else "" for ch in channels.values()}
-    return RunLog(path, metadata, messages, topics, truncated=not complete, truncation_reason=reason)
-
-
-def _decode_metadata(raw: dict[str, str]) -> tuple[dict[str, Any] | None, str]:
-    """The metadata record's JSON values, or None and why they cannot be decoded."""
-    try:
-        return {k: json.loads(v) for k, v in raw.items()}, ""
-    except (ValueError, RecursionError) as exc:
-        return None, f"{type(exc).__name__}: {exc}".splitlines()[0]
-
-
-def _json_object(data: bytes) -> dict[str, Any]:
-    message = json.loads(data)
-    if not isinstance(message, dict):
-        raise ValueError("a JSON message is not an object")
-    return message
-
-
-def _decoder(channel: Channel, schema: Schema | None, protobuf: DecoderFactory) -> Callable[[bytes], Any]:
-    """How a channel's messages decode: JSON to dicts (objects only), protobuf with the schema's own descriptors,
-    anything else as bytes."""
-    if channel.message_encoding == "json":
-        return _json_object
-    return protobuf.decoder_for(channel.message_encoding, schema) or bytes
-
-
-def _records(f: Any) -> Iterator[Any]:
-    yield from StreamReader(f, record_size_limit=RECORD_SIZE_LIMIT).records
+def existing_log_message(path: Path) -> str:
+    """The one line for a ``--record`` path that exists (checked before the robot is touched, too)."""
+    return f"the log {str(path)!r} exists: pass --overwrite to replace it, or choose another --record path"

@@ -17,7 +17,8 @@ from antnav.evaluation.foxglove_client import SUBPROTOCOLS, FoxgloveClient
 from antnav.firmware_mock.sim_robot import SimulatedRobot
 from antnav.firmware_mock.world import SimulatedWorld, random_start_pose
 from antnav.hil.foxglove import LogLevel
-from antnav.hil.recorder import TOPICS, read_run
+from antnav.hil.log_reader import read_run
+from antnav.hil.recorder import TOPICS
 from antnav.localization.boundary_map import load_map
 from antnav.transport.foxglove_live import LIVE_TOPICS, MAX_RATE, LiveServer, LiveServerError, parse_address
 

@@ -9,7 +9,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from antnav.hil.foxglove import LogLevel
-from antnav.hil.recorder import LogFormatError, Recorder, RunLog, read_run
+from antnav.hil.log_reader import LogFormatError, RunLog, read_run
+from antnav.hil.recorder import Recorder
 from antnav.hil.runtime import RunRecipe, SettingsError, recipe_from_run_info, run_info
 from antnav.localization.boundary_map import load_map
 from antnav.localization.config import config_to_dict, make_config

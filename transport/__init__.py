@@ -1,1 +1,2 @@
-"""Transport: how the loop reaches watchers and other processes (Zenoh, the Foxglove live server)."""
+"""Transport: how the loop reaches watchers and other processes (Zenoh, the registry of the loops running on
+this laptop, the Foxglove live server)."""
