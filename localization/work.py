@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 import shapely
+import shapely.ops
 from numpy.typing import NDArray
 
 from antnav.localization.boundary_map import BoundaryMap
@@ -70,10 +71,10 @@ APPROACH_OVERSHOOT = 3.0
 
 
 def boundary_approach(boundary: BoundaryMap, pose: NDArray[np.float64], config: WorkConfig) -> Command:
-    """Drive out through the boundary point nearest to the estimated robot position."""
+    """Drive out through the boundary point nearest to the estimated robot position: the outer boundary or
+    a flower bed's, whichever is nearer (land navigation knows the beds' shapes as well as the outline)."""
     here = shapely.Point(pose[0], pose[1])
-    ring = boundary.polygon.exterior
-    point = ring.interpolate(ring.project(here))
+    point = shapely.ops.nearest_points(boundary.polygon.boundary, here)[0]
     nearest = np.array([point.x, point.y])
     outward = nearest - pose[:2]
     norm = float(np.hypot(*outward))
