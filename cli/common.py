@@ -247,7 +247,23 @@ def _foxglove_address(text: str) -> tuple[str, int]:
 ROBOT_ID = Checked("ID", _robot_id)
 ZENOH_CONFIG_FILE = Checked("FILE", _zenoh_config_file)
 OVERRIDE = Checked("KEY=VALUE", _override)
+
+
+def _calibration_file(text: str) -> Path:
+    """Where `run --save-calibration` writes: a new file, or a settings file it adds its [odometry] to."""
+    from antnav.hil.runtime import load_settings
+
+    path = Path(text).expanduser()
+    problem = output_file_problem(path)
+    if problem is not None:
+        raise ValueError(problem)
+    if path.exists():
+        load_settings(path)  # its other sections are kept: it must be a settings file already
+    return path
+
+
 SETTINGS_FILE = Checked("FILE", _settings_file)
+CALIBRATION_FILE = Checked("FILE", _calibration_file)
 FLOOR_SENSOR = Checked("SPEC", _floor_sensor)
 FAULTS = Checked("SPEC", _faults)
 FOXGLOVE_ADDRESS = Checked("HOST:PORT", _foxglove_address)

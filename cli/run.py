@@ -14,6 +14,7 @@ from typing import Any, TextIO
 import click
 
 from antnav.cli.common import (
+    CALIBRATION_FILE,
     FLOOR_SENSOR,
     OUTPUT_FILE,
     POSITIVE,
@@ -38,7 +39,9 @@ from antnav.hil.runtime import (
     RunSettings,
     SettingsError,
     build_localizer,
+    package_version,
     run_info,
+    save_calibration,
 )
 from antnav.hil.state import TickRecord
 from antnav.localization.boundary_map import BoundaryMap
@@ -94,6 +97,8 @@ class RunOptions:
     timeout: float | None = None
     allow_remote_control: bool = False
     status: bool = True
+    #: Write the learned odometry calibration there (an [odometry] section) when the run ends.
+    save_calibration: Path | None = None
 
 
 def check_options(options: RunOptions) -> None:
@@ -202,6 +207,27 @@ def execute(
             status.close()
         if recorder is not None:
             recorder.close()
+        if options.save_calibration is not None:
+            _save_calibration(options.save_calibration, localizer, options.boundary.name)
+
+
+def _save_calibration(path: Path, localizer: Any, map_name: str) -> None:
+    """Keep what the run learned about the robot's odometry for the next run (however the run ended)."""
+    calibration = localizer.calibration.as_dict()
+    if not calibration["updates"]:
+        click.echo(
+            f"antnav: {path} not written: the run learned no odometry calibration (it needs a few "
+            "metres of boundary followed after it localized)",
+            err=True,
+        )
+        return
+    note = f"odometry calibration learned by antnav {package_version()} on map {map_name!r}"
+    save_calibration(path, calibration, note)
+    click.echo(
+        f"antnav: wrote {path}: wheel_base_scale {calibration['wheel_base_scale']:.4f}, "
+        f"wheel_ratio {calibration['wheel_ratio']:.4f} (use it with --config)",
+        err=True,
+    )
 
 
 def result_json(result: LoopResult) -> dict[str, Any]:
@@ -219,6 +245,7 @@ def result_json(result: LoopResult) -> dict[str, Any]:
         "frames_good": last.frames_good if last is not None else 0,
         "frames_bad": last.frames_bad if last is not None else 0,
         "reason": result.reason,
+        "odometry_calibration": state.get("odometry_calibration"),
         "loop": summary,
     }
 
@@ -266,10 +293,18 @@ def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
     "settings",
     type=SETTINGS_FILE,
     default=None,
-    help="TOML settings: [floor] spec = ... (from `antnav calibrate`), [localizer] overrides.",
+    help="TOML settings: [floor] spec = ... (from `antnav calibrate`), [odometry] (from --save-calibration), "
+    "[localizer] overrides.",
 )
 @click.option("--record", type=OUTPUT_FILE, default=None, help="Write an MCAP log (its folder must exist).")
 @overwrite_option
+@click.option(
+    "--save-calibration",
+    type=CALIBRATION_FILE,
+    default=None,
+    help="When the run ends, write the odometry calibration it learned (wheel-base scale, wheel ratio) as the "
+    "[odometry] section of this settings file (other sections kept); the next run's --config starts from it.",
+)
 @robot_id_option("robot")
 @zenoh_config_option
 @click.option("--until", type=click.Choice(["localized", "forever"]), default="localized", show_default=True)
@@ -297,6 +332,7 @@ def command(
     settings: RunSettings | None,
     record: Path | None,
     overwrite: bool,
+    save_calibration: Path | None,
     robot_id: str,
     zenoh_config: Path | None,
     until: str,
@@ -323,6 +359,7 @@ def command(
         until=until,
         timeout=timeout,
         allow_remote_control=allow_remote_control,
+        save_calibration=save_calibration,
     )
     check_options(options)  # everything is checked before the port is opened
 

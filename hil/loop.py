@@ -41,7 +41,7 @@ from antnav.driver.interface import Robot, RobotSample, RobotTimeout
 from antnav.driver.odometry import encoder_delta, wheel_increment
 from antnav.hil import foxglove
 from antnav.hil.recorder import Recorder
-from antnav.hil.state import TickRecord, particles_message, pose_dict
+from antnav.hil.state import TickRecord, odometry_calibration_of, particles_message, pose_dict
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.geometry import compose
 from antnav.transport.foxglove_live import LiveServer
@@ -488,6 +488,7 @@ class Loop:
             compute_time=compute,
             overruns=self.stats.overruns,
             recorder_dropped=self.recorder.dropped if self.recorder is not None else 0,
+            odometry_calibration=odometry_calibration_of(self.localizer),
         )
         if not paused:  # tick numbers count localizer steps: the index replay uses
             self._tick += 1

@@ -22,7 +22,7 @@ import numpy as np
 from antnav.hil.log_reader import Damage, truth_pose
 from antnav.hil.loop import phase_name
 from antnav.hil.runtime import localizer_from_run_info
-from antnav.hil.state import pose_dict
+from antnav.hil.state import calibration_message, odometry_calibration_of, pose_dict
 from antnav.localization.boundary_map import BoundaryMap
 
 
@@ -78,6 +78,7 @@ def _outputs(localizer: Any, command: Any, estimate: Any) -> dict[str, Any]:
         "pose": pose_dict(estimate.pose) if estimate is not None else None,
         "cov": cov,
         "command": {"v": float(command.v), "omega": float(command.omega)},
+        "odometry_calibration": calibration_message(odometry_calibration_of(localizer)),
     }
 
 
@@ -134,7 +135,8 @@ class _Comparison:
         matches = True
         if before is not None and not self.lost:
             self.compared += 1
-            matches = all(before.get(k) == v for k, v in outputs.items())
+            # a field an older log does not have (odometry_calibration before 0.2) is not compared
+            matches = all(before.get(k) == v for k, v in outputs.items() if k in before)
             if not matches:
                 self.mismatches += 1
                 if self.first_mismatch is None:

@@ -78,9 +78,12 @@ def load_settings(path: str | Path | None) -> RunSettings:
         raise SettingsError(f"{where} is not valid TOML: {exc}") from None
     except RecursionError:
         raise SettingsError(f"{where} nests its tables too deeply to be a settings file") from None
-    unknown = sorted(set(doc) - {"floor", "localizer"})
+    unknown = sorted(set(doc) - {"floor", "localizer", "odometry"})
     if unknown:
-        raise SettingsError(f"{where}: unknown section(s) {unknown}; known: [floor], [localizer]")
+        raise SettingsError(f"{where}: unknown section(s) {unknown}; known: [floor], [localizer], [odometry]")
+    odometry = doc.get("odometry", {})
+    if not isinstance(odometry, dict):
+        raise SettingsError(f"{where}: [odometry] must be a table (as `antnav run --save-calibration` writes it)")
     floor = doc.get("floor", {})
     localizer = dict(doc.get("localizer", {})) if isinstance(doc.get("localizer", {}), dict) else None
     if not isinstance(floor, dict) or localizer is None:
@@ -97,12 +100,34 @@ def load_settings(path: str | Path | None) -> RunSettings:
     if method is not None and method not in [m.value for m in Method]:
         choices = ", ".join(m.value for m in Method)
         raise SettingsError(f"{where}: [localizer] method {method!r} is unknown; choose one of {choices}")
-    overrides = tuple(_flatten(localizer))
+    # [odometry] (a saved calibration) is where the robot starts; [localizer] may still override it.
+    overrides = tuple(_flatten({"odometry": odometry})) + tuple(_flatten(localizer))
     try:
         apply_overrides(LocalizerConfig(), overrides)
     except ConfigError as exc:
-        raise SettingsError(f"{where}: [localizer] {exc}") from None
+        raise SettingsError(f"{where}: [odometry] or [localizer] {exc}") from None
     return RunSettings(floor_spec=spec, method=method, overrides=overrides)
+
+
+def save_calibration(path: Path, calibration: dict[str, Any], note: str) -> None:
+    """Write the learned odometry calibration as the ``[odometry]`` section of a settings file.
+
+    An existing settings file keeps its other sections (``[floor]`` from `antnav calibrate`, ``[localizer]``);
+    its ``[odometry]`` is replaced. The next `antnav run --config` starts from these values.
+    """
+    import tomli_w
+
+    doc: dict[str, Any] = {}
+    if path.exists():
+        doc = tomllib.loads(read_text_file(path, MAX_SETTINGS_BYTES, "config file", "a TOML settings file"))
+    doc["odometry"] = {
+        "wheel_base_scale": round(float(calibration["wheel_base_scale"]), 5),
+        "wheel_ratio": round(float(calibration["wheel_ratio"]), 5),
+    }
+    text = f"# {note}\n" + tomli_w.dumps(doc)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)  # a crash leaves the old file or the new one, never half of one
 
 
 def package_version() -> str:

@@ -53,6 +53,8 @@ class TickRecord:
     compute_time: float  # s of wall time from the closing sample to the command sent
     overruns: int  # ticks so far whose work took longer than a tick period
     recorder_dropped: int = 0  # records the log lost so far because the disk could not keep up
+    #: The localizer's learned odometry calibration (wheel-base scale, left/right wheel ratio), if it has one.
+    odometry_calibration: tuple[float, float] | None = None
 
     def input_message(self) -> dict[str, Any]:
         """The per-tick localizer input: everything replay needs to re-run the step."""
@@ -81,7 +83,23 @@ class TickRecord:
             "compute_ms": round(self.compute_time * 1e3, 3),
             "overruns": self.overruns,
             "recorder_dropped": self.recorder_dropped,
+            "odometry_calibration": calibration_message(self.odometry_calibration),
         }
+
+
+def odometry_calibration_of(localizer: Any) -> tuple[float, float] | None:
+    """(wheel-base scale, wheel ratio) of a localizer's learned odometry calibration, None if it has none."""
+    calibration = getattr(localizer, "calibration", None)
+    if calibration is None:
+        return None
+    return (float(calibration.wheel_base_scale), float(calibration.wheel_ratio))
+
+
+def calibration_message(calibration: tuple[float, float] | None) -> dict[str, float] | None:
+    """The ``odometry_calibration`` field of the state message."""
+    if calibration is None:
+        return None
+    return {"wheel_base_scale": calibration[0], "wheel_ratio": calibration[1]}
 
 
 def particles_message(robot_time: float, particles: ArrayLike, weights: ArrayLike | None) -> dict[str, Any]:

@@ -3,12 +3,18 @@
 from __future__ import annotations
 
 import os
+import tomllib
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from antnav.hil.runtime import RunSettings, SettingsError, load_settings
+from antnav.cli.run import RunOptions, execute, result_json
+from antnav.firmware_mock.sim_robot import SimulatedRobot
+from antnav.firmware_mock.world import SimulatedWorld, random_start_pose
+from antnav.hil.runtime import RunSettings, SettingsError, build_localizer, load_settings, save_calibration
+from antnav.localization.boundary_map import load_map
 
 
 def test_no_file_gives_defaults():
@@ -114,3 +120,34 @@ def test_fuzz_settings_files_give_settings_or_a_one_line_settings_error(tmp_path
         assert "\n" not in str(exc)
         return
     assert isinstance(result, RunSettings)
+
+
+def test_a_saved_calibration_is_where_the_next_run_starts(tmp_path):
+    """`run --save-calibration` adds [odometry] to the settings file `antnav calibrate` wrote."""
+    path = tmp_path / "antnav.toml"
+    path.write_text('[floor]\nspec = "cliff:front-right:threshold=1500"\n', encoding="utf-8")
+    save_calibration(path, {"wheel_base_scale": 1.0231, "wheel_ratio": 0.99412, "updates": 7}, "learned on a test")
+    settings = load_settings(path)
+    assert settings.floor_spec == "cliff:front-right:threshold=1500"
+    assert "odometry.wheel_base_scale=1.0231" in settings.overrides
+    localizer, _ = build_localizer(load_map("paper-map-1"), "antnav", settings.overrides, 0, (0.15, -0.04))
+    assert localizer.calibration.wheel_base_scale == pytest.approx(1.0231)
+    assert localizer.calibration.wheel_ratio == pytest.approx(0.99412)
+    assert path.read_text(encoding="utf-8").startswith("# learned on a test")
+
+
+def test_a_run_saves_what_it_learned(tmp_path):
+    """An in-process run that follows the boundary after localizing learns a calibration and saves it."""
+    boundary = load_map("paper-map-1")
+    rng = np.random.default_rng(5)
+    world = SimulatedWorld(boundary, random_start_pose(boundary, rng), rng)
+    robot = SimulatedRobot(world, sensor_offset=(0.15, -0.04))
+    path = tmp_path / "learned.toml"
+    options = RunOptions(boundary=boundary, seed=5, until="forever", timeout=700.0, status=False, save_calibration=path)
+    result = execute(robot, options, backend="simulated")
+    assert result.reason == "timeout" and result.localized
+    saved = tomllib.loads(path.read_text(encoding="utf-8"))["odometry"]
+    # the paper's world has no systematic odometry error: what was learned is close to none
+    assert saved["wheel_base_scale"] == pytest.approx(1.0, abs=0.03)
+    assert saved["wheel_ratio"] == pytest.approx(1.0, abs=0.003)
+    assert result_json(result)["odometry_calibration"]["wheel_ratio"] == pytest.approx(saved["wheel_ratio"], abs=1e-5)
