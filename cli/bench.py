@@ -10,8 +10,10 @@ from typing import Any
 
 import click
 
-from antnav.cli.common import json_option, map_option, seed_option
+from antnav.cli.common import json_option, map_option, resolve_world, seed_option, world_options
 from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
+from antnav.firmware_mock.serial_like import BACKENDS, SERIAL_LIKE_SETTINGS, backend_settings
+from antnav.firmware_mock.settings import SettingError
 from antnav.firmware_mock.sim_robot import PAPER_SENSOR_OFFSET
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.config import ConfigError, Method, make_config
@@ -118,6 +120,37 @@ def command() -> None:
     show_default=True,
     help="Where the binary sensor sits: the paper's (0.3 m, 0) ahead, or one of the Create 2's cliff sensors.",
 )
+@world_options
+@click.option(
+    "--backend",
+    type=click.Choice(BACKENDS),
+    default="sim",
+    show_default=True,
+    help="sim: a localizer step per 50 ms sample, commands act at once (the paper's simulation); serial-like: "
+    "the onboard loop over 15 ms frames with the serial path's ingredients (--backend-set).",
+)
+@click.option(
+    "--backend-set",
+    "backend_set",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="A setting of the serial-like backend (repeatable): "
+    + "; ".join(setting.describe() for setting in SERIAL_LIKE_SETTINGS),
+)
+@click.option(
+    "--kidnap",
+    type=click.FloatRange(min=0.0),
+    default=None,
+    help="T robot seconds after a run first localized, teleport the robot to a random pose inside the field "
+    "(the localizer is not told); implies --track T+600 unless --track is given. Adds a kidnap object.",
+)
+@click.option(
+    "--track",
+    type=click.FloatRange(min=0.0),
+    default=None,
+    help="Keep running and scoring for this many robot seconds after the first localized (also past "
+    "--timeout); adds a tracking object: time fractions declared localized and right / wrong.",
+)
 @json_option
 def localization_command(
     boundary: BoundaryMap,
@@ -133,20 +166,31 @@ def localization_command(
     processes: int | None,
     cpu_time: bool,
     sensor: str,
+    world_name: str,
+    world_set: tuple[str, ...],
+    backend: str,
+    backend_set: tuple[str, ...],
+    kidnap: float | None,
+    track: float | None,
     as_json: bool,
 ) -> None:
     """Independent simulated localizations from random start poses.
 
     Success: localized within --timeout with position error < 0.3 m and heading error < 0.3 rad;
     false-confident: localized outside those bounds. Run i's seeds derive from (--seed, i) alone.
+    The localizer gets the map, the nominal robot model and the nominal sensor offset, never the world's
+    values; the JSON's world object says which world ran and what it drew per run.
     """
     from antnav.evaluation.bench import (
         LocalizationRun,
         localization_run,
         parallel_map,
+        summarize_calibration,
         summarize_localization,
         summarize_work,
+        summarize_world,
     )
+    from antnav.evaluation.tracking import summarize_kidnap, summarize_tracking
 
     methods = _methods(method_list)
     for method in methods:
@@ -154,6 +198,13 @@ def localization_command(
             make_config(method, list(overrides), map_name=boundary.name)
         except ConfigError as exc:
             raise click.BadParameter(str(exc), param_hint="--set") from None
+    profile = resolve_world(world_name, world_set)
+    try:
+        backend_config = backend_settings(backend, backend_set)
+    except SettingError as exc:
+        raise click.BadParameter(str(exc), param_hint="--backend-set") from None
+    if kidnap is not None and track is not None and track <= kidnap:
+        raise click.BadParameter(f"--track {track:g} must be longer than --kidnap {kidnap:g}", param_hint="--track")
     geojson = json.dumps(boundary.to_geojson())
     offset = PAPER_SENSOR_OFFSET if sensor == "paper" else CLIFF_SENSOR_POSITIONS[sensor]
     specs = [
@@ -169,6 +220,10 @@ def localization_command(
             tuple(overrides),
             cpu_time=cpu_time,
             sensor_offset=offset,
+            world=profile,
+            backend=backend_config,
+            kidnap=kidnap,
+            track=track,
         )
         for method in methods
         for i in range(runs)
@@ -181,6 +236,15 @@ def localization_command(
         summary = summarize_localization(mine, map_name=boundary.name, method=method, noise=noise, seed=seed)
         if work > 0.0:
             summary["work"] = summarize_work(mine)
+        summary["world"] = summarize_world(mine, profile)
+        summary["backend"] = {"name": backend_config.name, "settings": backend_config.as_dict}
+        if specs[0].track_time > 0.0:
+            summary["tracking"] = summarize_tracking([r.tracking for r in mine])
+        if kidnap is not None:
+            summary["kidnap"] = summarize_kidnap([r.kidnap for r in mine], len(mine))
+        calibration = summarize_calibration(mine)
+        if calibration is not None:
+            summary["odometry_calibration"] = calibration
         summaries.append(summary)
         if plot_dir is not None:
             _plot_localization(boundary, specs[k * runs], mine, plot_dir, work > 0.0)
@@ -220,9 +284,10 @@ def _localization_table(summaries: list[dict[str, Any]]) -> str:
         f"{'method':<11} {'success':>7} {'false':>6} {'timeout':>7} | {'first pos':>9} {'head':>6} {'t':>5} |"
         f" {'loc pos':>7} {'head':>6} {'t med':>6} | {'step med':>8} {'p99':>7} {'x real':>7}"
     )
+    first = summaries[0]
     lines = [
-        f"map {summaries[0]['map']}, {summaries[0]['runs']} runs, noise {summaries[0]['noise']:g}, "
-        f"seed {summaries[0]['seed']}",
+        f"map {first['map']}, {first['runs']} runs, noise {first['noise']:g}, seed {first['seed']}, "
+        f"world {first['world']['name']}, backend {first['backend']['name']}",
         header,
         "-" * len(header),
     ]
@@ -241,7 +306,35 @@ def _localization_table(summaries: list[dict[str, Any]]) -> str:
                 f" on boundary {w['pos_err_mean_on_boundary']:.3f}), p95 {w['pos_err_p95']:.3f}, max"
                 f" {w['pos_err_max']:.3f}; {w['returns_per_run']:.1f} returns/run; lost {w['lost_rate']:.2f}"
             )
+        if "tracking" in s:
+            t = s["tracking"]
+            lines.append(
+                f"{'':<11} tracking: {t['tracked_time']:.0f} s in {t['runs']} runs, localized and right"
+                f" {_fraction(t['time_fraction_correct'])}, localized and wrong"
+                f" {_fraction(t['time_fraction_false_confident'])}"
+            )
+        if "kidnap" in s:
+            k = s["kidnap"]
+            lines.append(
+                f"{'':<11} kidnap: {k['kidnapped']} kidnapped, detected {_fraction(k['detected_rate'])} (median"
+                f" {_seconds(k['detect_time_median'])}), relocalized {_fraction(k['relocalized_rate'])} (median"
+                f" {_seconds(k['relocalize_time_median'])}), falsely {_fraction(k['false_relocalized_rate'])}"
+            )
+        if "odometry_calibration" in s:
+            c = s["odometry_calibration"]
+            lines.append(
+                f"{'':<11} odometry calibration: wheel base |error| median"
+                f" {c['wheel_base_scale_error']['abs_median']:.4f}, ratio {c['wheel_ratio_error']['abs_median']:.4f}"
+            )
     return "\n".join(lines)
+
+
+def _fraction(value: float | None) -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value:.2f}"
+
+
+def _seconds(value: float | None) -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value:.0f} s"
 
 
 @command.command("wall-follower")

@@ -7,6 +7,8 @@ from typing import Any
 
 import click
 
+from antnav.firmware_mock.profiles import DEFAULT_PROFILE, PROFILE_NAMES, WorldProfile, profile_help, world_profile
+from antnav.firmware_mock.settings import SettingError
 from antnav.localization.boundary_map import BoundaryMap, MapError, load_map
 
 
@@ -51,3 +53,32 @@ def robot_id_option(default: str) -> Any:
     return click.option(
         "--robot-id", default=default, show_default=True, help="Zenoh keys live under antnav/<robot-id>/."
     )
+
+
+def world_options(function: Any) -> Any:
+    """``--world NAME`` and ``--world-set KEY=VALUE`` (resolve them with :func:`resolve_world`)."""
+    function = click.option(
+        "--world-set",
+        "world_set",
+        multiple=True,
+        metavar="KEY=VALUE",
+        help="A setting of the create2 world (repeatable); an ..._error is a bound drawn within per run, its "
+        "twin fixes the value. " + profile_help("create2"),
+    )(function)
+    return click.option(
+        "--world",
+        "world_name",
+        type=click.Choice(PROFILE_NAMES),
+        default=DEFAULT_PROFILE,
+        show_default=True,
+        help="The simulated world: paper (the paper's model, exact map, coin-flip noise) or create2 (a real "
+        "Create 2 on a real lawn: wheel errors, slip, sensor mounting and survey errors, bursty floor).",
+    )(function)
+
+
+def resolve_world(name: str, assignments: tuple[str, ...]) -> WorldProfile:
+    """The profile of ``--world``/``--world-set``; a bad setting is a usage error (one line, exit 2)."""
+    try:
+        return world_profile(name, assignments)
+    except SettingError as exc:
+        raise click.BadParameter(str(exc), param_hint="--world-set") from None

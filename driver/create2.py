@@ -349,7 +349,7 @@ class Create2:
         if not (math.isfinite(v) and math.isfinite(omega)):
             self.stop()
             raise ValueError(f"drive(v, omega) needs finite numbers, got ({v}, {omega}); wheels stopped")
-        left, right = self._wheel_speeds_mm(v, omega)
+        left, right = self.model.drive_direct_mm(v, omega)
         with self.session.lock:  # a watchdog stop cannot fall between this check and this command
             if self._latched is not None:
                 self._stop_quietly()
@@ -363,19 +363,6 @@ class Create2:
                 return  # the reader saw the port fail too: next_sample reports it
             self._last_drive_wall = time.monotonic()
             self._moving = left != 0 or right != 0
-
-    def _wheel_speeds_mm(self, v: float, omega: float) -> tuple[int, int]:
-        """(left, right) in mm/s, both scaled down together beyond the limit, so the curvature stays."""
-        left, right = self.model.wheel_speeds(v, omega)
-        peak = max(abs(left), abs(right))
-        if peak > self.model.max_wheel_speed:
-            scale = self.model.max_wheel_speed / peak
-            left, right = left * scale, right * scale
-        limit = codec.MAX_WHEEL_SPEED_MM_S
-        return (
-            max(-limit, min(limit, round(left * 1000.0))),
-            max(-limit, min(limit, round(right * 1000.0))),
-        )
 
     def stop(self) -> None:
         """Stop the wheels now (best effort: a dead link cannot be stopped and must not mask an error)."""

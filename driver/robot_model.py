@@ -34,6 +34,17 @@ class RobotModel:
         half = 0.5 * self.wheel_base
         return v - half * omega, v + half * omega
 
+    def drive_direct_mm(self, v: float, omega: float) -> tuple[int, int]:
+        """(left, right) whole mm/s for Drive Direct (145): both scaled down together beyond the wheel speed
+        limit, so the curvature stays, then rounded (the OI takes integers) and clamped to +-500."""
+        left, right = self.wheel_speeds(v, omega)
+        peak = max(abs(left), abs(right))
+        if peak > self.max_wheel_speed:
+            scale = self.max_wheel_speed / peak
+            left, right = left * scale, right * scale
+        limit = round(self.max_wheel_speed * 1000.0)
+        return max(-limit, min(limit, round(left * 1000.0))), max(-limit, min(limit, round(right * 1000.0)))
+
     def body_velocity(self, left: float, right: float) -> tuple[float, float]:
         """(v, omega) from (left, right) wheel speeds in m/s."""
         return 0.5 * (left + right), (right - left) / self.wheel_base

@@ -5,10 +5,14 @@ clocks (wall-clock compute time of every localizer step). Each run gets its seed
 index) through a ``numpy.random.SeedSequence``, so a result never depends on how many processes share the
 work or in which order they finish.
 
-A run: a random start pose inside the map, a :class:`~antnav.firmware_mock.world.SimulatedWorld` with the
-paper's motion noise and sensor noise factor, the in-process :class:`~antnav.firmware_mock.sim_robot.SimulatedRobot`
-at 20 Hz with the sensor 0.3 m ahead, odometry from its encoder counts (the very code the serial driver
-uses), and the localizer stepped once per sample.
+A run: a random start pose inside the field, a world of the chosen profile (``paper``: the paper's motion
+noise and sensor noise factor; ``create2``: a real Create 2 on a real lawn, firmware_mock.profiles), and a
+robot backend: ``sim``, the in-process :class:`~antnav.firmware_mock.sim_robot.SimulatedRobot` at 20 Hz,
+odometry from its encoder counts (the very code the serial driver uses) and the localizer stepped once per
+sample; or ``serial-like`` (:mod:`antnav.firmware_mock.serial_like`), driven by the real onboard loop
+(:class:`antnav.hil.loop.Loop`) as the serial path is. The localizer only ever gets the map, the nominal
+robot model and the nominal sensor offset. After the first "localized" a run can go on working
+(``work``), tracking (``track``) and be kidnapped (``kidnap``, evaluation.tracking).
 """
 
 from __future__ import annotations
@@ -27,8 +31,12 @@ import shapely
 from numpy.typing import NDArray
 
 from antnav.driver.odometry import encoder_delta, wheel_increment
+from antnav.evaluation.tracking import RELOCALIZE_WINDOW, KidnapScore, TrackingScore
+from antnav.firmware_mock.profiles import PAPER, WorldProfile
+from antnav.firmware_mock.serial_like import SerialLikeRobot, backend_settings
+from antnav.firmware_mock.settings import Settings
 from antnav.firmware_mock.sim_robot import PAPER_SENSOR_OFFSET, SimulatedRobot
-from antnav.firmware_mock.world import SimulatedWorld, WorldConfig, random_start_pose
+from antnav.firmware_mock.world import SimulatedWorld, World, WorldConfig, build_world, random_start_pose
 from antnav.localization.boundary_map import BoundaryMap, load_map, map_from_text
 from antnav.localization.config import make_config
 from antnav.localization.geometry import wrap_angle
@@ -67,6 +75,20 @@ class LocalizationRun:
     cpu_time: bool = False
     #: Where the binary sensor sits in base_link (m): the paper's (0.3, 0) or a Create 2 cliff sensor.
     sensor_offset: tuple[float, float] = PAPER_SENSOR_OFFSET
+    world: WorldProfile = PAPER
+    #: ``sim`` (SimulatedRobot, a step per 50 ms sample) or ``serial-like`` (the loop over 15 ms frames).
+    backend: Settings = field(default_factory=lambda: backend_settings("sim"))
+    #: Robot seconds after the first "localized" to teleport the robot to a random pose (None: never).
+    kidnap: float | None = None
+    #: Robot seconds to keep running and scoring after the first "localized" (None: kidnap + 600 s with a
+    #: kidnap, else 0).
+    track: float | None = None
+
+    @property
+    def track_time(self) -> float:
+        if self.track is not None:
+            return self.track
+        return self.kidnap + RELOCALIZE_WINDOW if self.kidnap is not None else 0.0
 
 
 @dataclass
@@ -90,6 +112,12 @@ class LocalizationResult:
     work_samples: list[tuple[float, float, float, str]] = field(default_factory=list)
     #: With keep_trajectory: arrays for the example-run plot.
     trajectory: dict[str, Any] | None = None
+    #: The world's values drawn for this run (create2: wheel_base_scale, wheel_ratio, ...; paper: none).
+    world: dict[str, float] = field(default_factory=dict)
+    #: The localizer's ``odometry_calibration`` at the end of the run, if it has one.
+    odometry_calibration: dict[str, float] | None = None
+    tracking: TrackingScore | None = None
+    kidnap: KidnapScore | None = None
 
 
 def load_boundary(source: str) -> BoundaryMap:
@@ -97,10 +125,14 @@ def load_boundary(source: str) -> BoundaryMap:
     return map_from_text(source) if source.lstrip().startswith("{") else load_map(source)
 
 
-def run_seeds(seed: int, index: int) -> tuple[np.random.Generator, np.random.Generator]:
-    """(world rng, localizer rng) of run ``index``: a pure function of the bench seed and the index."""
-    world_seq, localizer_seq = np.random.SeedSequence([int(seed), int(index)]).spawn(2)
-    return np.random.default_rng(world_seq), np.random.default_rng(localizer_seq)
+def run_seeds(seed: int, index: int, streams: int = 2) -> tuple[np.random.Generator, ...]:
+    """(world, localizer, backend, kidnap) random streams of run ``index`` (the first ``streams`` of them): a
+    pure function of the bench seed and the index; the first two are the same whatever ``streams`` is."""
+    return tuple(np.random.default_rng(s) for s in np.random.SeedSequence([int(seed), int(index)]).spawn(streams))
+
+
+def within_bounds(pos_err: float, heading_err: float) -> bool:
+    return pos_err < SUCCESS_POSITION and heading_err < SUCCESS_HEADING
 
 
 def pose_errors(estimate: NDArray[np.float64], truth: NDArray[np.float64]) -> tuple[float, float]:
@@ -118,24 +150,45 @@ def run_overrides(run: LocalizationRun) -> list[str]:
 
 
 def localization_run(run: LocalizationRun) -> LocalizationResult:
-    """One simulated run from a random start pose until localized (plus ``work`` seconds) or timeout."""
+    """One simulated run from a random start pose until localized (plus work / tracking) or timeout."""
     boundary = load_boundary(run.map_source)
     config = make_config(run.method, run_overrides(run), map_name=boundary.name)
-    world_rng, localizer_rng = run_seeds(run.seed, run.index)
-    start = random_start_pose(boundary, world_rng)
-    world = SimulatedWorld(boundary, start, world_rng, WorldConfig(noise_factor=run.noise))
-    robot = SimulatedRobot(world, sensor_offset=run.sensor_offset, period=config.period)
-    localizer = Localizer(boundary, config, localizer_rng, sensor_offset=robot.sensor_offset)
-    result = LocalizationResult(run.index, run.method)
-    track: dict[str, list[Any]] = {"truth": [], "odom": [], "estimate": []}
-    step_ns: list[int] = []
-    clock = time.thread_time_ns if run.cpu_time else time.perf_counter_ns
-    counts = world.encoder_counts
-    seen_events = 0
-    end_time = run.timeout
-    next_work_sample = math.inf
+    world_rng, localizer_rng, backend_rng, kidnap_rng = run_seeds(run.seed, run.index, 4)
+    world = build_world(run.world, boundary, world_rng, run.noise)
+    result = LocalizationResult(run.index, run.method, world=world.drawn(run.sensor_offset))
     started = time.perf_counter()
-    while world.time < end_time - 1e-9:
+    if run.backend.name == "sim":
+        robot = SimulatedRobot(world, sensor_offset=run.sensor_offset, period=config.period)
+        localizer = Localizer(boundary, config, localizer_rng, sensor_offset=robot.sensor_offset)
+        monitor = RunMonitor(run, result, world, localizer, kidnap_rng)
+        _step_in_process(robot, localizer, monitor, time.thread_time_ns if run.cpu_time else time.perf_counter_ns)
+    else:
+        field_bright = run.world.name == "paper" or run.world.number("field_level") > run.world.number("outside_level")
+        robot = SerialLikeRobot(
+            world, run.sensor_offset, backend_rng, run.backend, run.noise, "bright" if field_bright else "dark"
+        )
+        localizer = Localizer(boundary, config, localizer_rng, sensor_offset=robot.sensor_offset)
+        monitor = RunMonitor(run, result, world, localizer, kidnap_rng)
+        _drive_loop(robot, localizer, boundary, monitor, time.thread_time if run.cpu_time else time.perf_counter)
+    result.wall_time = time.perf_counter() - started
+    result.robot_time = world.time
+    result.divergences = localizer.divergences
+    result.step_us = (np.asarray(monitor.step_ns, dtype=np.float64) / 1e3).astype(np.float32)
+    calibration = getattr(localizer, "odometry_calibration", None)
+    if calibration is not None:
+        result.odometry_calibration = {k: float(calibration[k]) for k in ("wheel_base_scale", "wheel_ratio")}
+    if run.keep_trajectory:
+        result.trajectory = monitor.trajectory()
+    return result
+
+
+def _step_in_process(
+    robot: SimulatedRobot, localizer: Localizer, monitor: RunMonitor, clock: Callable[[], int]
+) -> None:
+    """The paper's simulation loop: one 50 ms sample, one localizer step, one command."""
+    world = robot.world
+    counts = world.encoder_counts
+    while world.time < monitor.end_time - 1e-9:
         sample = robot.next_sample()
         delta = wheel_increment(
             encoder_delta(counts[0], sample.left_counts), encoder_delta(counts[1], sample.right_counts)
@@ -146,42 +199,135 @@ def localization_run(run: LocalizationRun) -> LocalizationResult:
         command, estimate = localizer.step(delta, sample.floor)
         elapsed = clock() - t0
         if filter_was_active or localizer.filter_active:
-            step_ns.append(elapsed)
+            monitor.step_ns.append(elapsed)
         robot.drive(command.v, command.omega)
+        if monitor.after_step(None if estimate is None else estimate.pose):
+            break
+
+
+def _drive_loop(
+    robot: SerialLikeRobot,
+    localizer: Localizer,
+    boundary: BoundaryMap,
+    monitor: RunMonitor,
+    clock: Callable[[], float],
+) -> None:
+    """The onboard loop of `antnav run` (no bus, no log) over the serial-like robot, scored tick by tick."""
+    from antnav.hil.loop import Loop, LoopConfig, RemoteControl
+
+    remote = RemoteControl()
+    filter_was_active = [False]
+
+    def on_tick(record: Any) -> None:
+        if filter_was_active[0] or localizer.filter_active:
+            monitor.step_ns.append(round(record.compute_time * 1e9))
+        filter_was_active[0] = localizer.filter_active
+        pose = None if record.pose is None else np.array(record.pose)
+        if monitor.after_step(pose) or robot.world.time >= monitor.end_time - 1e-9:
+            remote.stop_requested = True
+
+    loop = Loop(robot, localizer, boundary, LoopConfig(until="forever"), remote=remote, on_tick=on_tick, clock=clock)
+    loop.run()
+
+
+class RunMonitor:
+    """Scores a run after every step: events, the end of the run, work samples, tracking and the kidnap."""
+
+    def __init__(
+        self,
+        run: LocalizationRun,
+        result: LocalizationResult,
+        world: World,
+        localizer: Localizer,
+        kidnap_rng: np.random.Generator,
+    ) -> None:
+        self.run = run
+        self.result = result
+        self.world = world
+        self.localizer = localizer
+        self.kidnap_rng = kidnap_rng
+        self.end_time = run.timeout
+        self.step_ns: list[int] = []
+        self._seen_events = 0
+        self._next_work_sample = math.inf
+        self._work_end = math.inf
+        self._kidnap_at = math.inf
+        self._last_time = 0.0
+        self._track: dict[str, list[Any]] = {"truth": [], "odom": [], "estimate": []}
+        self._continues = run.work > 0.0 or run.track_time > 0.0
+
+    def after_step(self, estimate: NDArray[np.float64] | None) -> bool:
+        """Account for the step just taken (world and localizer after it); True when the run is over."""
+        run, result, world, localizer = self.run, self.result, self.world, self.localizer
+        now = world.time
         if run.keep_trajectory:
-            track["truth"].append(world.pose.copy())
-            track["odom"].append(localizer.odometry_pose)
-            track["estimate"].append(None if estimate is None else estimate.pose)
-        if len(localizer.events) != seen_events:
+            self._track["truth"].append(world.pose.copy())
+            self._track["odom"].append(localizer.odometry_pose)
+            self._track["estimate"].append(estimate)
+        events = localizer.events[self._seen_events :]
+        self._seen_events = len(localizer.events)
+        if events:
             was_localized = result.localized
-            for event in localizer.events[seen_events:]:
+            for event in events:
                 _note_event(result, event, world.pose)
-            seen_events = len(localizer.events)
+                if result.kidnap is not None and event.kind == "localized" and event.pose is not None:
+                    errors = pose_errors(np.array(event.pose), world.pose)
+                    result.kidnap.localized_again(now, *errors, within_bounds(*errors))
             if result.localized and not was_localized:
-                if run.work <= 0.0:
-                    break
-                end_time = min(run.timeout, result.localized_time + run.work)
-                next_work_sample = result.localized_time
-        if world.time >= next_work_sample - 1e-9 and estimate is not None:
-            pos_err, heading_err = pose_errors(estimate.pose, world.pose)
-            result.work_samples.append((world.time, pos_err, heading_err, localizer.phase.value))
-            next_work_sample += WORK_SAMPLE_PERIOD
-    result.wall_time = time.perf_counter() - started
-    result.robot_time = world.time
-    result.divergences = localizer.divergences
-    result.step_us = (np.asarray(step_ns, dtype=np.float64) / 1e3).astype(np.float32)
-    if run.keep_trajectory:
-        result.trajectory = {
-            "start": start,
-            "truth": np.array(track["truth"]),
-            "odom": np.array(track["odom"]),
-            "estimate": track["estimate"],
+                if not self._continues:
+                    return True
+                self._start_tracking(result.localized_time)
+        if result.tracking is not None:
+            self._score_tracking(now, estimate, any(e.kind == "diverged" for e in events))
+        if now >= self._kidnap_at - 1e-9:
+            self._kidnap(now)
+        if now >= self._next_work_sample - 1e-9 and now <= self._work_end + 1e-6 and estimate is not None:
+            pos_err, heading_err = pose_errors(estimate, world.pose)
+            result.work_samples.append((now, pos_err, heading_err, localizer.phase.value))
+            self._next_work_sample += WORK_SAMPLE_PERIOD
+        self._last_time = now
+        return False
+
+    def _start_tracking(self, localized_time: float) -> None:
+        run = self.run
+        # --work keeps its old meaning (work within the timeout); tracking may run past the timeout.
+        self.end_time = max(min(run.timeout, localized_time + run.work), localized_time + run.track_time)
+        if run.work > 0.0:
+            self._next_work_sample = localized_time
+            self._work_end = localized_time + run.work
+        if run.track_time > 0.0:
+            self.result.tracking = TrackingScore()
+        if run.kidnap is not None:
+            self._kidnap_at = localized_time + run.kidnap
+
+    def _score_tracking(self, now: float, estimate: NDArray[np.float64] | None, diverged: bool) -> None:
+        declared = self.localizer.localized
+        within = estimate is not None and within_bounds(*pose_errors(estimate, self.world.pose))
+        assert self.result.tracking is not None
+        self.result.tracking.add(now - self._last_time, declared, within)
+        if self.result.kidnap is not None:
+            self.result.kidnap.observe(now, declared, diverged)
+
+    def _kidnap(self, now: float) -> None:
+        """Lift the robot and set it down at a random pose inside the (true) field; the localizer is not told."""
+        self._kidnap_at = math.inf
+        pose = random_start_pose(self.world.boundary, self.kidnap_rng)
+        self.world.pose = pose
+        self.result.kidnap = KidnapScore(now, (float(pose[0]), float(pose[1]), float(pose[2])))
+        self.result.kidnap.observe(now, self.localizer.localized, False)
+
+    def trajectory(self) -> dict[str, Any]:
+        localizer = self.localizer
+        return {
+            "start": self.world.start_pose,
+            "truth": np.array(self._track["truth"]),
+            "odom": np.array(self._track["odom"]),
+            "estimate": self._track["estimate"],
             "dominant_points": localizer.dominant_points.points,
             "particles": None if localizer.particles is None else localizer.particles.copy(),
             "final_estimate": None if localizer.estimate is None else localizer.estimate.pose,
             "events": [(e.time, e.kind) for e in localizer.events],
         }
-    return result
 
 
 def _note_event(result: LocalizationResult, event: Event, truth: NDArray[np.float64]) -> None:
@@ -195,7 +341,7 @@ def _note_event(result: LocalizationResult, event: Event, truth: NDArray[np.floa
         result.localized = True
         result.localized_time = event.time
         result.pos_err, result.heading_err = pose_errors(np.array(event.pose), truth)
-        result.success = result.pos_err < SUCCESS_POSITION and result.heading_err < SUCCESS_HEADING
+        result.success = within_bounds(result.pos_err, result.heading_err)
 
 
 # -- running many --------------------------------------------------------------------------------------------
@@ -315,6 +461,52 @@ def summarize_work(results: Sequence[LocalizationResult]) -> dict[str, Any]:
         "returns_per_run": float(np.mean(returns)),
         "lost_rate": len(lost) / len(worked),
     }
+
+
+def _spread(values: Sequence[float]) -> dict[str, float]:
+    v = np.asarray(values, dtype=float)
+    return {"min": float(v.min()), "median": float(np.median(v)), "max": float(v.max())}
+
+
+def summarize_world(results: Sequence[LocalizationResult], profile: WorldProfile) -> dict[str, Any]:
+    """The ``world`` object: the profile and its settings, and (create2) the values drawn per run."""
+    out: dict[str, Any] = {"name": profile.name, "settings": profile.as_dict}
+    drawn = [r for r in results if r.world]
+    if drawn:
+        out["drawn"] = {key: _spread([r.world[key] for r in drawn]) for key in drawn[0].world}
+        out["per_run"] = [{"index": r.index, **r.world} for r in drawn]
+    return out
+
+
+#: ``odometry_calibration``: an estimate counts as good within this relative error of the truth.
+CALIBRATION_TOLERANCE = 0.005
+
+
+def summarize_calibration(results: Sequence[LocalizationResult]) -> dict[str, Any] | None:
+    """Estimate / truth - 1 of the localizer's ``odometry_calibration`` at the end of each run (None when
+    the localizer has none). The truth is the world's drawn value (1 in the paper world: no error)."""
+    calibrated = [r for r in results if r.odometry_calibration is not None]
+    if not calibrated:
+        return None
+    out: dict[str, Any] = {"runs": len(calibrated), "tolerance": CALIBRATION_TOLERANCE}
+    per_run = [{"index": r.index, "localized": r.localized} for r in calibrated]
+    for key in ("wheel_base_scale", "wheel_ratio"):
+        estimates = np.array([r.odometry_calibration[key] for r in calibrated])  # type: ignore[index]
+        truths = np.array([r.world.get(key, 1.0) for r in calibrated])
+        errors = estimates / truths - 1.0
+        magnitude = np.abs(errors)
+        out[f"{key}_error"] = {
+            "median": float(np.median(errors)),
+            "abs_median": float(np.median(magnitude)),
+            "abs_p90": float(np.percentile(magnitude, 90)),
+            "abs_max": float(magnitude.max()),
+            "within_tolerance_rate": float((magnitude <= CALIBRATION_TOLERANCE).mean()),
+        }
+        for row, estimate, truth in zip(per_run, estimates, truths, strict=True):
+            row[key] = float(estimate)
+            row[f"{key}_true"] = float(truth)
+    out["per_run"] = per_run
+    return out
 
 
 # -- the wall-follower bench -------------------------------------------------------------------------------

@@ -7,7 +7,9 @@ as on the real robot where a dark floor (or no floor) returns little light. Whic
 brighter is configurable, because a lawn edge can be either way round.
 
 Noise is the paper's model plus sensor noise: Gaussian noise on the signal, and a fraction
-``noise_factor`` of readings replaced by a fair coin flip between the two levels.
+``noise_factor`` of readings replaced by a fair coin flip between the two levels. That is the paper
+world's floor; the create2 world has a floor of its own (firmware_mock.floor) and takes only the noise
+factor from :class:`CliffSensorConfig`. The cliff bits always come from the config's fixed threshold.
 """
 
 from __future__ import annotations
@@ -19,15 +21,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
-from antnav.firmware_mock.world import SimulatedWorld
-from antnav.localization.geometry import rotation
+from antnav.firmware_mock.world import SIGNAL_MAX, World
 
 if TYPE_CHECKING:
     import can
 
 #: Order of the cliff sensors in packets 9-12 and 28-31 (spec p.23-29).
 CLIFF_ORDER: tuple[str, ...] = ("left", "front-left", "front-right", "right")
-SIGNAL_MAX = 4095
 
 
 @dataclass(frozen=True)
@@ -73,27 +73,17 @@ class CliffReading:
 
 
 class CliffSensors:
-    """Samples the four cliff sensors of a :class:`SimulatedWorld` with its own random stream."""
+    """Samples the four cliff sensors of a world (either profile) with its own random stream."""
 
     def __init__(self, config: CliffSensorConfig, rng: np.random.Generator) -> None:
         self.config = config
         self.rng = rng
         self.offsets: NDArray[np.float64] = np.array([CLIFF_SENSOR_POSITIONS[name] for name in CLIFF_ORDER])
 
-    def read(self, world: SimulatedWorld) -> CliffReading:
-        cfg = self.config
-        pose = world.pose
-        # x_s = x_r + R(theta) offset for the four sensors at once (world.sensor_position, vectorised)
-        points = pose[:2] + self.offsets @ rotation(pose[2]).T
-        inside = np.asarray(world.boundary.contains(points), dtype=bool)
-        # Draw all random numbers every time, whatever the outcome, so the stream never depends on the pose.
-        flip = self.rng.random(len(inside)) < cfg.noise_factor
-        coin = self.rng.random(len(inside)) < 0.5
-        noise = self.rng.normal(0.0, 1.0, len(inside)) * cfg.sigma
-        seen_inside = np.where(flip, coin, inside)
-        level = np.where(seen_inside, cfg.field_level, cfg.outside_level)
-        signals = np.clip(np.rint(level + noise), 0, SIGNAL_MAX).astype(int)
-        cliffs = signals < cfg.cliff_threshold
+    def read(self, world: World) -> CliffReading:
+        """One sample: the world decides what each sensor sees, the cliff bit is the robot's fixed threshold."""
+        signals, inside = world.cliff_signals(self.offsets, self.config, self.rng)
+        cliffs = signals < self.config.cliff_threshold
         return CliffReading(
             signals=tuple(int(s) for s in signals),  # type: ignore[arg-type]
             cliffs=tuple(bool(c) for c in cliffs),  # type: ignore[arg-type]
@@ -149,7 +139,7 @@ class CanLineSensor:
         self.bus = bus
         self.noise_factor = noise_factor if config.noise_factor is None else config.noise_factor
 
-    def sample(self, world: SimulatedWorld) -> None:
+    def sample(self, world: World) -> None:
         """Send one frame with the sensor's current (noisy) reading."""
         import can  # only when a CAN sensor is configured: python-can is slow to import
 

@@ -10,20 +10,31 @@ stepping every 50 ms see statistically the same robot.
 The wheel encoders count the *commanded* wheel travel, quantised to whole counts and wrapped to 16 bits
 like a Create 2. Odometry integrated from them therefore drifts from the truth exactly by the motion
 noise, which is what the localizer's odometry motion model has to absorb.
+
+This is the ``paper`` world profile. ``create2`` (firmware_mock.create2_world) has the same interface
+and models a real Create 2 on a real lawn; firmware_mock.profiles builds either.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from antnav.driver.odometry import ENCODER_MODULUS
 from antnav.driver.robot_model import CREATE2, RobotModel
+from antnav.firmware_mock.create2_world import Create2World, draw_create2
+from antnav.firmware_mock.profiles import WorldProfile
 from antnav.localization.boundary_map import BoundaryMap
-from antnav.localization.geometry import sensor_points, wrap_angle
+from antnav.localization.geometry import rotation, sensor_points, wrap_angle
+
+if TYPE_CHECKING:
+    from antnav.firmware_mock.sensors import CliffSensorConfig
+
+SIGNAL_MAX = 4095
 
 #: Velocity motion model alphas of the paper's table (alpha_1 .. alpha_6).
 PAPER_VELOCITY_ALPHAS: tuple[float, float, float, float, float, float] = (
@@ -36,6 +47,37 @@ PAPER_VELOCITY_ALPHAS: tuple[float, float, float, float, float, float] = (
 )
 #: The paper simulated at 20 Hz; motion noise is drawn once per period.
 NOISE_PERIOD = 0.05
+
+
+class World(Protocol):
+    """What the robots (in-process and serial mock) need from a world, whichever profile built it."""
+
+    #: The true boundary on the ground (for the paper world: the map itself).
+    boundary: BoundaryMap
+    pose: NDArray[np.float64]
+    start_pose: NDArray[np.float64]
+    time: float
+    command: tuple[float, float]
+    lifted: bool
+
+    def set_command(self, v: float, omega: float) -> None: ...
+
+    def advance(self, dt: float) -> None: ...
+
+    @property
+    def encoder_counts(self) -> tuple[int, int]: ...
+
+    def sensor_position(self, offset: ArrayLike) -> NDArray[np.float64]: ...
+
+    def inside(self, offset: ArrayLike) -> bool: ...
+
+    def binary_reading(self, offset: ArrayLike, noise_factor: float | None = None) -> bool: ...
+
+    def cliff_signals(
+        self, offsets: NDArray[np.float64], config: CliffSensorConfig, rng: np.random.Generator
+    ) -> tuple[NDArray[np.int64], NDArray[np.bool_]]: ...
+
+    def drawn(self, sensor_offset: ArrayLike | None = None) -> dict[str, Any]: ...
 
 
 @dataclass(frozen=True)
@@ -75,6 +117,7 @@ class SimulatedWorld:
         # Separate streams, so that how often the sensor is read never changes the motion noise.
         self.motion_rng, self.sensor_rng = rng.spawn(2)
         self.pose = np.array(start_pose, dtype=float)
+        self.start_pose = self.pose.copy()
         self.time = 0.0
         self.command = (0.0, 0.0)
         #: Set by fault injection: a lifted robot spins its wheels without moving.
@@ -152,3 +195,49 @@ class SimulatedWorld:
         if n > 0.0 and self.sensor_rng.random() < n:
             return bool(self.sensor_rng.random() < 0.5)
         return truth
+
+    def cliff_signals(
+        self, offsets: NDArray[np.float64], config: CliffSensorConfig, rng: np.random.Generator
+    ) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+        """Signals (0-4095) of sensors at ``offsets`` (k, 2) and the noise-free truth under them.
+
+        Two levels from ``config``, Gaussian noise, and a ``config.noise_factor`` of readings showing a
+        fair coin's surface. Draws the same random numbers every time, whatever the outcome, so the stream
+        never depends on the pose.
+        """
+        pose = self.pose
+        # x_s = x_r + R(theta) offset for all sensors at once (sensor_position, vectorised)
+        points = pose[:2] + offsets @ rotation(pose[2]).T
+        inside = np.asarray(self.boundary.contains(points), dtype=bool)
+        flip = rng.random(len(inside)) < config.noise_factor
+        coin = rng.random(len(inside)) < 0.5
+        noise = rng.normal(0.0, 1.0, len(inside)) * config.sigma
+        seen_inside = np.where(flip, coin, inside)
+        level = np.where(seen_inside, config.field_level, config.outside_level)
+        return np.clip(np.rint(level + noise), 0, SIGNAL_MAX).astype(int), inside
+
+    def drawn(self, sensor_offset: ArrayLike | None = None) -> dict[str, Any]:
+        """Values drawn per run: the paper world has none."""
+        return {}
+
+
+def build_world(
+    profile: WorldProfile,
+    boundary: BoundaryMap,
+    rng: np.random.Generator,
+    noise_factor: float,
+    start: ArrayLike | None = None,
+) -> World:
+    """The world of ``profile`` behind the map ``boundary``, from one run's Generator.
+
+    ``paper``: the start pose (unless given) is drawn from ``rng``, then :class:`SimulatedWorld` spawns its
+    streams from it, exactly as before there were profiles. ``create2``: the run's systematic errors, true
+    boundary and floor come from a child stream, the start pose from ``rng`` inside the *true* field.
+    """
+    if profile.name == "paper":
+        pose = random_start_pose(boundary, rng) if start is None else start
+        return SimulatedWorld(boundary, pose, rng, WorldConfig(noise_factor=noise_factor))
+    draw_rng, motion_rng, sensor_rng = rng.spawn(3)
+    truth = draw_create2(profile, boundary, draw_rng)
+    pose = random_start_pose(truth.boundary, rng) if start is None else start
+    return Create2World(truth, pose, motion_rng, sensor_rng, noise_factor)

@@ -35,7 +35,7 @@ def bench(capsys, *args):
 
 def test_json_object_has_exactly_the_issue_fields(capsys):
     doc = bench(capsys, "--method", "antnav", "--processes", "1")
-    assert set(doc) == FIELDS
+    assert set(doc) == FIELDS | {"world", "backend"}
     assert set(doc["first_estimate"]) == FIRST and set(doc["localized"]) == LOCALIZED
     assert set(doc["compute"]) == COMPUTE
     assert (doc["map"], doc["method"], doc["runs"], doc["noise"], doc["seed"]) == ("paper-map-1", "antnav", 2, 0.1, 5)
@@ -57,13 +57,13 @@ def test_the_sensor_position_changes_the_runs(capsys):
     cliff = bench(capsys, "--processes", "1", "--timeout", "300", "--sensor", "front-right")
     for doc in (paper, cliff):
         doc.pop("compute")
-    assert set(cliff) == FIELDS - {"compute"} and cliff != paper
+    assert set(cliff) == FIELDS - {"compute"} | {"world", "backend"} and cliff != paper
 
 
 def test_a_comma_list_gives_one_object_per_method_in_order(capsys):
     docs = bench(capsys, "--method", "antnav,paper", "--timeout", "400")
     assert [d["method"] for d in docs] == ["antnav", "paper"]
-    assert all(set(d) == FIELDS for d in docs)
+    assert all(set(d) == FIELDS | {"world", "backend"} for d in docs)
 
 
 @pytest.mark.parametrize(
