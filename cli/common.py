@@ -82,3 +82,8 @@ def resolve_world(name: str, assignments: tuple[str, ...]) -> WorldProfile:
         return world_profile(name, assignments)
     except SettingError as exc:
         raise click.BadParameter(str(exc), param_hint="--world-set") from None
+
+
+def drawn_text(drawn: dict[str, float]) -> str:
+    """The world's values drawn for this robot, for a status line ("" for the paper world)."""
+    return "".join(f", {key} {value:.4g}" for key, value in drawn.items())

@@ -16,7 +16,16 @@ from typing import Any
 import click
 import numpy as np
 
-from antnav.cli.common import POSITIVE, json_option, map_option, robot_id_option, zenoh_config_option
+from antnav.cli.common import (
+    POSITIVE,
+    drawn_text,
+    json_option,
+    map_option,
+    resolve_world,
+    robot_id_option,
+    world_options,
+    zenoh_config_option,
+)
 from antnav.cli.run import RunOptions, execute, result_json, result_text, run_guarded
 from antnav.hil.loop import LoopResult
 from antnav.localization.boundary_map import BoundaryMap
@@ -126,6 +135,7 @@ def errors(result: LoopResult, truth_pose: Any) -> dict[str, Any]:
     show_default=True,
     help="Robot seconds before giving up.",
 )
+@world_options
 @json_option
 def command(
     boundary: BoundaryMap,
@@ -136,9 +146,12 @@ def command(
     zenoh_config: Path | None,
     robot_id: str,
     timeout: float,
+    world_name: str,
+    world_set: tuple[str, ...],
     as_json: bool,
 ) -> int:
     """Run the mock robot on a pseudo-terminal and localize it through the serial driver."""
+    profile = resolve_world(world_name, world_set)
 
     def body() -> int:
         from antnav.driver.create2 import Create2
@@ -157,18 +170,23 @@ def command(
         with contextlib.ExitStack() as stack:
             try:
                 handle = stack.enter_context(
-                    serve_mock(boundary, transport="pty", speed=speed, noise=0.1, seed=seed, faults=faults)
+                    serve_mock(
+                        boundary, transport="pty", speed=speed, noise=0.1, seed=seed, faults=faults, world=profile
+                    )
                 )
             except ValueError as exc:  # a bad --faults spec: the mock's message lists the known keys
                 raise click.BadParameter(str(exc), param_hint="--faults") from None
             track = TruthTrack()
             handle.add_truth_listener(track)
             robot = stack.enter_context(Create2(handle.port, floor=DEMO_FLOOR_SPEC))
-            info = {"mock": {"speed": speed, "faults": faults, "seed": seed}, "floor": DEMO_FLOOR_SPEC}
+            drawn = handle.world.drawn(robot.sensor_offset)
+            world = {"name": profile.name, "settings": profile.as_dict, "drawn": drawn}
+            info = {"mock": {"speed": speed, "faults": faults, "seed": seed, "world": world}, "floor": DEMO_FLOOR_SPEC}
             result = execute(robot, options, backend="mock-pty", truth=track.at, extra_info=info)
         # The truth when the sample of the final estimate was sent, not after the loop stopped.
         _, truth_pose = track.at(result.last.wall_time) if result.last is not None else handle.truth()
         report = {**result_json(result), **errors(result, np.asarray(truth_pose)), "record": str(record_path)}
+        report["world"] = world
         if as_json:
             click.echo(json.dumps(report))
         else:
@@ -177,6 +195,8 @@ def command(
             click.echo(f"truth:     x={t['x']:.2f} y={t['y']:.2f} th={t['theta']:+.2f}")
             if report["pos_err"] is not None:
                 click.echo(f"error:     {report['pos_err']:.3f} m, {report['heading_err']:.3f} rad")
+            if world["drawn"]:
+                click.echo(f"world:     {profile.name}{drawn_text(world['drawn'])}")
             click.echo(f"log:       {record_path}  (antnav replay {record_path})")
         return 0 if result.localized else 1
 

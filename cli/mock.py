@@ -16,7 +16,16 @@ from typing import Any
 import click
 import numpy as np
 
-from antnav.cli.common import POSITIVE, map_option, robot_id_option, seed_option, zenoh_config_option
+from antnav.cli.common import (
+    POSITIVE,
+    drawn_text,
+    map_option,
+    resolve_world,
+    robot_id_option,
+    seed_option,
+    world_options,
+    zenoh_config_option,
+)
 from antnav.firmware_mock.faults import FaultSpec, FaultSpecError, parse_faults
 from antnav.firmware_mock.sensors import CanLineSensorConfig
 from antnav.firmware_mock.server import MockHandle, serve_mock
@@ -146,6 +155,7 @@ def _serve_until_signalled(mock: MockHandle) -> None:
     "--can", "can_config", type=CanSpec(), default=None, help="Also send a CAN line sensor, e.g. virtual:antnav."
 )
 @click.option("--zenoh", "use_zenoh", is_flag=True, help="Publish the truth on Zenoh (antnav/<robot-id>/truth).")
+@world_options
 @robot_id_option("mock")
 @zenoh_config_option
 def command(
@@ -160,12 +170,15 @@ def command(
     truth_file: Path | None,
     can_config: CanLineSensorConfig | None,
     use_zenoh: bool,
+    world_name: str,
+    world_set: tuple[str, ...],
     robot_id: str,
     zenoh_config: Path | None,
 ) -> int:
     """Serve a simulated Create 2 (Open Interface over a pty or TCP) until Ctrl-C; prints the port first."""
     if use_pty and tcp_port is not None:
         raise click.UsageError("choose one of --pty and --tcp")
+    profile = resolve_world(world_name, world_set)
     with ExitStack() as stack:
         truth_listener = None
         if use_zenoh:
@@ -184,6 +197,7 @@ def command(
                     faults=faults,
                     truth_file=truth_file,
                     can=can_config,
+                    world=profile,
                 )
             )
         except ValueError as exc:
@@ -195,6 +209,10 @@ def command(
             mock.add_truth_listener(truth_listener)
             click.echo(f"zenoh: {', '.join(bus.listen_endpoints)} (antnav/{robot_id}/truth)")
         click.get_text_stream("stdout").flush()
-        click.echo(f"antnav mock: {boundary.name} at speed {speed:g}, seed {seed}; Ctrl-C to stop", err=True)
+        click.echo(
+            f"antnav mock: {boundary.name} at speed {speed:g}, seed {seed}, world {profile.name}"
+            f"{drawn_text(mock.world.drawn())}; Ctrl-C to stop",
+            err=True,
+        )
         _serve_until_signalled(mock)
     return 0

@@ -30,14 +30,21 @@ import numpy as np
 
 from antnav.cli.demo import DEMO_FLOOR_SPEC, TruthTrack, errors
 from antnav.cli.run import RunOptions, execute
+from antnav.evaluation.bench import within_bounds
+from antnav.firmware_mock.profiles import PAPER, PROFILE_NAMES, WorldProfile, assignments_of, world_profile
+from antnav.firmware_mock.settings import SettingError
 from antnav.localization.boundary_map import load_map
 
 
 @contextlib.contextmanager
-def mock_process(map_name: str, speed: float, seed: int, truth_file: Path) -> Iterator[tuple[str, TruthTrack]]:
+def mock_process(
+    map_name: str, speed: float, seed: int, truth_file: Path, world: WorldProfile = PAPER
+) -> Iterator[tuple[str, TruthTrack]]:
     """`antnav mock --pty` in a subprocess: yields its port and its true poses, tailed from its truth file."""
     cmd = [sys.executable, "-m", "antnav.cli.main", "mock", "--map", map_name, "--pty", "--speed", str(speed)]
-    cmd += ["--seed", str(seed), "--truth-file", str(truth_file)]
+    cmd += ["--seed", str(seed), "--truth-file", str(truth_file), "--world", world.name]
+    for assignment in assignments_of(world):
+        cmd += ["--world-set", assignment]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     track = TruthTrack(history=1 << 16)
     stop = threading.Event()
@@ -77,17 +84,26 @@ def _tail_truth(path: Path, track: TruthTrack, stop: threading.Event, period: fl
 
 
 @contextlib.contextmanager
-def mock_in_process(map_name: str, speed: float, seed: int) -> Iterator[tuple[str, TruthTrack]]:
+def mock_in_process(
+    map_name: str, speed: float, seed: int, world: WorldProfile = PAPER
+) -> Iterator[tuple[str, TruthTrack]]:
     from antnav.firmware_mock.server import serve_mock
 
-    with serve_mock(load_map(map_name), transport="pty", speed=speed, noise=0.1, seed=seed) as handle:
+    with serve_mock(load_map(map_name), transport="pty", speed=speed, noise=0.1, seed=seed, world=world) as handle:
         track = TruthTrack()
         handle.add_truth_listener(track)
         yield handle.port, track
 
 
 def bench_once(
-    map_name: str, speed: float, seed: int, timeout: float, until: str, record: bool, mock: str
+    map_name: str,
+    speed: float,
+    seed: int,
+    timeout: float,
+    until: str,
+    record: bool,
+    mock: str,
+    world: WorldProfile = PAPER,
 ) -> dict[str, Any]:
     """One session; ``until`` 'localized' or 'forever' (then it runs for ``timeout`` robot seconds)."""
     from antnav.driver.create2 import Create2
@@ -104,16 +120,17 @@ def bench_once(
             status=False,
         )
         if mock == "process":
-            serving = mock_process(map_name, speed, seed, Path(tmp) / "truth.jsonl")
+            serving = mock_process(map_name, speed, seed, Path(tmp) / "truth.jsonl", world)
         else:
-            serving = mock_in_process(map_name, speed, seed)
+            serving = mock_in_process(map_name, speed, seed, world)
         with serving as (port, track), Create2(port, floor=DEMO_FLOOR_SPEC) as robot:
             started = time.monotonic()
             result = execute(robot, options, backend=f"mock-pty-{mock}", truth=track.at)
             wall = time.monotonic() - started
         # After the mock stopped: its last truth lines are flushed and tailed.
         _, truth = track.at(result.last.wall_time if result.last else time.monotonic())
-    report = {"map": map_name, "speed": speed, "seed": seed, "mock": mock, "localized": result.localized}
+    report = {"map": map_name, "speed": speed, "seed": seed, "mock": mock, "world": world.name}
+    report["localized"] = result.localized
     report["wall_s"] = round(wall, 2)
     report["robot_time"] = result.last.robot_time if result.last else 0.0
     report.update(result.stats.summary())
@@ -168,11 +185,20 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--no-record", action="store_true", help="Without the MCAP recorder.")
     parser.add_argument("--mock", choices=["process", "in-process"], default="process")
+    parser.add_argument("--world", choices=PROFILE_NAMES, default="paper", help="The mock's world profile.")
+    parser.add_argument(
+        "--world-set", action="append", default=[], metavar="KEY=VALUE", help="A world setting (see antnav mock -h)."
+    )
     args = parser.parse_args(argv)
+    try:
+        world = world_profile(args.world, args.world_set)
+    except SettingError as exc:
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        return 2
     runs = []
     with machine_timer_lateness() as machine:
         for seed in range(args.seeds):
-            run = bench_once(args.map, args.speed, seed, args.timeout, args.until, not args.no_record, args.mock)
+            run = bench_once(args.map, args.speed, seed, args.timeout, args.until, not args.no_record, args.mock, world)
             print(json.dumps(run), file=sys.stderr)
             runs.append(run)
 
@@ -184,7 +210,9 @@ def main(argv: list[str] | None = None) -> int:
         "map": args.map,
         "speed": args.speed,
         "mock": args.mock,
+        "world": {"name": world.name, "settings": world.as_dict},
         "runs": len(runs),
+        "false_confident": sum(r["localized"] and not within_bounds(r["pos_err"], r["heading_err"]) for r in runs),
         "localized": sum(r["localized"] for r in runs),
         "overruns_total": sum(r["overruns"] for r in runs),
         "wall_s_median": median("wall_s"),

@@ -40,7 +40,7 @@ from antnav.driver.oi.codec import encode_packets, encode_stream_frame, expand_p
 from antnav.driver.oi.spec import BAUD_RATES, FIXED_DATA_BYTES, GROUPS, PACKETS, STREAM_PERIOD, OIMode, Opcode
 from antnav.driver.robot_model import CREATE2, RobotModel
 from antnav.firmware_mock.sensors import CliffReading, CliffSensors
-from antnav.firmware_mock.world import SimulatedWorld
+from antnav.firmware_mock.world import World
 
 FIRMWARE_VERSION = "r3_robot/tags/release-3.4.1"
 #: Printed after Reset (7). ASCII, CR LF line ends, like the robot's own boot text.
@@ -111,7 +111,7 @@ class OIRobot:
 
     def __init__(
         self,
-        world: SimulatedWorld,
+        world: World,
         cliff_sensors: CliffSensors,
         battery: BatteryConfig | None = None,
         model: RobotModel = CREATE2,

@@ -43,9 +43,10 @@ from numpy.typing import NDArray
 from antnav.driver.oi.spec import BAUD_RATES, STREAM_PERIOD
 from antnav.firmware_mock.faults import FaultInjector, FaultSpec, parse_faults
 from antnav.firmware_mock.oi_robot import DEFAULT_BAUD, BatteryConfig, OIRobot
+from antnav.firmware_mock.profiles import PAPER, WorldProfile
 from antnav.firmware_mock.sensors import CanLineSensor, CanLineSensorConfig, CliffSensorConfig, CliffSensors
 from antnav.firmware_mock.session import MockSession
-from antnav.firmware_mock.world import SimulatedWorld, WorldConfig, random_start_pose
+from antnav.firmware_mock.world import World, build_world
 from antnav.localization.boundary_map import BoundaryMap
 
 #: Bytes the mock holds for a slow client beyond what the kernel (pty) or socket buffers.
@@ -236,7 +237,7 @@ class MockHandle:
     ) -> None:
         self.session = session
         self.oi: OIRobot = session.robot
-        self.world: SimulatedWorld = session.robot.world
+        self.world: World = session.robot.world
         self.port = transport.port
         self.speed = speed
         #: Held by the sim thread while it touches the robot; hold it to inspect or change ``oi``/``world``.
@@ -391,23 +392,38 @@ def build_session(
     faults: str | FaultSpec | None = None,
     cliff: CliffSensorConfig | None = None,
     battery: BatteryConfig | None = None,
+    world: WorldProfile = PAPER,
 ) -> MockSession:
-    """The sans-I/O robot :func:`serve_mock` serves, for tests that step it with robot time."""
+    """The sans-I/O robot :func:`serve_mock` serves, for tests that step it with robot time.
+
+    ``world`` is the profile (firmware_mock.profiles); with create2 the cliff sensors' levels and the
+    firmware's cliff threshold default to the profile's mean levels.
+    """
     if not 0.0 <= noise <= 1.0:
         raise ValueError(f"noise factor {noise} must be within 0..1")
     rng = np.random.default_rng(seed)
-    if start is None:
-        pose = random_start_pose(boundary, rng)
-    else:
+    pose = None
+    if start is not None:
         pose = np.asarray(start, dtype=float)
         if pose.shape != (3,) or not np.all(np.isfinite(pose)):
             raise ValueError(f"start pose must be three finite numbers x,y,theta, got {start!r}")
-    world = SimulatedWorld(boundary, pose, rng, WorldConfig(noise_factor=noise))
-    cliff_config = cliff or CliffSensorConfig(noise_factor=noise)
-    robot = OIRobot(world, CliffSensors(cliff_config, _rng(seed, CLIFF_STREAM)), battery)
+    simulated = build_world(world, boundary, rng, noise, pose)
+    cliff_config = cliff or _cliff_config(world, noise)
+    robot = OIRobot(simulated, CliffSensors(cliff_config, _rng(seed, CLIFF_STREAM)), battery)
     spec = faults if isinstance(faults, FaultSpec) else parse_faults(faults)
     injector = None if spec.empty else FaultInjector(spec, _rng(seed, FAULT_STREAM))
     return MockSession(robot, injector)
+
+
+def _cliff_config(world: WorldProfile, noise: float) -> CliffSensorConfig:
+    if world.name == "paper":
+        return CliffSensorConfig(noise_factor=noise)
+    return CliffSensorConfig(
+        field_level=world.number("field_level"),
+        outside_level=world.number("outside_level"),
+        sigma=world.number("signal_sigma"),
+        noise_factor=noise,
+    )
 
 
 @contextmanager
@@ -426,12 +442,13 @@ def serve_mock(
     can: CanLineSensorConfig | None = None,
     cliff: CliffSensorConfig | None = None,
     battery: BatteryConfig | None = None,
+    world: WorldProfile = PAPER,
 ) -> Iterator[MockHandle]:
     """Run a mock Create 2 until the ``with`` block ends; yields its :class:`MockHandle`.
 
     ``speed`` N runs robot time N times faster than the wall clock. ``start`` None draws a random start
     pose from ``seed``. ``faults`` is a spec string (firmware_mock.faults). ``can`` adds the external
-    line sensor on a python-can bus.
+    line sensor on a python-can bus. ``world`` is the world profile (firmware_mock.profiles).
     """
     if not (math.isfinite(speed) and speed > 0.0):
         raise ValueError(f"speed {speed} must be a positive number (1 = real time)")
@@ -439,7 +456,7 @@ def serve_mock(
         raise ValueError(f"transport {transport!r} must be 'pty' or 'tcp'")
     # The simulation thread gets its own polygon: the caller's may be in use by a localizer thread.
     session = build_session(
-        boundary.copy(), noise=noise, seed=seed, start=start, faults=faults, cliff=cliff, battery=battery
+        boundary.copy(), noise=noise, seed=seed, start=start, faults=faults, cliff=cliff, battery=battery, world=world
     )
     link = _PtyTransport() if transport == "pty" else _TcpTransport(host, port)
     truth_out = None
