@@ -14,8 +14,9 @@ field is not two perfect levels split by the boundary line:
 - **Bursty noise in time**: a two-state Gilbert-Elliott channel per sensor. The ``--noise`` fraction of
   readings replaced by a fair coin flip (the paper's model) is split: ``1 - burst_share`` of it falls
   evenly, ``burst_share`` of it in bursts that cover ``burst_fraction`` of the time and last
-  ``burst_time`` on average (a blade of grass over the lens, sunlight, a bump). The chain runs in
-  continuous time, so a sensor read every 15 ms and one read every 50 ms see the same statistics.
+  ``burst_time`` on average (a blade of grass over the lens, sunlight, a bump); the average stays the
+  ``--noise``. The chain runs in continuous time, so a sensor read every 15 ms and one read every 50 ms
+  see the same statistics.
 - Gaussian noise of ``signal_sigma`` on every reading.
 
 Pure code over numpy arrays; the caller passes the random stream, and every call draws the same amount
@@ -170,9 +171,11 @@ class BurstyFlips:
 
     @classmethod
     def split(cls, noise: float, share: float, burst_fraction: float, burst_time: float) -> BurstyFlips:
-        """``noise`` flips on average, ``share`` of them in bursts (capped at a coin flip every reading)."""
-        white = (1.0 - share) * noise
-        return cls(white, min(1.0, white + share * noise / burst_fraction), burst_fraction, burst_time)
+        """``noise`` flips per reading on average, ``share`` of them in bursts. A burst holds at most a flip
+        per reading; what does not fit falls outside the bursts, so the average stays ``noise``."""
+        bad = min(1.0, (1.0 - share) * noise + share * noise / burst_fraction)
+        good = max(0.0, (noise - burst_fraction * bad) / (1.0 - burst_fraction))
+        return cls(good, bad, burst_fraction, burst_time)
 
     def stay_bad(self, dt: NDArray[np.float64]) -> NDArray[np.float64]:
         """P(in a burst at t + dt | in a burst at t), and below, P(... | not in one): the exact two-state chain."""

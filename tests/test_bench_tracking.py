@@ -1,0 +1,115 @@
+"""The bench after the first "localized": --track, --kidnap, the world's draws and odometry_calibration."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from antnav.cli.main import main
+from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
+from antnav.evaluation.bench import LocalizationRun, localization_run, summarize_calibration
+from antnav.firmware_mock.profiles import world_profile
+from antnav.localization.boundary_map import load_map
+from antnav.localization.localizer import Localizer
+
+FRONT_RIGHT = CLIFF_SENSOR_POSITIONS["front-right"]
+
+
+def bench(capsys, *args):
+    code = main(["bench", "localization", "--map", "paper-map-1", "--seed", "5", "--processes", "1", *args, "--json"])
+    out = capsys.readouterr().out
+    assert code == 0
+    return json.loads(out)
+
+
+def test_kidnap_and_track_objects_are_present_and_sane(capsys):
+    doc = bench(capsys, "--runs", "2", "--kidnap", "20", "--track", "120")
+    assert doc["success_rate"] == 1.0
+    kidnap, tracking = doc["kidnap"], doc["tracking"]
+    assert {"detected_rate", "detect_time_median", "relocalized_rate", "relocalize_time_median"} <= set(kidnap)
+    assert {"time_fraction_correct", "time_fraction_false_confident"} <= set(tracking)
+    assert kidnap["kidnapped"] == 2 and kidnap["runs"] == 2
+    for rate in ("detected_rate", "relocalized_rate", "false_relocalized_rate"):
+        assert 0.0 <= kidnap[rate] <= 1.0
+    if kidnap["detect_time_median"] is not None:
+        assert 0.0 <= kidnap["detect_time_median"] <= 100.0
+    assert tracking["runs"] == 2 and tracking["tracked_time"] == pytest.approx(240.0, abs=0.2)
+    correct, wrong = tracking["time_fraction_correct"], tracking["time_fraction_false_confident"]
+    # Right until the kidnap 20 s in (the paper world at seed 5 localizes well), at most wrong afterwards.
+    assert correct >= 20.0 / 120.0 - 0.01 and correct + wrong <= 1.0 + 1e-9
+
+
+def test_track_alone_scores_the_time_after_localized_and_keeps_the_old_fields(capsys):
+    plain = bench(capsys, "--runs", "1")
+    tracked = bench(capsys, "--runs", "1", "--track", "60")
+    assert "kidnap" not in tracked and tracked["tracking"]["tracked_time"] == pytest.approx(60.0, abs=0.1)
+    for doc in (plain, tracked):
+        doc.pop("compute")
+        doc.pop("tracking", None)
+    assert plain == tracked  # tracking never changes what the first localization scored
+
+
+def test_a_kidnap_teleports_the_truth_into_the_field_without_telling_the_localizer():
+    # A kidnap tracks long enough to relocalize unless --track says otherwise.
+    assert LocalizationRun("paper-map-1", "antnav", 0.1, 2, 0, kidnap=10.0).track_time == 610.0
+    result = localization_run(
+        LocalizationRun("paper-map-1", "antnav", 0.1, 2, 0, kidnap=10.0, track=60.0, keep_trajectory=True)
+    )
+    kidnap = result.kidnap
+    assert kidnap is not None and kidnap.time == pytest.approx(result.localized_time + 10.0, abs=0.051)
+    boundary = load_map("paper-map-1")
+    assert boundary.contains(kidnap.pose[:2]) and boundary.distance_to_boundary(kidnap.pose[:2]) >= 0.5
+    truth = result.trajectory["truth"]
+    jumps = np.hypot(*np.diff(truth[:, :2], axis=0).T)
+    assert np.count_nonzero(jumps > 0.1) == 1  # the robot never moves 0.1 m in a step by itself
+    # recorded before the step moved the robot: one step later it is a step's travel from where it was put
+    assert truth[np.argmax(jumps) + 1][:2] == pytest.approx(kidnap.pose[:2], abs=0.03)
+    assert result.robot_time == pytest.approx(result.localized_time + 60.0, abs=0.1)
+
+
+def test_track_and_work_compose():
+    result = localization_run(LocalizationRun("paper-map-1", "antnav", 0.1, 5, 0, work=60.0, track=100.0))
+    assert result.tracking.tracked == pytest.approx(100.0, abs=0.1)
+    # work samples stay within the work period: one a second from "localized" for 60 s
+    times = [s[0] for s in result.work_samples]
+    assert times[-1] - times[0] == pytest.approx(60.0, abs=0.06) and len(times) == 61
+
+
+def test_the_create2_world_reports_its_draws_per_run(capsys):
+    doc = bench(capsys, "--runs", "2", "--world", "create2", "--sensor", "front-right", "--timeout", "60")
+    world = doc["world"]
+    assert world["name"] == "create2" and world["settings"]["wheel_base_error"] == 0.03
+    assert [r["index"] for r in world["per_run"]] == [0, 1]
+    scales = [r["wheel_base_scale"] for r in world["per_run"]]
+    assert all(abs(s - 1.0) <= 0.03 for s in scales) and scales[0] != scales[1]
+    assert world["drawn"]["wheel_base_scale"]["min"] == min(scales)
+    assert all(r["sensor_mount_error"] <= 0.01 for r in world["per_run"])
+    assert "odometry_calibration" not in doc  # today's localizer has none
+
+
+def test_odometry_calibration_is_compared_with_the_drawn_truth(monkeypatch):
+    estimate = {"wheel_base_scale": 1.01, "wheel_ratio": 1.0}
+    monkeypatch.setattr(Localizer, "odometry_calibration", estimate, raising=False)
+    profile = world_profile("create2", ["wheel_base_scale=1.02", "wheel_ratio=1.004"])
+    results = [
+        localization_run(
+            LocalizationRun("paper-map-1", "antnav", 0.1, 0, i, timeout=30.0, sensor_offset=FRONT_RIGHT, world=profile)
+        )
+        for i in range(2)
+    ]
+    assert results[0].odometry_calibration == estimate
+    summary = summarize_calibration(results)
+    assert summary["runs"] == 2
+    assert summary["wheel_base_scale_error"]["median"] == pytest.approx(1.01 / 1.02 - 1.0)
+    assert summary["wheel_ratio_error"]["abs_max"] == pytest.approx(1.0 - 1.0 / 1.004)
+    assert summary["wheel_base_scale_error"]["within_tolerance_rate"] == 0.0
+    assert summary["per_run"][1]["wheel_base_scale_true"] == 1.02
+
+
+def test_no_calibration_attribute_no_calibration_report():
+    result = localization_run(LocalizationRun("paper-map-1", "antnav", 0.1, 0, 0, timeout=10.0))
+    assert result.odometry_calibration is None and summarize_calibration([result]) is None
+    assert math.isnan(result.localized_time)

@@ -1,0 +1,118 @@
+"""World profiles: the paper world is the pre-profile model bit for bit; settings; one-line errors."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from antnav.cli.main import main
+from antnav.driver.oi import codec
+from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
+from antnav.evaluation.bench import LocalizationRun, localization_run
+from antnav.firmware_mock.profiles import CREATE2_SETTINGS, assignments_of, world_profile
+from antnav.firmware_mock.server import build_session
+from antnav.firmware_mock.settings import SettingError
+from antnav.localization.boundary_map import load_map
+
+
+def digest(values) -> str:
+    return hashlib.sha256(np.ascontiguousarray(np.asarray(values, dtype=np.float64)).tobytes()).hexdigest()[:16]
+
+
+# Recorded on main (5b75a23), before world profiles existed: run 0 of seed 0 on paper-map-1, noise 0.1.
+PAPER_RUNS = {
+    (0.3, 0.0): (175.55000000000567, 0.021682792799767217, 0.008861117857208, "6138b60e9687eff4", "412b3179359eb23e"),
+    CLIFF_SENSOR_POSITIONS["front-right"]: (
+        200.7500000000114,
+        0.0657983071096973,
+        0.002648240738817975,
+        "943cb5da9dc05f36",
+        "c96c804fa81e4c33",
+    ),
+}
+
+
+@pytest.mark.parametrize("offset", list(PAPER_RUNS))
+def test_the_paper_world_gives_the_runs_it_gave_before_profiles_bit_for_bit(offset):
+    run = LocalizationRun("paper-map-1", "antnav", 0.1, 0, 0, timeout=400.0, sensor_offset=offset, keep_trajectory=True)
+    result = localization_run(run)
+    localized_time, pos_err, heading_err, truth, odom = PAPER_RUNS[offset]
+    assert (result.localized_time, result.pos_err, result.heading_err) == (localized_time, pos_err, heading_err)
+    assert (digest(result.trajectory["truth"]), digest(result.trajectory["odom"])) == (truth, odom)
+    assert result.world == {}
+
+
+def test_the_paper_world_behind_the_serial_mock_is_unchanged_bit_for_bit():
+    session = build_session(load_map("paper-map-1"), seed=3, noise=0.1)
+    session.receive(codec.start() + codec.full() + codec.stream((7, 28, 29, 30, 31, 43, 44, 9, 10, 11, 12)))
+    frames = hashlib.sha256()
+    for i in range(2000):
+        if i % 200 == 0:
+            session.receive(codec.drive_direct(left=200 if i % 400 else -100, right=150))
+        frames.update(session.slot().data)
+    assert frames.hexdigest()[:16] == "14a3837d2c0a4647"  # recorded on main before profiles
+    assert session.robot.world.pose.tolist() == [0.7884894637146485, 2.4054570473723573, 2.147025671384554]
+
+
+def test_settings_resolve_with_defaults_bounds_and_fixed_twins():
+    profile = world_profile("create2", ["wheel_base_error=0.02", "wheel_ratio=1.005", "patches=2"])
+    assert profile["wheel_base_error"] == 0.02 and profile["wheel_ratio"] == 1.005 and profile.count("patches") == 2
+    assert profile["slip"] == 0.02 and profile["wheel_base_scale"] is None
+    assert world_profile("create2", assignments_of(profile)) == profile
+    assert {s.name for s in CREATE2_SETTINGS} == set(profile.as_dict)
+
+
+@pytest.mark.parametrize(
+    ("name", "assignments", "needle"),
+    [
+        ("create2", ["nope=1"], "has no such setting"),
+        ("create2", ["slip"], "is not KEY=VALUE"),
+        ("create2", ["slip=lots"], "not a number"),
+        ("create2", ["slip=0.9"], "must be within 0..0.3"),
+        ("create2", ["patches=2.5"], "whole number"),
+        ("create2", ["slip=0.01", "slip=0.02"], "given twice"),
+        ("create2", ["sensor_dx=0.01"], "give both"),
+        ("create2", ["field_level=700"], "must differ"),
+        ("paper", ["slip=0.01"], "has no settings"),
+        ("mars", [], "unknown world"),
+    ],
+)
+def test_bad_settings_name_the_problem(name, assignments, needle):
+    with pytest.raises(SettingError, match=needle):
+        world_profile(name, assignments)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["bench", "localization", "--world", "create2", "--world-set", "wheel_base_error=1"],
+        ["bench", "localization", "--world", "create2", "--world-set", "magic=1"],
+        ["bench", "localization", "--world", "paper", "--world-set", "slip=0.01"],
+        ["bench", "localization", "--world", "moon"],
+        ["bench", "localization", "--backend", "serial-like", "--backend-set", "latency=-1"],
+        ["bench", "localization", "--backend-set", "latency=2"],
+        ["mock", "--world", "create2", "--world-set", "slip=x"],
+        ["demo", "--world", "create2", "--world-set", "survey_error=5"],
+    ],
+)
+def test_bad_world_and_backend_options_are_one_line_and_exit_2(capsys, args):
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "error" in err[0]
+
+
+def test_loop_bench_rejects_a_bad_world_setting_in_one_line(capsys):
+    from antnav.evaluation.loop_bench import main as loop_bench
+
+    assert loop_bench(["--world", "create2", "--world-set", "slip=7"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "slip=7" in err[0]
+
+
+def test_help_documents_every_world_setting(capsys):
+    assert main(["bench", "localization", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    for setting in CREATE2_SETTINGS:
+        assert setting.name in text
