@@ -18,6 +18,9 @@ the serial driver differs, and :class:`SerialLikeRobot` has each difference, eac
   raises :class:`RobotTimeout` once, so the loop stops the wheels, as it does with a real robot. Robot
   time counts the frames received, as the serial driver does, so a stall does not advance it.
 
+The defaults are what the serial path showed in `python -m antnav.evaluation.loop_bench --speed 20` on the
+2-core development machine: the loop's latency p50 well under a slot but p99 several slots (``late``
+0.05), and the loop's stall watchdog fired about 5 times in 1200 robot seconds (``stalls`` 0.25).
 Deterministic for a seed: everything random comes from the Generator given.
 """
 
@@ -51,8 +54,8 @@ SERIAL_LIKE_SETTINGS: tuple[Setting, ...] = (
     ),
     Setting("debounce", 2, 1, 20, "frames in a row the learned threshold needs to change side", True),
     Setting("latency", 1, 0, 20, "slots after its sample before a command acts", True),
-    Setting("late", 0.0, 0.0, 0.9, "probability of each further slot of command latency", False),
-    Setting("stalls", 0.0, 0.0, 60.0, "stream stalls per robot minute"),
+    Setting("late", 0.05, 0.0, 0.9, "probability of each further slot of command latency", False),
+    Setting("stalls", 0.25, 0.0, 60.0, "stream stalls per robot minute"),
     Setting("stall_time", 0.5, 0.015, 10.0, "mean stall duration, robot s"),
     Setting("stall_stop", 0.2, 0.015, 5.0, "robot s of silence after which the loop stops the wheels"),
 )

@@ -26,7 +26,9 @@ def field():
 
 
 def robot_at(field, pose=(3.0, 3.0, 0.0), seed=0, world=PAPER, **settings):
+    """A serial-like robot; no late commands and no stalls unless asked for."""
     world_ = build_world(world, field, np.random.default_rng(seed), 0.1, np.array(pose))
+    settings = {"late": 0, "stalls": 0, **settings}
     config = backend_settings("serial-like", [f"{k}={v}" for k, v in settings.items()])
     return SerialLikeRobot(world_, FRONT_RIGHT, np.random.default_rng(seed + 1), config)
 
