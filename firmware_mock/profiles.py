@@ -79,12 +79,7 @@ PROFILE_SETTINGS: dict[str, tuple[Setting, ...]] = {"paper": (), "create2": CREA
 
 def world_profile(name: str, assignments: Iterable[str] = ()) -> WorldProfile:
     """Resolve ``--world NAME`` and ``--world-set KEY=VALUE ...``; :class:`SettingError` on bad input."""
-    if name not in PROFILE_SETTINGS:
-        raise SettingError(f"unknown world {name!r}: choose from {', '.join(PROFILE_NAMES)}")
-    assignments = list(assignments)
-    if assignments and not PROFILE_SETTINGS[name]:
-        raise SettingError(f"{OPTION} {assignments[0]!r}: world {name!r} has no settings (use --world create2)")
-    profile = resolve(name, PROFILE_SETTINGS[name], assignments, OPTION)
+    profile = resolve("world", name, PROFILE_SETTINGS, assignments, OPTION)
     if name == "create2":
         _check_create2(profile)
     return profile

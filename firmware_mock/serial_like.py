@@ -39,10 +39,9 @@ from antnav.driver.interface import RobotSample, RobotTimeout
 from antnav.driver.oi.spec import STREAM_PERIOD
 from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
 from antnav.firmware_mock.sensors import CliffSensorConfig
-from antnav.firmware_mock.settings import Setting, SettingError, Settings, resolve
+from antnav.firmware_mock.settings import Setting, Settings, resolve
 from antnav.firmware_mock.world import World
 
-BACKENDS: tuple[str, ...] = ("sim", "serial-like")
 OPTION = "--backend-set"
 SERIAL_LIKE_SETTINGS: tuple[Setting, ...] = (
     Setting("period", STREAM_PERIOD, 0.005, 0.05, "sample period, s (the Create 2 streams every 15 ms)"),
@@ -60,16 +59,12 @@ SERIAL_LIKE_SETTINGS: tuple[Setting, ...] = (
     Setting("stall_stop", 0.2, 0.015, 5.0, "robot s of silence after which the loop stops the wheels"),
 )
 BACKEND_SETTINGS: dict[str, tuple[Setting, ...]] = {"sim": (), "serial-like": SERIAL_LIKE_SETTINGS}
+BACKENDS: tuple[str, ...] = tuple(BACKEND_SETTINGS)
 
 
 def backend_settings(name: str, assignments: Iterable[str] = ()) -> Settings:
     """Resolve ``--backend NAME --backend-set KEY=VALUE ...`` (SettingError, one line, on bad input)."""
-    if name not in BACKEND_SETTINGS:
-        raise SettingError(f"unknown backend {name!r}: choose from {', '.join(BACKENDS)}")
-    assignments = list(assignments)
-    if assignments and not BACKEND_SETTINGS[name]:
-        raise SettingError(f"{OPTION} {assignments[0]!r}: backend {name!r} has none (use --backend serial-like)")
-    return resolve(name, BACKEND_SETTINGS[name], assignments, OPTION)
+    return resolve("backend", name, BACKEND_SETTINGS, assignments, OPTION)
 
 
 def cliff_sensor_name(offset: tuple[float, float]) -> str | None:

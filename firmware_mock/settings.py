@@ -8,7 +8,7 @@ with one line that names the key, the problem and what is allowed.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 Value = float | str | None
@@ -85,20 +85,28 @@ class Settings:
         return dict(self.values)
 
 
-def resolve(name: str, known: Iterable[Setting], assignments: Iterable[str], option: str) -> Settings:
-    """Defaults of ``known`` overridden by ``KEY=VALUE`` ``assignments`` (each key at most once)."""
-    table = {s.name: s for s in known}
+def resolve(
+    kind: str, name: str, tables: Mapping[str, tuple[Setting, ...]], assignments: Iterable[str], option: str
+) -> Settings:
+    """``--KIND NAME``: the defaults of ``tables[name]`` overridden by ``KEY=VALUE`` ``assignments`` (each key
+    at most once), e.g. ``resolve("world", "create2", PROFILE_SETTINGS, ["slip=0.03"], "--world-set")``."""
+    if name not in tables:
+        raise SettingError(f"unknown {kind} {name!r}: choose from {', '.join(tables)}")
+    table = {s.name: s for s in tables[name]}
     values: dict[str, Value] = {s.name: s.default for s in table.values()}
     seen: set[str] = set()
     for raw in assignments:
         key, eq, text = str(raw).partition("=")
         key, text = key.strip(), text.strip()
         if not table:
-            raise SettingError(f"{option} {raw!r}: {name!r} has no settings")
+            with_settings = ", ".join(n for n, t in tables.items() if t)
+            raise SettingError(
+                f"{option} {raw!r}: {kind} {name!r} has no settings (those of --{kind} {with_settings} do)"
+            )
         if not eq or not key or not text:
             raise SettingError(f"{option} {raw!r} is not KEY=VALUE (known keys: {', '.join(table)})")
         if key not in table:
-            raise SettingError(f"{option} {key}: {name!r} has no such setting (known: {', '.join(table)})")
+            raise SettingError(f"{option} {key}: {kind} {name!r} has no such setting (known: {', '.join(table)})")
         if key in seen:
             raise SettingError(f"{option} {key} is given twice")
         seen.add(key)

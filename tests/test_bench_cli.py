@@ -26,15 +26,13 @@ LOCALIZED = FIRST | {"time_median"}
 COMPUTE = {"step_us_median", "step_us_p99", "realtime_factor"}
 
 
-def bench(capsys, *args):
-    code = main(["bench", "localization", "--map", "paper-map-1", "--runs", "2", "--seed", "5", *args, "--json"])
-    out = capsys.readouterr().out
-    assert code == 0
-    return json.loads(out)
+@pytest.fixture
+def bench(bench_json):
+    return lambda *args: bench_json("--map", "paper-map-1", "--runs", "2", "--seed", "5", *args)
 
 
-def test_json_object_has_exactly_the_issue_fields(capsys):
-    doc = bench(capsys, "--method", "antnav", "--processes", "1")
+def test_json_object_has_exactly_the_issue_fields(bench):
+    doc = bench("--method", "antnav", "--processes", "1")
     assert set(doc) == FIELDS | {"world", "backend"}
     assert set(doc["first_estimate"]) == FIRST and set(doc["localized"]) == LOCALIZED
     assert set(doc["compute"]) == COMPUTE
@@ -44,24 +42,24 @@ def test_json_object_has_exactly_the_issue_fields(capsys):
     assert doc["compute"]["step_us_median"] > 0 and doc["compute"]["realtime_factor"] > 1
 
 
-def test_results_do_not_depend_on_the_number_of_processes(capsys):
-    one = bench(capsys, "--processes", "1")
-    two = bench(capsys, "--processes", "2")
+def test_results_do_not_depend_on_the_number_of_processes(bench):
+    one = bench("--processes", "1")
+    two = bench("--processes", "2")
     for doc in (one, two):
         doc.pop("compute")
     assert one == two
 
 
-def test_the_sensor_position_changes_the_runs(capsys):
-    paper = bench(capsys, "--processes", "1", "--timeout", "300")
-    cliff = bench(capsys, "--processes", "1", "--timeout", "300", "--sensor", "front-right")
+def test_the_sensor_position_changes_the_runs(bench):
+    paper = bench("--processes", "1", "--timeout", "300")
+    cliff = bench("--processes", "1", "--timeout", "300", "--sensor", "front-right")
     for doc in (paper, cliff):
         doc.pop("compute")
     assert set(cliff) == FIELDS - {"compute"} | {"world", "backend"} and cliff != paper
 
 
-def test_a_comma_list_gives_one_object_per_method_in_order(capsys):
-    docs = bench(capsys, "--method", "antnav,paper", "--timeout", "400")
+def test_a_comma_list_gives_one_object_per_method_in_order(bench):
+    docs = bench("--method", "antnav,paper", "--timeout", "400")
     assert [d["method"] for d in docs] == ["antnav", "paper"]
     assert all(set(d) == FIELDS | {"world", "backend"} for d in docs)
 

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
 import pytest
 
-from antnav.cli.main import main
 from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
 from antnav.evaluation.bench import LocalizationRun, localization_run, summarize_calibration
 from antnav.firmware_mock.profiles import world_profile
@@ -18,15 +16,13 @@ from antnav.localization.localizer import Localizer
 FRONT_RIGHT = CLIFF_SENSOR_POSITIONS["front-right"]
 
 
-def bench(capsys, *args):
-    code = main(["bench", "localization", "--map", "paper-map-1", "--seed", "5", "--processes", "1", *args, "--json"])
-    out = capsys.readouterr().out
-    assert code == 0
-    return json.loads(out)
+@pytest.fixture
+def bench(bench_json):
+    return lambda *args: bench_json("--map", "paper-map-1", "--seed", "5", "--processes", "1", *args)
 
 
-def test_kidnap_and_track_objects_are_present_and_sane(capsys):
-    doc = bench(capsys, "--runs", "2", "--kidnap", "20", "--track", "120")
+def test_kidnap_and_track_objects_are_present_and_sane(bench):
+    doc = bench("--runs", "2", "--kidnap", "20", "--track", "120")
     assert doc["success_rate"] == 1.0
     kidnap, tracking = doc["kidnap"], doc["tracking"]
     assert {"detected_rate", "detect_time_median", "relocalized_rate", "relocalize_time_median"} <= set(kidnap)
@@ -42,9 +38,9 @@ def test_kidnap_and_track_objects_are_present_and_sane(capsys):
     assert correct >= 20.0 / 120.0 - 0.01 and correct + wrong <= 1.0 + 1e-9
 
 
-def test_track_alone_scores_the_time_after_localized_and_keeps_the_old_fields(capsys):
-    plain = bench(capsys, "--runs", "1")
-    tracked = bench(capsys, "--runs", "1", "--track", "60")
+def test_track_alone_scores_the_time_after_localized_and_keeps_the_old_fields(bench):
+    plain = bench("--runs", "1")
+    tracked = bench("--runs", "1", "--track", "60")
     assert "kidnap" not in tracked and tracked["tracking"]["tracked_time"] == pytest.approx(60.0, abs=0.1)
     for doc in (plain, tracked):
         doc.pop("compute")
@@ -78,8 +74,8 @@ def test_track_and_work_compose():
     assert times[-1] - times[0] == pytest.approx(60.0, abs=0.06) and len(times) == 61
 
 
-def test_the_create2_world_reports_its_draws_per_run(capsys):
-    doc = bench(capsys, "--runs", "2", "--world", "create2", "--sensor", "front-right", "--timeout", "60")
+def test_the_create2_world_reports_its_draws_per_run(bench):
+    doc = bench("--runs", "2", "--world", "create2", "--sensor", "front-right", "--timeout", "60")
     world = doc["world"]
     assert world["name"] == "create2" and world["settings"]["wheel_base_error"] == 0.03
     assert [r["index"] for r in world["per_run"]] == [0, 1]
