@@ -469,12 +469,23 @@ def _spread(values: Sequence[float]) -> dict[str, float]:
 
 
 def summarize_world(results: Sequence[LocalizationResult], profile: WorldProfile) -> dict[str, Any]:
-    """The ``world`` object: the profile and its settings, and (create2) the values drawn per run."""
+    """The ``world`` object: the profile and its settings, and (create2) the values drawn per run, each run
+    with its outcome (to see which draws the localizer copes with)."""
     out: dict[str, Any] = {"name": profile.name, "settings": profile.as_dict}
     drawn = [r for r in results if r.world]
     if drawn:
         out["drawn"] = {key: _spread([r.world[key] for r in drawn]) for key in drawn[0].world}
-        out["per_run"] = [{"index": r.index, **r.world} for r in drawn]
+        out["per_run"] = [
+            {
+                "index": r.index,
+                **r.world,
+                "localized": r.localized,
+                "success": r.success,
+                "localized_time": r.localized_time,
+                "pos_err": r.pos_err,
+            }
+            for r in drawn
+        ]
     return out
 
 
