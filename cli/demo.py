@@ -55,27 +55,34 @@ def default_record_path(map_name: str, now: datetime | None = None) -> Path:
 
 
 class TruthTrack:
-    """The mock's true poses by the wall time they were produced, to pair an estimate with its own moment.
+    """The mock's true poses, to pair an estimate with the truth of its own moment.
 
-    The loop may lag the stream by a few milliseconds after an expensive step; at speed 20 that is a good
-    fraction of a robot second, so "the truth now" is not the truth of the sample an estimate came from.
-    The mock's simulation thread sends a frame and reports the truth of the same robot time together, so
-    the truth nearest in wall time to a sample's reception is the truth of that sample (to ~1 ms of wall).
+    Exactly, by :meth:`at_stream_time`: the mock stamps every truth with the serial driver's robot time of
+    that moment (frames sent x 15 ms), so the sample a tick closed on, however late the laptop read it, meets
+    the truth of the moment the robot sent it. Approximately, by :meth:`at` (wall time): the mock's
+    simulation thread sends a frame and reports the truth of the same robot time together, so the truth
+    nearest in wall time to a sample's *reception* is that sample's truth only while the laptop reads at
+    once. A reader descheduled for 50 ms at speed 20 reads a robot second late: the robot's motion in that
+    second is then added to the "error".
     """
 
     def __init__(self, history: int = 8192) -> None:
         self._walls: deque[float] = deque(maxlen=history)
         self._truths: deque[tuple[float, np.ndarray]] = deque(maxlen=history)
+        self._streamed: deque[tuple[float, float, np.ndarray]] = deque(maxlen=history)  # (stream time, t, pose)
         self._lock = threading.Lock()
 
-    def __call__(self, robot_time: float, pose: np.ndarray) -> None:  # the mock's sim thread: be quick
-        self.add(robot_time, pose, time.monotonic())
+    def __call__(self, robot_time: float, pose: np.ndarray, stream_time: float | None = None) -> None:
+        """A :data:`antnav.firmware_mock.server.TruthListener` (the mock's sim thread: be quick)."""
+        self.add(robot_time, pose, time.monotonic(), stream_time)
 
-    def add(self, robot_time: float, pose: np.ndarray, wall_time: float) -> None:
+    def add(self, robot_time: float, pose: np.ndarray, wall_time: float, stream_time: float | None = None) -> None:
         """A truth produced at ``wall_time`` (time.monotonic(), from any process on this machine)."""
         with self._lock:
             self._walls.append(wall_time)
             self._truths.append((robot_time, pose))
+            if stream_time is not None and (not self._streamed or stream_time > self._streamed[-1][0]):
+                self._streamed.append((stream_time, robot_time, pose))
 
     def at(self, wall_time: float) -> tuple[float, np.ndarray]:
         with self._lock:
@@ -85,6 +92,31 @@ class TruthTrack:
             if i > 0 and wall_time - self._walls[i - 1] < self._walls[i] - wall_time:
                 i -= 1
             return self._truths[i]
+
+    def at_stream_time(self, robot_time: float) -> tuple[float, np.ndarray]:
+        """The truth of the moment a sample stamped ``robot_time`` by the serial driver was sent: the mock's
+        (robot time, pose) interpolated between the two truths around it (50 ms apart). LookupError when
+        that moment is not (or no longer) in the track."""
+        with self._lock:
+            times = [s for s, _, _ in self._streamed]
+            i = bisect.bisect_left(times, robot_time)
+            if not times or i == len(times) or (i == 0 and times[0] > robot_time):
+                raise LookupError(f"no truth streamed around robot time {robot_time:.3f} s")
+            (s1, t1, p1) = self._streamed[i]
+            if s1 == robot_time:
+                return t1, p1
+            (s0, t0, p0) = self._streamed[i - 1]
+        f = (robot_time - s0) / (s1 - s0)
+        heading = p0[2] + f * float(wrap_angle(p1[2] - p0[2]))
+        pose = np.array([p0[0] + f * (p1[0] - p0[0]), p0[1] + f * (p1[1] - p0[1]), float(wrap_angle(heading))])
+        return t0 + f * (t1 - t0), pose
+
+    def of(self, sample_robot_time: float, sample_wall_time: float) -> tuple[float, np.ndarray]:
+        """The truth of a sample: by stream time when the mock stamped one, else by wall time."""
+        try:
+            return self.at_stream_time(sample_robot_time)
+        except LookupError:
+            return self.at(sample_wall_time)
 
     def window(self, start: float, end: float) -> list[tuple[float, np.ndarray]]:
         """The (robot time, pose) pairs with ``start <= robot time <= end`` (the mock's robot time)."""
@@ -183,8 +215,9 @@ def command(
             world = {"name": profile.name, "settings": profile.as_dict, "drawn": drawn}
             info = {"mock": {"speed": speed, "faults": faults, "seed": seed, "world": world}, "floor": DEMO_FLOOR_SPEC}
             result = execute(robot, options, backend="mock-pty", truth=track.at, extra_info=info)
-        # The truth when the sample of the final estimate was sent, not after the loop stopped.
-        _, truth_pose = track.at(result.last.wall_time) if result.last is not None else handle.truth()
+        # The truth when the sample of the final estimate was sent, not when it was read or the loop stopped.
+        last = result.last
+        _, truth_pose = track.of(last.robot_time, last.wall_time) if last is not None else handle.truth()
         report = {**result_json(result), **errors(result, np.asarray(truth_pose)), "record": str(record_path)}
         report["world"] = world
         if as_json:

@@ -98,7 +98,7 @@ def _zenoh_truth_publisher(robot_id: str, zenoh_config: Path | None):
         raise click.ClickException(str(exc)) from None
     last = [-math.inf]
 
-    def publish(robot_time: float, pose: np.ndarray) -> None:
+    def publish(robot_time: float, pose: np.ndarray, stream_time: float | None) -> None:
         now = time.monotonic()
         if now - last[0] >= ZENOH_TRUTH_INTERVAL:
             last[0] = now

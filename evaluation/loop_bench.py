@@ -80,7 +80,8 @@ def _tail_truth(path: Path, track: TruthTrack, stop: threading.Event, period: fl
             *lines, pending = pending.split(b"\n")
             for raw in lines:
                 doc = json.loads(raw)
-                track.add(float(doc["robot_time"]), np.array([doc["x"], doc["y"], doc["theta"]]), doc["wall_time"])
+                pose = np.array([doc["x"], doc["y"], doc["theta"]])
+                track.add(float(doc["robot_time"]), pose, doc["wall_time"], doc.get("stream_time"))
 
 
 @contextlib.contextmanager
@@ -128,7 +129,9 @@ def bench_once(
             result = execute(robot, options, backend=f"mock-pty-{mock}", truth=track.at)
             wall = time.monotonic() - started
         # After the mock stopped: its last truth lines are flushed and tailed.
-        _, truth = track.at(result.last.wall_time if result.last else time.monotonic())
+        last = result.last
+        _, truth = track.of(last.robot_time, last.wall_time) if last else track.at(time.monotonic())
+        _, truth_by_wall = track.at(last.wall_time if last else time.monotonic())
     report = {"map": map_name, "speed": speed, "seed": seed, "mock": mock, "world": world.name}
     report["localized"] = result.localized
     report["wall_s"] = round(wall, 2)
@@ -136,6 +139,9 @@ def bench_once(
     report.update(result.stats.summary())
     err = errors(result, np.asarray(truth))
     report["pos_err"], report["heading_err"] = err["pos_err"], err["heading_err"]
+    # What pairing by reception time alone (before stream times) called the error: the difference is how
+    # late the laptop read the final sample, times how fast the robot moved.
+    report["pos_err_by_wall_time"] = errors(result, np.asarray(truth_by_wall))["pos_err"]
     return report
 
 

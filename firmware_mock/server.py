@@ -58,7 +58,9 @@ CLIFF_STREAM, FAULT_STREAM, LINE_NOISE_STREAM = 0xC11F, 0xFA17, 0x11E
 #: If the thread falls this many slots behind the wall clock it lets robot time slip instead of bursting.
 MAX_LAG_SLOTS = 8
 
-TruthListener = Callable[[float, NDArray[np.float64]], None]
+#: ``listener(robot_time, pose, stream_time)``: the mock's robot time, the true pose, and the serial driver's
+#: robot time of the same moment (MockSession.stream_time; None while the robot does not stream).
+TruthListener = Callable[[float, NDArray[np.float64], float | None], None]
 _SPEEDS = {getattr(termios, f"B{rate}"): rate for rate in BAUD_RATES if hasattr(termios, f"B{rate}")}
 
 
@@ -278,7 +280,8 @@ class MockHandle:
             return t, pose.copy()
 
     def add_truth_listener(self, listener: TruthListener) -> None:
-        """Call ``listener(robot_time, pose)`` every 50 ms of robot time (from the sim thread: be quick)."""
+        """Call ``listener(robot_time, pose, stream_time)`` every 50 ms of robot time (from the sim thread: be
+        quick); see :data:`TruthListener`."""
         with self.lock:
             self._listeners.append(listener)
 
@@ -360,12 +363,13 @@ class MockHandle:
 
     def _on_truth(self, robot_time: float) -> None:
         pose = self.world.pose.copy()
+        stream_time = self.session.stream_time(robot_time)
         self._truth = (robot_time, pose)
-        self._write_truth(robot_time, pose)
+        self._write_truth(robot_time, pose, stream_time)
         for listener in self._listeners:
-            listener(robot_time, pose.copy())
+            listener(robot_time, pose.copy(), stream_time)
 
-    def _write_truth(self, robot_time: float, pose: NDArray[np.float64]) -> None:
+    def _write_truth(self, robot_time: float, pose: NDArray[np.float64], stream_time: float | None = None) -> None:
         if self._truth_out is None:
             return
         line = {
@@ -374,8 +378,10 @@ class MockHandle:
             "y": float(pose[1]),
             "theta": float(pose[2]),
             # CLOCK_MONOTONIC is one clock for every process on the machine: a reader in another process
-            # pairs its samples (RobotSample.wall_time) with the truth of the same moment.
+            # pairs its samples (RobotSample.wall_time) with the truth of the same moment ...
             "wall_time": time.monotonic(),
+            # ... and the serial driver's robot time of this moment pairs them exactly (MockSession.stream_time).
+            "stream_time": None if stream_time is None else round(stream_time, 6),
         }
         self._truth_out.write(json.dumps(line) + "\n")
         self._truth_lines += 1

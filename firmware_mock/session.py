@@ -39,6 +39,8 @@ class MockSession:
         self.slots = 0
         #: Stream frames that did not fit their slot and were cut.
         self.overruns = 0
+        #: Stream frames that went out (a stall keeps them in): the serial driver's clock counts these.
+        self.frames_sent = 0
 
     @property
     def robot_time(self) -> float:
@@ -58,9 +60,24 @@ class MockSession:
         if len(frame) > capacity:
             self.overruns += 1
             frame = frame[:capacity]
+        if frame and not (self.faults and self.faults.stalled(t)):
+            self.frames_sent += 1
         if frame and self.faults:
             frame = self.faults.garbage() + frame
         return SlotOutput(self._send(frame), disconnect)
+
+    def stream_time(self, at: float) -> float | None:
+        """The serial driver's robot time of the moment ``at`` (robot time within the current slot): frames
+        received x 15 ms, the driver's clock (driver.create2). None while the robot does not stream and
+        during a stall (no frame carries those moments; the driver's clock stands still through them).
+
+        The next frame out carries the world at the end of this slot, and the driver stamps it with the
+        frames before it x 15 ms; a sample paired with the truth of the same stream time is paired exactly,
+        however late the laptop read it (pairing by wall time is off by the robot's motion in that delay).
+        """
+        if not self.robot.streaming or (self.faults is not None and self.faults.stalled(self.robot_time)):
+            return None
+        return self.frames_sent * STREAM_PERIOD - (self.robot_time - at)
 
     def _send(self, data: bytes) -> bytes:
         if not data or self.faults is None:

@@ -254,7 +254,7 @@ def served_truth(field, speed: float, robot_seconds: float, commands: bytes):
             mock.session.receive(commands)
         wall_start = time.monotonic()
 
-        def listen(t, pose):
+        def listen(t, pose, stream_time):
             truth[round(t, 6)] = pose
             if t >= fed_at * 0.015 + robot_seconds:
                 done.set()
