@@ -31,6 +31,7 @@ import shapely
 from numpy.typing import NDArray
 
 from antnav.driver.odometry import encoder_delta, wheel_increment
+from antnav.driver.robot_model import CREATE2
 from antnav.evaluation.tracking import RELOCALIZE_WINDOW, KidnapScore, TrackingScore
 from antnav.firmware_mock.profiles import PAPER, WorldProfile
 from antnav.firmware_mock.serial_like import SerialLikeRobot, backend_settings
@@ -116,6 +117,8 @@ class LocalizationResult:
     world: dict[str, float] = field(default_factory=dict)
     #: The localizer's ``odometry_calibration`` at the end of the run, if it has one.
     odometry_calibration: dict[str, float] | None = None
+    #: What the run's odometry really did against the truth (OdometryVsTruth.factors; create2 only).
+    odometry_truth: dict[str, float] = field(default_factory=dict)
     tracking: TrackingScore | None = None
     kidnap: KidnapScore | None = None
 
@@ -174,6 +177,8 @@ def localization_run(run: LocalizationRun) -> LocalizationResult:
     result.robot_time = world.time
     result.divergences = localizer.divergences
     result.step_us = (np.asarray(monitor.step_ns, dtype=np.float64) / 1e3).astype(np.float32)
+    if result.world:
+        result.odometry_truth = monitor.odometry.factors()
     calibration = getattr(localizer, "odometry_calibration", None)
     if calibration is not None:
         result.odometry_calibration = {k: float(calibration[k]) for k in ("wheel_base_scale", "wheel_ratio")}
@@ -230,6 +235,65 @@ def _drive_loop(
     loop.run()
 
 
+#: OdometryVsTruth compares odometry and truth over windows this many steps long (0.5 s at 20 Hz): the
+#: encoders' quantisation error does not grow with the window, the turning does.
+ODOMETRY_WINDOW = 10
+
+
+class OdometryVsTruth:
+    """What a run's odometry really did against the truth, for comparing a calibration with (create2).
+
+    Over windows of :data:`ODOMETRY_WINDOW` steps the true turning is fitted (least squares) as
+    ``a * odometry turning + c * odometry travel``: ``1 / a`` is the *effective* wheel-base scale, the drawn
+    scale plus what the mean slip adds (a wheel that slips turns the robot less than its encoder says),
+    and ``c`` is the turning per metre an unequal pair of wheels adds, which the odometry cannot see
+    (``effective_wheel_ratio`` from it: c = 2 (ratio - 1) / ((ratio + 1) b)). True travel over odometry
+    travel is the ``effective_distance_scale``. The odometry is the regressor, so the truth's zero-mean
+    noise (differential slip) does not bias the fit. The paper world's odometry is its command, with the
+    noise in the truth: the bench reports these for create2 worlds only.
+    """
+
+    def __init__(self, wheel_base: float = CREATE2.wheel_base) -> None:
+        self.wheel_base = wheel_base
+        self._window = np.zeros(4)  # odometry turn, odometry travel, true turn, true travel
+        self._steps = 0
+        self._normal = np.zeros((2, 2))
+        self._moment = np.zeros(2)
+        self._travel = np.zeros(2)  # sum odometry travel * true travel, sum odometry travel^2
+
+    def add(self, odometry_step: NDArray[np.float64], true_step: NDArray[np.float64]) -> None:
+        self._window += (
+            float(wrap_angle(odometry_step[2])),
+            math.hypot(*odometry_step[:2]),
+            float(wrap_angle(true_step[2])),
+            math.hypot(*true_step[:2]),
+        )
+        self._steps += 1
+        if self._steps == ODOMETRY_WINDOW:
+            self.flush()
+
+    def flush(self) -> None:
+        """End the current window (also at a teleport: a window never spans one)."""
+        turn, travel, true_turn, true_travel = self._window
+        x = np.array([turn, travel])
+        self._normal += np.outer(x, x)
+        self._moment += x * true_turn
+        self._travel += (travel * true_travel, travel * travel)
+        self._window[:] = 0.0
+        self._steps = 0
+
+    def factors(self) -> dict[str, float]:
+        if np.linalg.det(self._normal) <= 0.0 or self._travel[1] <= 0.0:
+            return {}
+        a, c = np.linalg.solve(self._normal, self._moment)
+        half = 0.5 * c * self.wheel_base / a  # (ratio - 1) / (ratio + 1), on the true wheel base b / a
+        return {
+            "effective_wheel_base_scale": float(1.0 / a),
+            "effective_wheel_ratio": float((1.0 + half) / (1.0 - half)),
+            "effective_distance_scale": float(self._travel[0] / self._travel[1]),
+        }
+
+
 class RunMonitor:
     """Scores a run after every step: events, the end of the run, work samples, tracking and the kidnap."""
 
@@ -255,11 +319,21 @@ class RunMonitor:
         self._last_time = 0.0
         self._track: dict[str, list[Any]] = {"truth": [], "odom": [], "estimate": []}
         self._continues = run.work > 0.0 or run.track_time > 0.0
+        self.odometry = OdometryVsTruth()
+        self._previous: tuple[NDArray[np.float64], NDArray[np.float64]] | None = (
+            world.pose.copy(),
+            localizer.odometry_pose,
+        )
 
     def after_step(self, estimate: NDArray[np.float64] | None) -> bool:
         """Account for the step just taken (world and localizer after it); True when the run is over."""
         run, result, world, localizer = self.run, self.result, self.world, self.localizer
         now = world.time
+        odometry_pose = localizer.odometry_pose
+        if self._previous is not None:
+            true_before, odometry_before = self._previous
+            self.odometry.add(odometry_pose - odometry_before, world.pose - true_before)
+        self._previous = (world.pose.copy(), odometry_pose)
         if run.keep_trajectory:
             self._track["truth"].append(world.pose.copy())
             self._track["odom"].append(localizer.odometry_pose)
@@ -313,6 +387,8 @@ class RunMonitor:
         self._kidnap_at = math.inf
         pose = random_start_pose(self.world.boundary, self.kidnap_rng)
         self.world.pose = pose
+        self._previous = None  # the teleport is no step of the odometry
+        self.odometry.flush()
         self.result.kidnap = KidnapScore(now, (float(pose[0]), float(pose[1]), float(pose[2])))
         self.result.kidnap.observe(now, self.localizer.localized, False)
 
@@ -474,11 +550,13 @@ def summarize_world(results: Sequence[LocalizationResult], profile: WorldProfile
     out: dict[str, Any] = {"name": profile.name, "settings": profile.as_dict}
     drawn = [r for r in results if r.world]
     if drawn:
-        out["drawn"] = {key: _spread([r.world[key] for r in drawn]) for key in drawn[0].world}
+        values = [{**r.world, **r.odometry_truth} for r in drawn]
+        out["drawn"] = {key: _spread([v[key] for v in values]) for key in values[0]}
         out["per_run"] = [
             {
                 "index": r.index,
                 **r.world,
+                **r.odometry_truth,
                 "localized": r.localized,
                 "success": r.success,
                 "localized_time": r.localized_time,
@@ -493,29 +571,38 @@ def summarize_world(results: Sequence[LocalizationResult], profile: WorldProfile
 CALIBRATION_TOLERANCE = 0.005
 
 
+def _relative_errors(estimates: NDArray[np.float64], truths: NDArray[np.float64]) -> dict[str, float]:
+    errors = estimates / truths - 1.0
+    magnitude = np.abs(errors)
+    return {
+        "median": float(np.median(errors)),
+        "abs_median": float(np.median(magnitude)),
+        "abs_p90": float(np.percentile(magnitude, 90)),
+        "abs_max": float(magnitude.max()),
+        "within_tolerance_rate": float((magnitude <= CALIBRATION_TOLERANCE).mean()),
+    }
+
+
 def summarize_calibration(results: Sequence[LocalizationResult]) -> dict[str, Any] | None:
     """Estimate / truth - 1 of the localizer's ``odometry_calibration`` at the end of each run (None when
-    the localizer has none). The truth is the world's drawn value (1 in the paper world: no error)."""
+    the localizer has none). ``KEY_error``: against the world's drawn value (1 in the paper world: no
+    error); ``KEY_error_vs_effective`` (create2): against what the run's odometry really did, slip
+    included (OdometryVsTruth), the best any calibration could find."""
     calibrated = [r for r in results if r.odometry_calibration is not None]
     if not calibrated:
         return None
     out: dict[str, Any] = {"runs": len(calibrated), "tolerance": CALIBRATION_TOLERANCE}
-    per_run = [{"index": r.index, "localized": r.localized} for r in calibrated]
+    per_run: list[dict[str, Any]] = [{"index": r.index, "localized": r.localized} for r in calibrated]
     for key in ("wheel_base_scale", "wheel_ratio"):
         estimates = np.array([r.odometry_calibration[key] for r in calibrated])  # type: ignore[index]
         truths = np.array([r.world.get(key, 1.0) for r in calibrated])
-        errors = estimates / truths - 1.0
-        magnitude = np.abs(errors)
-        out[f"{key}_error"] = {
-            "median": float(np.median(errors)),
-            "abs_median": float(np.median(magnitude)),
-            "abs_p90": float(np.percentile(magnitude, 90)),
-            "abs_max": float(magnitude.max()),
-            "within_tolerance_rate": float((magnitude <= CALIBRATION_TOLERANCE).mean()),
-        }
-        for row, estimate, truth in zip(per_run, estimates, truths, strict=True):
-            row[key] = float(estimate)
-            row[f"{key}_true"] = float(truth)
+        out[f"{key}_error"] = _relative_errors(estimates, truths)
+        effective = np.array([r.odometry_truth.get(f"effective_{key}", math.nan) for r in calibrated])
+        known = np.isfinite(effective)
+        if known.any():
+            out[f"{key}_error_vs_effective"] = _relative_errors(estimates[known], effective[known])
+        for row, estimate, truth, actual in zip(per_run, estimates, truths, effective, strict=True):
+            row.update({key: float(estimate), f"{key}_true": float(truth), f"{key}_effective": float(actual)})
     out["per_run"] = per_run
     return out
 

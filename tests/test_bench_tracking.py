@@ -109,3 +109,20 @@ def test_no_calibration_attribute_no_calibration_report():
     result = localization_run(LocalizationRun("paper-map-1", "antnav", 0.1, 0, 0, timeout=10.0))
     assert result.odometry_calibration is None and summarize_calibration([result]) is None
     assert math.isnan(result.localized_time)
+
+
+def test_the_effective_odometry_errors_of_a_run_recover_the_drawn_ones_without_slip_and_add_the_slip():
+    def run(*settings):
+        profile = world_profile("create2", ["wheel_base_scale=1.03", "wheel_ratio=1.008", *settings])
+        spec = LocalizationRun(
+            "paper-map-1", "antnav", 0.1, 0, 1, timeout=150.0, sensor_offset=FRONT_RIGHT, world=profile
+        )
+        return localization_run(spec).odometry_truth
+
+    exact = run("slip=0")
+    assert exact["effective_wheel_base_scale"] == pytest.approx(1.03, abs=0.002)
+    assert exact["effective_wheel_ratio"] == pytest.approx(1.008, abs=0.0005)
+    assert exact["effective_distance_scale"] == pytest.approx(1.0, abs=0.001)
+    slipping = run("slip=0.04", "turn_slip=0")
+    assert slipping["effective_distance_scale"] == pytest.approx(0.96, abs=0.005)
+    assert slipping["effective_wheel_base_scale"] > 1.03 * 1.02  # a slipping wheel turns the robot less
