@@ -5,7 +5,11 @@ Robotics, table 5.3): the commanded body velocities are corrupted by Gaussian no
 deviation grows linearly with |v| and |omega| (alphas measured on a Viking MI 422P mower), plus an
 extra final rotation gamma. The noise is drawn afresh on a fixed 50 ms grid of robot time (the paper's
 20 Hz), whatever step size the caller integrates with, so the mock streaming every 15 ms and the bench
-stepping every 50 ms see statistically the same robot.
+stepping every 50 ms see statistically the same robot. A command acts at once, also between grid points
+(the serial loop's ticks close on 15 ms frames, 45 or 60 ms apart): the period's standard-normal draws are
+scaled by the current command. The bench commands on the grid points, where this is the paper's model;
+holding a command to the next grid point instead made the robot move up to 50 ms on the old command while
+its encoders already counted the new one, an odometry error the bench never had.
 
 The wheel encoders count the *commanded* wheel travel, quantised to whole counts and wrapped to 16 bits
 like a Create 2. Odometry integrated from them therefore drifts from the truth exactly by the motion
@@ -123,12 +127,13 @@ class SimulatedWorld:
         #: Set by fault injection: a lifted robot spins its wheels without moving.
         self.lifted = False
         self._encoder_float = [0.0, 0.0]  # accumulated counts, left and right, before quantisation
-        self._noisy = (0.0, 0.0, 0.0)  # (v, omega, gamma) for the current noise period
+        #: Standard-normal draws of the current noise period (None: the robot stood still when it began).
+        self._unit_noise: tuple[float, float, float] | None = None
         self._next_draw = 0.0
 
     # -- commands and time -------------------------------------------------------------------------
     def set_command(self, v: float, omega: float) -> None:
-        """Commanded body velocities (m/s, rad/s); they act from the next noise period on."""
+        """Commanded body velocities (m/s, rad/s); they act at once, with the current period's noise."""
         self.command = (float(v), float(omega))
 
     def advance(self, dt: float) -> None:
@@ -144,15 +149,31 @@ class SimulatedWorld:
             remaining -= step
 
     def _draw_noise(self) -> None:
+        v, w = self.command
+        self._unit_noise = self._standard_normals() if (v or w) else None
+
+    def _standard_normals(self) -> tuple[float, float, float]:
+        # Three scalar draws: rng.normal(0, s) is s times the next standard normal, so scaling them later
+        # gives the paper model's noise bit for bit.
+        rng = self.motion_rng
+        return rng.standard_normal(), rng.standard_normal(), rng.standard_normal()
+
+    def _noisy(self) -> tuple[float, float, float]:
+        """(v, omega, gamma) of the current command with the current period's noise."""
         a1, a2, a3, a4, a5, a6 = self.config.velocity_alphas
         v, w = self.command
         av, aw = abs(v), abs(w)
-        nv = v + self.motion_rng.normal(0.0, a1 * av + a2 * aw) if (av or aw) else v
-        nw = w + self.motion_rng.normal(0.0, a3 * av + a4 * aw) if (av or aw) else w
-        gamma = self.motion_rng.normal(0.0, a5 * av + a6 * aw) if (av or aw) else 0.0
+        if not (av or aw):
+            return v, w, 0.0
+        if self._unit_noise is None:  # the robot starts moving within a noise period
+            self._unit_noise = self._standard_normals()
+        z_v, z_w, z_gamma = self._unit_noise
+        nv = v + (a1 * av + a2 * aw) * z_v
+        nw = w + (a3 * av + a4 * aw) * z_w
+        gamma = (a5 * av + a6 * aw) * z_gamma
         if v >= 0.0:
             nv = max(nv, 0.0)  # noise never turns forward motion into reverse
-        self._noisy = (nv, nw, gamma)
+        return nv, nw, gamma
 
     def _integrate(self, dt: float) -> None:
         v_cmd, w_cmd = self.command
@@ -162,7 +183,7 @@ class SimulatedWorld:
         self._encoder_float[1] += right * dt / per_count
         if self.lifted:
             return
-        v, w, gamma = self._noisy
+        v, w, gamma = self._noisy()
         x, y, th = self.pose
         if abs(w) < 1e-9:
             x += v * dt * math.cos(th)

@@ -15,7 +15,7 @@ from antnav.firmware_mock.profiles import world_profile
 from antnav.firmware_mock.sensors import CliffSensorConfig, CliffSensors
 from antnav.firmware_mock.server import build_session
 from antnav.firmware_mock.survey import ring_samples, smooth_displacement, true_boundary
-from antnav.firmware_mock.world import build_world
+from antnav.firmware_mock.world import SimulatedWorld, WorldConfig, build_world
 from antnav.localization.boundary_map import load_map
 
 STEP = 0.05
@@ -247,3 +247,14 @@ def test_the_serial_mock_runs_the_create2_world_with_its_levels(field):
     again = build_session(field, seed=4, world=profile)
     assert np.array_equal(session.robot.world.pose, again.robot.world.pose)
     assert session.robot.world.drawn() == again.robot.world.drawn()
+
+
+def test_a_paper_world_command_acts_at_once_also_between_its_noise_grid_points(field):
+    world = SimulatedWorld(field, (3.0, 3.0, 0.0), np.random.default_rng(0), WorldConfig(noise_factor=0.0))
+    world.advance(0.02)  # inside the first 50 ms noise period, standing still
+    world.set_command(0.2, 0.0)
+    counts = world.encoder_counts
+    world.advance(0.015)  # one stream slot, before the next grid point at 0.05 s
+    counted = (world.encoder_counts[0] - counts[0]) * CREATE2.metres_per_count
+    assert counted == pytest.approx(0.003, abs=CREATE2.metres_per_count)
+    assert world.pose[0] - 3.0 == pytest.approx(0.003, rel=0.2)  # the robot moved with its encoders

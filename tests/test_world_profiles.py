@@ -44,7 +44,7 @@ def test_the_paper_world_gives_the_runs_it_gave_before_profiles_bit_for_bit(offs
     assert result.world == {}
 
 
-def test_the_paper_world_behind_the_serial_mock_is_unchanged_bit_for_bit():
+def test_the_paper_world_behind_the_serial_mock_is_unchanged():
     session = build_session(load_map("paper-map-1"), seed=3, noise=0.1)
     session.receive(codec.start() + codec.full() + codec.stream((7, 28, 29, 30, 31, 43, 44, 9, 10, 11, 12)))
     frames = hashlib.sha256()
@@ -53,7 +53,9 @@ def test_the_paper_world_behind_the_serial_mock_is_unchanged_bit_for_bit():
             session.receive(codec.drive_direct(left=200 if i % 400 else -100, right=150))
         frames.update(session.slot().data)
     assert frames.hexdigest()[:16] == "14a3837d2c0a4647"  # recorded on main before profiles
-    assert session.robot.world.pose.tolist() == [0.7884894637146485, 2.4054570473723573, 2.147025671384554]
+    # Commands now act within a noise period too (they did from the next one): here they come on its grid
+    # points, up to the last bits of the world's float clock, so the pose differs in its last bits only.
+    assert session.robot.world.pose == pytest.approx([0.7884894637146485, 2.4054570473723573, 2.147025671384554])
 
 
 def test_settings_resolve_with_defaults_bounds_and_fixed_twins():
