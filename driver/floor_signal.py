@@ -129,7 +129,13 @@ def two_level_split(counts: NDArray[np.float64]) -> Split | None:
 
 
 class ThresholdLearner:
-    """A running histogram of one sensor's signal and its current two-cluster split."""
+    """A running histogram of one sensor's signal and its two-cluster split.
+
+    A split once found is kept until a new one replaces it. The histogram forgets (it is halved every
+    HISTOGRAM_MEMORY readings), and a robot that spends minutes on one side, or a lawn whose reflectance
+    varies so much that the clusters fail the separation test now and then, would otherwise lose the split
+    and fall back to the start-up prior: a robot outside the field would then go on reading "field".
+    """
 
     #: Re-split every this many readings (a split costs a few numpy passes over 256 bins).
     SPLIT_EVERY = 8
@@ -145,7 +151,7 @@ class ThresholdLearner:
         if self.counts.sum() >= HISTOGRAM_MEMORY:
             self.counts *= 0.5
         if self.readings % self.SPLIT_EVERY == 0:
-            self.split = two_level_split(self.counts)
+            self.split = two_level_split(self.counts) or self.split
 
     def median_and_spread(self) -> tuple[float, float]:
         """Median and a robust standard deviation (from the interquartile range) of the readings."""

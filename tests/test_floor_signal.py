@@ -331,3 +331,15 @@ def test_calibration_refuses_one_cluster():
         calibrate_threshold(_readings([True] * 500, 2600, 700, rng, noise_factor=0.0), "right")
     with pytest.raises(ValueError, match="only 10 readings recorded"):
         calibrate_threshold([2600] * 10, "right")
+
+
+def test_a_learned_split_is_kept_through_minutes_on_one_side():
+    """Five minutes outside the field: the histogram forgets the field, the split it learned stays."""
+    rng = np.random.default_rng(5)
+    truth = np.array([True] * 800 + ([True] * 30 + [False] * 30) * 10 + [False] * 20000)
+    values = _readings(truth, 2600, 700, rng, noise_factor=0.0)
+    signal = CliffFloorSignal("right")
+    out = np.array(_run(signal, values))
+    assert two_level_split(signal.learner.counts) is None  # one cluster left in the memory ...
+    assert signal.threshold == pytest.approx(1650, abs=80)  # ... and the split found before it
+    assert not out[-5000:].any()  # still outside (the prior would take the outside level for the field)
