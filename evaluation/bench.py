@@ -161,17 +161,14 @@ def localization_run(run: LocalizationRun) -> LocalizationResult:
     result = LocalizationResult(run.index, run.method, world=world.drawn(run.sensor_offset))
     started = time.perf_counter()
     if run.backend.name == "sim":
-        robot = SimulatedRobot(world, sensor_offset=run.sensor_offset, period=config.period)
-        localizer = Localizer(boundary, config, localizer_rng, sensor_offset=robot.sensor_offset)
-        monitor = RunMonitor(run, result, world, localizer, kidnap_rng)
+        robot: SimulatedRobot | SerialLikeRobot = SimulatedRobot(world, run.sensor_offset, config.period)
+    else:
+        robot = SerialLikeRobot(world, run.sensor_offset, backend_rng, run.backend, run.noise, _field_side(run.world))
+    localizer = Localizer(boundary, config, localizer_rng, sensor_offset=robot.sensor_offset)
+    monitor = RunMonitor(run, result, world, localizer, kidnap_rng)
+    if isinstance(robot, SimulatedRobot):
         _step_in_process(robot, localizer, monitor, time.thread_time_ns if run.cpu_time else time.perf_counter_ns)
     else:
-        field_bright = run.world.name == "paper" or run.world.number("field_level") > run.world.number("outside_level")
-        robot = SerialLikeRobot(
-            world, run.sensor_offset, backend_rng, run.backend, run.noise, "bright" if field_bright else "dark"
-        )
-        localizer = Localizer(boundary, config, localizer_rng, sensor_offset=robot.sensor_offset)
-        monitor = RunMonitor(run, result, world, localizer, kidnap_rng)
         _drive_loop(robot, localizer, boundary, monitor, time.thread_time if run.cpu_time else time.perf_counter)
     result.wall_time = time.perf_counter() - started
     result.robot_time = world.time
@@ -185,6 +182,13 @@ def localization_run(run: LocalizationRun) -> LocalizationResult:
     if run.keep_trajectory:
         result.trajectory = monitor.trajectory()
     return result
+
+
+def _field_side(profile: WorldProfile) -> str:
+    """Which surface is brighter, as a robot owner tells the floor signal (``field=bright|dark``)."""
+    if profile.name == "paper":
+        return "bright"  # the mock's cliff sensors: 2600 over the field, 700 outside
+    return "bright" if profile.number("field_level") > profile.number("outside_level") else "dark"
 
 
 def _step_in_process(
