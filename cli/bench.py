@@ -10,13 +10,26 @@ from typing import Any
 
 import click
 
-from antnav.cli.common import json_option, map_option, resolve_world, seed_option, world_options
+from antnav.cli.common import (
+    FRACTION,
+    OUTPUT_FOLDER,
+    Group,
+    Number,
+    family_kinds_option,
+    json_option,
+    map_option,
+    overrides_option,
+    seed_option,
+    world_options,
+)
 from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
+from antnav.firmware_mock.profiles import WorldProfile
 from antnav.firmware_mock.serial_like import BACKENDS, SERIAL_LIKE_SETTINGS, backend_settings
-from antnav.firmware_mock.settings import SettingError
+from antnav.firmware_mock.settings import SettingError, Settings
 from antnav.firmware_mock.sim_robot import PAPER_SENSOR_OFFSET
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.config import ConfigError, Method, make_config
+from antnav.localization.particle_filter import MAX_PARTICLES
 
 
 class FloatList(click.ParamType):
@@ -44,8 +57,18 @@ def _methods(value: str) -> list[str]:
     valid = [m.value for m in Method]
     bad = [m for m in names if m not in valid]
     if not names or bad:
-        raise click.BadParameter(f"{','.join(bad) or value!r}: choose from {', '.join(valid)} (comma list allowed)")
+        raise click.BadParameter(
+            f"{','.join(bad) or value!r}: choose from {', '.join(valid)} (comma list allowed)", param_hint="--method"
+        )
     return names
+
+
+def _check_overrides(method: str, overrides: tuple[str, ...], map_name: str) -> None:
+    """--set values the localizer would refuse, as a usage error before any run starts."""
+    try:
+        make_config(method, list(overrides), map_name=map_name)
+    except ConfigError as exc:
+        raise click.BadParameter(str(exc), param_hint="--set") from None
 
 
 def _progress(total: int, what: str) -> Any:
@@ -68,15 +91,31 @@ def _clean(obj: Any) -> Any:
     return _json_default(obj)
 
 
-@click.group("bench")
+@click.group("bench", cls=Group)
 def command() -> None:
     """Simulated benchmarks: localization success, accuracy, time and compute; the wall follower."""
+
+
+#: Where the eager ``--backend`` leaves its name for ``--backend-set``.
+_BACKEND_KEY = "antnav.backend"
+
+
+def _remember_backend(ctx: click.Context, param: click.Parameter, value: str) -> str:
+    ctx.meta[_BACKEND_KEY] = value
+    return value
+
+
+def _backend_settings(ctx: click.Context, param: click.Parameter, value: tuple[str, ...]) -> Settings:
+    try:
+        return backend_settings(ctx.meta.get(_BACKEND_KEY, "sim"), value)
+    except SettingError as exc:
+        raise click.BadParameter(str(exc), ctx, param) from None
 
 
 @command.command("localization")
 @map_option
 @click.option("--runs", type=click.IntRange(min=1), default=100, show_default=True, help="Independent runs.")
-@click.option("--noise", type=click.FloatRange(0.0, 1.0), default=0.1, show_default=True, help="Sensor noise factor.")
+@click.option("--noise", type=FRACTION, default=0.1, show_default=True, help="Sensor noise factor.")
 @seed_option
 @click.option(
     "--method",
@@ -86,26 +125,26 @@ def command() -> None:
     help="paper, antnav or global-mcl; a comma list runs them side by side (with --json: a JSON list "
     "holding one object per method, in the order given; a single method prints one object).",
 )
-@click.option("--particles", type=click.IntRange(min=1), default=None, help="Particle count (e.g. for global-mcl).")
+@click.option(
+    "--particles", type=click.IntRange(1, MAX_PARTICLES), default=None, help="Particle count (e.g. for global-mcl)."
+)
 @click.option(
     "--work",
-    type=click.FloatRange(min=0.0),
+    type=Number(min=0.0),
     default=0.0,
     show_default=True,
     help="After localization, work away from the boundary for this many robot seconds and report how the "
     'error grows and recovers (a "work" object in the JSON).',
 )
-@click.option(
-    "--timeout", type=click.FloatRange(min=1.0), default=1200.0, show_default=True, help="Robot seconds per run."
-)
+@click.option("--timeout", type=Number(min=1.0), default=1200.0, show_default=True, help="Robot seconds per run.")
 @click.option(
     "--plot",
     "plot_dir",
-    type=click.Path(file_okay=False, path_type=Path),
+    type=OUTPUT_FOLDER,
     default=None,
     help="Write PNGs there: error histograms and an example run per method (and the work errors).",
 )
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Localizer parameter override.")
+@overrides_option
 @click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
 @click.option(
     "--cpu-time",
@@ -123,30 +162,35 @@ def command() -> None:
 @world_options
 @click.option(
     "--backend",
+    "backend_name",
     type=click.Choice(BACKENDS),
     default="sim",
     show_default=True,
+    is_eager=True,
+    expose_value=False,
+    callback=_remember_backend,
     help="sim: a localizer step per 50 ms sample, commands act at once (the paper's simulation); serial-like: "
     "the onboard loop over 15 ms frames with the serial path's ingredients (--backend-set).",
 )
 @click.option(
     "--backend-set",
-    "backend_set",
+    "backend",
     multiple=True,
     metavar="KEY=VALUE",
+    callback=_backend_settings,
     help="A setting of the serial-like backend (repeatable): "
     + "; ".join(setting.describe() for setting in SERIAL_LIKE_SETTINGS),
 )
 @click.option(
     "--kidnap",
-    type=click.FloatRange(min=0.0),
+    type=Number(min=0.0),
     default=None,
     help="T robot seconds after a run first localized, teleport the robot to a random pose inside the field "
     "(the localizer is not told); implies --track T+600 unless --track is given. Adds a kidnap object.",
 )
 @click.option(
     "--track",
-    type=click.FloatRange(min=0.0),
+    type=Number(min=0.0),
     default=None,
     help="Keep running and scoring for this many robot seconds after the first localized (also past "
     "--timeout); adds a tracking object: time fractions declared localized and right / wrong.",
@@ -166,10 +210,8 @@ def localization_command(
     processes: int | None,
     cpu_time: bool,
     sensor: str,
-    world_name: str,
-    world_set: tuple[str, ...],
-    backend: str,
-    backend_set: tuple[str, ...],
+    world: WorldProfile,
+    backend: Settings,
     kidnap: float | None,
     track: float | None,
     as_json: bool,
@@ -194,15 +236,7 @@ def localization_command(
 
     methods = _methods(method_list)
     for method in methods:
-        try:
-            make_config(method, list(overrides), map_name=boundary.name)
-        except ConfigError as exc:
-            raise click.BadParameter(str(exc), param_hint="--set") from None
-    profile = resolve_world(world_name, world_set)
-    try:
-        backend_config = backend_settings(backend, backend_set)
-    except SettingError as exc:
-        raise click.BadParameter(str(exc), param_hint="--backend-set") from None
+        _check_overrides(method, overrides, boundary.name)
     if kidnap is not None and track is not None and track <= kidnap:
         raise click.BadParameter(f"--track {track:g} must be longer than --kidnap {kidnap:g}", param_hint="--track")
     geojson = json.dumps(boundary.to_geojson())
@@ -220,8 +254,8 @@ def localization_command(
             tuple(overrides),
             cpu_time=cpu_time,
             sensor_offset=offset,
-            world=profile,
-            backend=backend_config,
+            world=world,
+            backend=backend,
             kidnap=kidnap,
             track=track,
         )
@@ -236,8 +270,8 @@ def localization_command(
         summary = summarize_localization(mine, map_name=boundary.name, method=method, noise=noise, seed=seed)
         if work > 0.0:
             summary["work"] = summarize_work(mine)
-        summary["world"] = summarize_world(mine, profile)
-        summary["backend"] = {"name": backend_config.name, "settings": backend_config.as_dict}
+        summary["world"] = summarize_world(mine, world)
+        summary["backend"] = {"name": backend.name, "settings": backend.as_dict}
         if specs[0].track_time > 0.0:
             summary["tracking"] = summarize_tracking([r.tracking for r in mine])
         if kidnap is not None:
@@ -351,10 +385,8 @@ def _seconds(value: float | None) -> str:
     show_default=True,
     help="Which wall follower: the paper's, or with antnav's fixes (global-mcl uses antnav's).",
 )
-@click.option(
-    "--timeout", type=click.FloatRange(min=1.0), default=2400.0, show_default=True, help="Robot seconds per lap."
-)
-@click.option("--plot", "plot_dir", type=click.Path(file_okay=False, path_type=Path), default=None)
+@click.option("--timeout", type=Number(min=1.0), default=2400.0, show_default=True, help="Robot seconds per lap.")
+@click.option("--plot", "plot_dir", type=OUTPUT_FOLDER, default=None, help="Write the figures' PNGs there.")
 @click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
 @json_option
 def wall_follower_command(
@@ -400,3 +432,68 @@ def wall_follower_command(
             f"{r['noise']:>5.2f} {r['a_mu']:>5.2f} {r['a_v']:>5.2f} {r['laps_completed']:>2}/{r['runs']:<2}"
             f" {r['mse']:>9.4f} {r['v_mean']:>7.3f} {r['lap_time']:>7.0f}"
         )
+
+
+@command.command("family")
+@family_kinds_option
+@click.option(
+    "--per-kind", type=click.IntRange(min=1), default=2, show_default=True, help="Members (seeds 0..N-1) per kind."
+)
+@click.option("--runs", type=click.IntRange(min=1), default=10, show_default=True, help="Runs per map.")
+@click.option("--noise", type=click.FloatRange(0.0, 1.0), default=0.1, show_default=True, help="Sensor noise factor.")
+@seed_option
+@click.option("--method", type=click.Choice([m.value for m in Method]), default="antnav", show_default=True)
+@click.option(
+    "--timeout", type=click.FloatRange(min=1.0), default=1200.0, show_default=True, help="Robot seconds per run."
+)
+@click.option(
+    "--max-vertices",
+    type=click.IntRange(min=3),
+    default=None,
+    help="Skip members whose outer ring has more vertices (reported as skipped) [run all].",
+)
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Localizer parameter override.")
+@click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
+@json_option
+def family_command(
+    kinds: list[str],
+    per_kind: int,
+    runs: int,
+    noise: float,
+    seed: int,
+    method: str,
+    timeout: float,
+    max_vertices: int | None,
+    overrides: tuple[str, ...],
+    processes: int | None,
+    as_json: bool,
+) -> None:
+    """The localization bench on every member of the map family (see `antnav maps --family`), one row per map.
+
+    Run i on every map uses the seeds of (--seed, i), as in `antnav bench localization`. A map the localizer
+    cannot start on (out of memory, refused) is reported with status "error" and the reason.
+    """
+    from antnav.evaluation.family_bench import family_table, family_totals, run_family, runnable
+    from antnav.localization.maps.family import family
+
+    members = family(kinds, per_kind)
+    _check_overrides(method, overrides, members[0].name)
+    with _progress(runs * len(runnable(members, max_vertices)), "bench family") as bar:
+        rows = run_family(
+            members,
+            runs,
+            method=method,
+            noise=noise,
+            seed=seed,
+            max_vertices=max_vertices,
+            processes=processes,
+            progress=bar.update,
+            timeout=timeout,
+            overrides=overrides,
+        )
+    totals = family_totals(rows)
+    if as_json:
+        doc = {"method": method, "runs": runs, "noise": noise, "seed": seed, "timeout": timeout}
+        click.echo(json.dumps(_clean({**doc, "maps": rows, "totals": totals})))
+    else:
+        click.echo(family_table(rows, totals, runs))

@@ -17,16 +17,21 @@ import click
 import numpy as np
 
 from antnav.cli.common import (
+    FAULTS,
+    OUTPUT_FILE,
     POSITIVE,
+    SEED,
     drawn_text,
+    foxglove_option,
     json_option,
     map_option,
-    resolve_world,
+    output_file_problem,
     robot_id_option,
     world_options,
     zenoh_config_option,
 )
-from antnav.cli.run import RunOptions, execute, result_json, result_text, run_guarded
+from antnav.cli.run import RunOptions, check_options, execute, live_server, result_json, result_text, run_guarded
+from antnav.firmware_mock.profiles import WorldProfile
 from antnav.hil.loop import LoopResult
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.geometry import wrap_angle
@@ -50,8 +55,19 @@ RUNS_DIR = Path("antnav-runs")
 
 
 def default_record_path(map_name: str, now: datetime | None = None) -> Path:
+    """The default log path, its folder created, checked writable like an explicit --record."""
     stamp = (now or datetime.now()).strftime("%Y%m%d-%H%M%S")
-    return RUNS_DIR / f"demo-{map_name}-{stamp}.mcap"
+    path = RUNS_DIR / f"demo-{map_name}-{stamp}.mcap"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise click.UsageError(
+            f"cannot create {str(path.parent)!r} for the log ({exc.strerror}); pass --record"
+        ) from None
+    problem = output_file_problem(path)
+    if problem is not None:
+        raise click.UsageError(f"{problem} (or pass --record)")
+    return path
 
 
 class TruthTrack:
@@ -146,15 +162,15 @@ def errors(result: LoopResult, truth_pose: Any) -> dict[str, Any]:
 )
 @click.option(
     "--seed",
-    type=int,
+    type=SEED,
     default=DEFAULT_SEED,
     show_default=True,
     help="Seed of the mock (start pose, noise) and of the localizer.",
 )
-@click.option("--faults", default=None, help="Mock faults, e.g. drop=0.001,flip=0.001,stall=1s@60s.")
+@click.option("--faults", type=FAULTS, default=None, help="Mock faults, e.g. drop=0.001,flip=0.001,stall=1s@60s.")
 @click.option(
     "--record",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=OUTPUT_FILE,
     default=None,
     help="MCAP log path (default: antnav-runs/demo-<map>-<time>.mcap).",
 )
@@ -167,6 +183,7 @@ def errors(result: LoopResult, truth_pose: Any) -> dict[str, Any]:
     show_default=True,
     help="Robot seconds before giving up.",
 )
+@foxglove_option
 @world_options
 @json_option
 def command(
@@ -178,48 +195,45 @@ def command(
     zenoh_config: Path | None,
     robot_id: str,
     timeout: float,
-    world_name: str,
-    world_set: tuple[str, ...],
+    foxglove_address: tuple[str, int] | None,
+    world: WorldProfile,
     as_json: bool,
 ) -> int:
     """Run the mock robot on a pseudo-terminal and localize it through the serial driver."""
-    profile = resolve_world(world_name, world_set)
+    record_path = record or default_record_path(boundary.name)
+    options = RunOptions(
+        boundary=boundary,
+        robot_id=robot_id,
+        seed=seed,
+        record=record_path,
+        zenoh_config=zenoh_config,
+        until="localized",
+        timeout=timeout,
+    )
+    check_options(options)  # everything is checked before the mock robot starts
 
     def body() -> int:
         from antnav.driver.create2 import Create2
         from antnav.firmware_mock.server import serve_mock
 
-        record_path = record or default_record_path(boundary.name)
-        options = RunOptions(
-            boundary=boundary,
-            robot_id=robot_id,
-            seed=seed,
-            record=record_path,
-            zenoh_config=zenoh_config,
-            until="localized",
-            timeout=timeout,
-        )
         with contextlib.ExitStack() as stack:
-            try:
-                handle = stack.enter_context(
-                    serve_mock(
-                        boundary, transport="pty", speed=speed, noise=0.1, seed=seed, faults=faults, world=profile
-                    )
-                )
-            except ValueError as exc:  # a bad --faults spec: the mock's message lists the known keys
-                raise click.BadParameter(str(exc), param_hint="--faults") from None
+            live = stack.enter_context(live_server(foxglove_address, boundary, robot_id))
+            handle = stack.enter_context(
+                serve_mock(boundary, transport="pty", speed=speed, noise=0.1, seed=seed, faults=faults, world=world)
+            )
             track = TruthTrack()
             handle.add_truth_listener(track)
             robot = stack.enter_context(Create2(handle.port, floor=DEMO_FLOOR_SPEC))
             drawn = handle.world.drawn(robot.sensor_offset)
-            world = {"name": profile.name, "settings": profile.as_dict, "drawn": drawn}
-            info = {"mock": {"speed": speed, "faults": faults, "seed": seed, "world": world}, "floor": DEMO_FLOOR_SPEC}
-            result = execute(robot, options, backend="mock-pty", truth=track.at, extra_info=info)
+            world_info = {"name": world.name, "settings": world.as_dict, "drawn": drawn}
+            mock_info = {"speed": speed, "faults": faults, "seed": seed, "world": world_info}
+            info = {"mock": mock_info, "floor": DEMO_FLOOR_SPEC}
+            result = execute(robot, options, backend="mock-pty", truth=track.at, extra_info=info, live=live)
         # The truth when the sample of the final estimate was sent, not when it was read or the loop stopped.
         last = result.last
         _, truth_pose = track.of(last.robot_time, last.wall_time) if last is not None else handle.truth()
         report = {**result_json(result), **errors(result, np.asarray(truth_pose)), "record": str(record_path)}
-        report["world"] = world
+        report["world"] = world_info
         if as_json:
             click.echo(json.dumps(report))
         else:
@@ -228,8 +242,8 @@ def command(
             click.echo(f"truth:     x={t['x']:.2f} y={t['y']:.2f} th={t['theta']:+.2f}")
             if report["pos_err"] is not None:
                 click.echo(f"error:     {report['pos_err']:.3f} m, {report['heading_err']:.3f} rad")
-            if world["drawn"]:
-                click.echo(f"world:     {profile.name}{drawn_text(world['drawn'])}")
+            if drawn:
+                click.echo(f"world:     {world.name}{drawn_text(drawn)}")
             click.echo(f"log:       {record_path}  (antnav replay {record_path})")
         return 0 if result.localized else 1
 

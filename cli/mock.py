@@ -17,16 +17,18 @@ import click
 import numpy as np
 
 from antnav.cli.common import (
+    FAULTS,
+    FRACTION,
+    OUTPUT_FILE,
     POSITIVE,
     drawn_text,
     map_option,
-    resolve_world,
     robot_id_option,
     seed_option,
     world_options,
     zenoh_config_option,
 )
-from antnav.firmware_mock.faults import FaultSpec, FaultSpecError, parse_faults
+from antnav.firmware_mock.profiles import WorldProfile
 from antnav.firmware_mock.sensors import CanLineSensorConfig
 from antnav.firmware_mock.server import MockHandle, serve_mock
 from antnav.localization.boundary_map import BoundaryMap
@@ -50,18 +52,6 @@ class StartPose(click.ParamType):
         return pose
 
 
-class Faults(click.ParamType):
-    name = "SPEC"
-
-    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> FaultSpec:
-        if isinstance(value, FaultSpec):
-            return value
-        try:
-            return parse_faults(value)
-        except FaultSpecError as exc:
-            self.fail(str(exc), param, ctx)
-
-
 class TcpAddress(click.ParamType):
     name = "127.0.0.1:PORT"
 
@@ -80,16 +70,21 @@ class CanSpec(click.ParamType):
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> CanLineSensorConfig:
         if isinstance(value, CanLineSensorConfig):
             return value
+        from antnav.driver.floor_signal import can_interfaces
+
         interface, _, channel = str(value).partition(":")
         if not interface or not channel:
             self.fail(f"{value!r} is not INTERFACE:CHANNEL, e.g. virtual:antnav or socketcan:vcan0", param, ctx)
+        known = can_interfaces()
+        if interface not in known:
+            self.fail(f"unknown python-can interface {interface!r}; valid: {', '.join(sorted(known))}", param, ctx)
         return CanLineSensorConfig(interface=interface, channel=channel)
 
 
 def _zenoh_truth_publisher(robot_id: str, zenoh_config: Path | None):
     """Open a Zenoh bus and a throttled truth listener publishing ``antnav/<robot-id>/truth``."""
     from antnav.hil.state import pose_dict
-    from antnav.hil.zenoh_bus import BusError, free_tcp_endpoint, open_bus
+    from antnav.transport.zenoh_bus import BusError, free_tcp_endpoint, open_bus
 
     try:
         # Its own loopback port: the default endpoint belongs to the loop (`antnav run`).
@@ -137,19 +132,20 @@ def _serve_until_signalled(mock: MockHandle) -> None:
 )
 @click.option(
     "--noise",
-    type=click.FloatRange(0.0, 1.0),
+    type=FRACTION,
     default=0.1,
     show_default=True,
     help="Fraction of floor readings replaced by a coin flip (the paper's noise factor).",
 )
 @seed_option
 @click.option("--start", type=StartPose(), default=None, help="Start pose x,y,theta (default: random from --seed).")
-@click.option("--faults", type=Faults(), default=None, help="Faults, e.g. drop=0.01,flip=0.001,stall=2s@60s.")
+@click.option("--faults", type=FAULTS, default=None, help="Faults, e.g. drop=0.01,flip=0.001,stall=2s@60s.")
 @click.option(
     "--truth-file",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=OUTPUT_FILE,
     default=None,
-    help="Write the true pose as JSON lines every 50 ms of robot time (robot_time, x, y, theta, wall_time).",
+    help="Write the true pose as JSON lines every 50 ms of robot time (robot_time, x, y, theta, wall_time, "
+    "stream_time: the serial driver's robot time of that moment).",
 )
 @click.option(
     "--can", "can_config", type=CanSpec(), default=None, help="Also send a CAN line sensor, e.g. virtual:antnav."
@@ -166,19 +162,17 @@ def command(
     noise: float,
     seed: int,
     start: tuple[float, float, float] | None,
-    faults: FaultSpec | None,
+    faults: str | None,
     truth_file: Path | None,
     can_config: CanLineSensorConfig | None,
     use_zenoh: bool,
-    world_name: str,
-    world_set: tuple[str, ...],
+    world: WorldProfile,
     robot_id: str,
     zenoh_config: Path | None,
 ) -> int:
     """Serve a simulated Create 2 (Open Interface over a pty or TCP) until Ctrl-C; prints the port first."""
     if use_pty and tcp_port is not None:
         raise click.UsageError("choose one of --pty and --tcp")
-    profile = resolve_world(world_name, world_set)
     with ExitStack() as stack:
         truth_listener = None
         if use_zenoh:
@@ -197,7 +191,7 @@ def command(
                     faults=faults,
                     truth_file=truth_file,
                     can=can_config,
-                    world=profile,
+                    world=world,
                 )
             )
         except ValueError as exc:
@@ -210,7 +204,7 @@ def command(
             click.echo(f"zenoh: {', '.join(bus.listen_endpoints)} (antnav/{robot_id}/truth)")
         click.get_text_stream("stdout").flush()
         click.echo(
-            f"antnav mock: {boundary.name} at speed {speed:g}, seed {seed}, world {profile.name}"
+            f"antnav mock: {boundary.name} at speed {speed:g}, seed {seed}, world {world.name}"
             f"{drawn_text(mock.world.drawn())}; Ctrl-C to stop",
             err=True,
         )

@@ -100,9 +100,7 @@ def resolve(
         key, text = key.strip(), text.strip()
         if not table:
             with_settings = ", ".join(n for n, t in tables.items() if t)
-            raise SettingError(
-                f"{option} {raw!r}: {kind} {name!r} has no settings (those of --{kind} {with_settings} do)"
-            )
+            raise SettingError(f"{option} {raw!r}: {kind} {name!r} has no settings (use --{kind} {with_settings})")
         if not eq or not key or not text:
             raise SettingError(f"{option} {raw!r} is not KEY=VALUE (known keys: {', '.join(table)})")
         if key not in table:
