@@ -20,12 +20,13 @@ from antnav.cli.common import (
     map_option,
     overrides_option,
     seed_option,
+    settings_options,
     world_options,
 )
 from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
 from antnav.firmware_mock.profiles import WorldProfile
 from antnav.firmware_mock.serial_like import BACKENDS, SERIAL_LIKE_SETTINGS, backend_settings
-from antnav.firmware_mock.settings import SettingError, Settings
+from antnav.firmware_mock.settings import Settings
 from antnav.firmware_mock.sim_robot import PAPER_SENSOR_OFFSET
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.config import ConfigError, Method, make_config
@@ -96,20 +97,16 @@ def command() -> None:
     """Simulated benchmarks: localization success, accuracy, time and compute; the wall follower."""
 
 
-#: Where the eager ``--backend`` leaves its name for ``--backend-set``.
-_BACKEND_KEY = "antnav.backend"
-
-
-def _remember_backend(ctx: click.Context, param: click.Parameter, value: str) -> str:
-    ctx.meta[_BACKEND_KEY] = value
-    return value
-
-
-def _backend_settings(ctx: click.Context, param: click.Parameter, value: tuple[str, ...]) -> Settings:
-    try:
-        return backend_settings(ctx.meta.get(_BACKEND_KEY, "sim"), value)
-    except SettingError as exc:
-        raise click.BadParameter(str(exc), ctx, param) from None
+backend_options = settings_options(
+    "backend",
+    BACKENDS,
+    "sim",
+    backend_settings,
+    name_help="sim: a localizer step per 50 ms sample, commands act at once (the paper's simulation); serial-like: "
+    "the onboard loop over 15 ms frames with the serial path's ingredients (--backend-set).",
+    set_help="A setting of the serial-like backend (repeatable): "
+    + "; ".join(setting.describe() for setting in SERIAL_LIKE_SETTINGS),
+)
 
 
 @command.command("localization")
@@ -160,27 +157,7 @@ def _backend_settings(ctx: click.Context, param: click.Parameter, value: tuple[s
     help="Where the binary sensor sits: the paper's (0.3 m, 0) ahead, or one of the Create 2's cliff sensors.",
 )
 @world_options
-@click.option(
-    "--backend",
-    "backend_name",
-    type=click.Choice(BACKENDS),
-    default="sim",
-    show_default=True,
-    is_eager=True,
-    expose_value=False,
-    callback=_remember_backend,
-    help="sim: a localizer step per 50 ms sample, commands act at once (the paper's simulation); serial-like: "
-    "the onboard loop over 15 ms frames with the serial path's ingredients (--backend-set).",
-)
-@click.option(
-    "--backend-set",
-    "backend",
-    multiple=True,
-    metavar="KEY=VALUE",
-    callback=_backend_settings,
-    help="A setting of the serial-like backend (repeatable): "
-    + "; ".join(setting.describe() for setting in SERIAL_LIKE_SETTINGS),
-)
+@backend_options
 @click.option(
     "--kidnap",
     type=Number(min=0.0),

@@ -335,50 +335,69 @@ foxglove_option = click.option(
 )
 
 
-#: Where the eager ``--world`` leaves its name for ``--world-set`` (click converts eager options first).
-_WORLD_KEY = "antnav.world"
+def settings_options(
+    kind: str,
+    choices: tuple[str, ...],
+    default: str,
+    resolve: Callable[[str, tuple[str, ...]], Any],
+    name_help: str,
+    set_help: str,
+) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """``--KIND NAME`` and ``--KIND-set KEY=VALUE``: the command gets ``KIND``, ``resolve(name, assignments)``.
 
-
-def _remember_world(ctx: click.Context, param: click.Parameter, value: str) -> str:
-    ctx.meta[_WORLD_KEY] = value
-    return value
-
-
-def _world_profile(ctx: click.Context, param: click.Parameter, value: tuple[str, ...]) -> Any:
-    from antnav.firmware_mock.profiles import DEFAULT_PROFILE, world_profile
+    ``--KIND`` is eager and leaves its name in ``ctx.meta`` for ``--KIND-set`` (like ``--map-crs`` for
+    ``--map``), so a bad setting is a usage error while click parses, naming the option.
+    """
     from antnav.firmware_mock.settings import SettingError
 
-    try:
-        return world_profile(ctx.meta.get(_WORLD_KEY, DEFAULT_PROFILE), value)
-    except SettingError as exc:
-        raise click.BadParameter(str(exc), ctx, param) from None
+    key = f"antnav.{kind}"
+
+    def remember(ctx: click.Context, param: click.Parameter, value: str) -> str:
+        ctx.meta[key] = value
+        return value
+
+    def settings(ctx: click.Context, param: click.Parameter, value: tuple[str, ...]) -> Any:
+        try:
+            return resolve(ctx.meta.get(key, default), value)
+        except SettingError as exc:
+            raise click.BadParameter(str(exc), ctx, param) from None
+
+    def decorate(fn: Callable[..., Any]) -> Callable[..., Any]:
+        fn = click.option(f"--{kind}-set", kind, multiple=True, metavar="KEY=VALUE", callback=settings, help=set_help)(
+            fn
+        )
+        return click.option(
+            f"--{kind}",
+            f"{kind}_name",
+            type=click.Choice(choices),
+            default=default,
+            show_default=True,
+            is_eager=True,
+            expose_value=False,
+            callback=remember,
+            help=name_help,
+        )(fn)
+
+    return decorate
 
 
-def world_options(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """``--world NAME`` and ``--world-set KEY=VALUE``: the command gets ``world``, a resolved WorldProfile."""
-    from antnav.firmware_mock.profiles import DEFAULT_PROFILE, PROFILE_NAMES, profile_help
+def _world_options() -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    from antnav.firmware_mock.profiles import DEFAULT_PROFILE, PROFILE_NAMES, profile_help, world_profile
 
-    fn = click.option(
-        "--world-set",
+    return settings_options(
         "world",
-        multiple=True,
-        metavar="KEY=VALUE",
-        callback=_world_profile,
-        help="A setting of the create2 world (repeatable); an ..._error is a bound drawn within per run, its "
-        "twin fixes the value. " + profile_help("create2"),
-    )(fn)
-    return click.option(
-        "--world",
-        "world_name",
-        type=click.Choice(PROFILE_NAMES),
-        default=DEFAULT_PROFILE,
-        show_default=True,
-        is_eager=True,
-        expose_value=False,
-        callback=_remember_world,
-        help="The simulated world: paper (the paper's model, exact map, coin-flip noise) or create2 (a real "
+        PROFILE_NAMES,
+        DEFAULT_PROFILE,
+        world_profile,
+        name_help="The simulated world: paper (the paper's model, exact map, coin-flip noise) or create2 (a real "
         "Create 2 on a real lawn: wheel errors, slip, sensor mounting and survey errors, bursty floor).",
-    )(fn)
+        set_help="A setting of the create2 world (repeatable); an ..._error is a bound drawn within per run, its "
+        "twin fixes the value. " + profile_help("create2"),
+    )
+
+
+#: ``--world NAME --world-set KEY=VALUE``: the command gets ``world``, a resolved WorldProfile.
+world_options = _world_options()
 
 
 def drawn_text(drawn: dict[str, float]) -> str:
