@@ -21,11 +21,14 @@ from antnav.cli.common import (
     FRACTION,
     OUTPUT_FILE,
     POSITIVE,
+    drawn_text,
     map_option,
     robot_id_option,
     seed_option,
+    world_options,
     zenoh_config_option,
 )
+from antnav.firmware_mock.profiles import WorldProfile
 from antnav.firmware_mock.sensors import CanLineSensorConfig
 from antnav.firmware_mock.server import MockHandle, serve_mock
 from antnav.localization.boundary_map import BoundaryMap
@@ -90,7 +93,7 @@ def _zenoh_truth_publisher(robot_id: str, zenoh_config: Path | None):
         raise click.ClickException(str(exc)) from None
     last = [-math.inf]
 
-    def publish(robot_time: float, pose: np.ndarray) -> None:
+    def publish(robot_time: float, pose: np.ndarray, stream_time: float | None) -> None:
         now = time.monotonic()
         if now - last[0] >= ZENOH_TRUTH_INTERVAL:
             last[0] = now
@@ -142,12 +145,13 @@ def _serve_until_signalled(mock: MockHandle) -> None:
     type=OUTPUT_FILE,
     default=None,
     help="Write the true pose as JSON lines every 50 ms of robot time (robot_time, x, y, theta, wheel speeds left and "
-    "right in m/s, OI mode, wall_time).",
+    "right in m/s, OI mode, wall_time, stream_time: the serial driver's robot time of that moment).",
 )
 @click.option(
     "--can", "can_config", type=CanSpec(), default=None, help="Also send a CAN line sensor, e.g. virtual:antnav."
 )
 @click.option("--zenoh", "use_zenoh", is_flag=True, help="Publish the truth on Zenoh (antnav/<robot-id>/truth).")
+@world_options
 @robot_id_option("mock")
 @zenoh_config_option
 def command(
@@ -162,6 +166,7 @@ def command(
     truth_file: Path | None,
     can_config: CanLineSensorConfig | None,
     use_zenoh: bool,
+    world: WorldProfile,
     robot_id: str,
     zenoh_config: Path | None,
 ) -> int:
@@ -186,6 +191,7 @@ def command(
                     faults=faults,
                     truth_file=truth_file,
                     can=can_config,
+                    world=world,
                 )
             )
         except ValueError as exc:
@@ -197,6 +203,10 @@ def command(
             mock.add_truth_listener(truth_listener)
             click.echo(f"zenoh: {', '.join(bus.listen_endpoints)} (antnav/{robot_id}/truth)")
         click.get_text_stream("stdout").flush()
-        click.echo(f"antnav mock: {boundary.name} at speed {speed:g}, seed {seed}; Ctrl-C to stop", err=True)
+        click.echo(
+            f"antnav mock: {boundary.name} at speed {speed:g}, seed {seed}, world {world.name}"
+            f"{drawn_text(mock.world.drawn())}; Ctrl-C to stop",
+            err=True,
+        )
         _serve_until_signalled(mock)
     return 0
