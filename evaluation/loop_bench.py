@@ -35,6 +35,9 @@ import numpy as np
 
 from antnav.cli.demo import DEMO_FLOOR_SPEC, TruthTrack, errors
 from antnav.cli.run import RunOptions, execute
+from antnav.evaluation.bench import within_bounds
+from antnav.firmware_mock.profiles import PAPER, PROFILE_NAMES, WorldProfile, assignments_of, world_profile
+from antnav.firmware_mock.settings import SettingError
 from antnav.localization.boundary_map import BoundaryMap, load_map
 from antnav.transport.foxglove_live import LIVE_TOPICS, LiveServer
 
@@ -61,12 +64,17 @@ def antnav_mock(args: list[str]) -> Iterator[str]:
 
 
 @contextlib.contextmanager
-def mock_process(map_name: str, speed: float, seed: int, truth_file: Path) -> Iterator[tuple[str, TruthTrack]]:
+def mock_process(
+    map_name: str, speed: float, seed: int, truth_file: Path, world: WorldProfile = PAPER
+) -> Iterator[tuple[str, TruthTrack]]:
     """`antnav mock --pty` in a subprocess: yields its port and its true poses, tailed from its truth file."""
     track = TruthTrack(history=1 << 16)
     stop = threading.Event()
     tail = threading.Thread(target=_tail_truth, args=(truth_file, track, stop), name="antnav-truth-tail", daemon=True)
     args = ["--map", map_name, "--speed", str(speed), "--seed", str(seed), "--truth-file", str(truth_file)]
+    args += ["--world", world.name]
+    for assignment in assignments_of(world):
+        args += ["--world-set", assignment]
     try:
         with antnav_mock(args) as port:
             tail.start()
@@ -90,14 +98,17 @@ def _tail_truth(path: Path, track: TruthTrack, stop: threading.Event, period: fl
             *lines, pending = pending.split(b"\n")
             for raw in lines:
                 doc = json.loads(raw)
-                track.add(float(doc["robot_time"]), np.array([doc["x"], doc["y"], doc["theta"]]), doc["wall_time"])
+                pose = np.array([doc["x"], doc["y"], doc["theta"]])
+                track.add(float(doc["robot_time"]), pose, doc["wall_time"], doc.get("stream_time"))
 
 
 @contextlib.contextmanager
-def mock_in_process(map_name: str, speed: float, seed: int) -> Iterator[tuple[str, TruthTrack]]:
+def mock_in_process(
+    map_name: str, speed: float, seed: int, world: WorldProfile = PAPER
+) -> Iterator[tuple[str, TruthTrack]]:
     from antnav.firmware_mock.server import serve_mock
 
-    with serve_mock(load_map(map_name), transport="pty", speed=speed, noise=0.1, seed=seed) as handle:
+    with serve_mock(load_map(map_name), transport="pty", speed=speed, noise=0.1, seed=seed, world=world) as handle:
         track = TruthTrack()
         handle.add_truth_listener(track)
         yield handle.port, track
@@ -134,7 +145,15 @@ def foxglove_live(mode: str, boundary: BoundaryMap) -> Iterator[tuple[LiveServer
 
 
 def bench_once(
-    map_name: str, speed: float, seed: int, timeout: float, until: str, record: bool, mock: str, foxglove: str = "off"
+    map_name: str,
+    speed: float,
+    seed: int,
+    timeout: float,
+    until: str,
+    record: bool,
+    mock: str,
+    foxglove: str = "off",
+    world: WorldProfile = PAPER,
 ) -> dict[str, Any]:
     """One session; ``until`` 'localized' or 'forever' (then it runs for ``timeout`` robot seconds)."""
     from antnav.driver.create2 import Create2
@@ -151,9 +170,9 @@ def bench_once(
             status=False,
         )
         if mock == "process":
-            serving = mock_process(map_name, speed, seed, Path(tmp) / "truth.jsonl")
+            serving = mock_process(map_name, speed, seed, Path(tmp) / "truth.jsonl", world)
         else:
-            serving = mock_in_process(map_name, speed, seed)
+            serving = mock_in_process(map_name, speed, seed, world)
         with (
             foxglove_live(foxglove, boundary) as (live, client_report),
             serving as (port, track),
@@ -163,14 +182,19 @@ def bench_once(
             result = execute(robot, options, backend=f"mock-pty-{mock}", truth=track.at, live=live)
             wall = time.monotonic() - started
         # After the mock stopped: its last truth lines are flushed and tailed.
-        _, truth = track.at(result.last.wall_time if result.last else time.monotonic())
-    report = {"map": map_name, "speed": speed, "seed": seed, "mock": mock, "foxglove": foxglove}
+        last = result.last
+        _, truth = track.of(last.robot_time, last.wall_time) if last else track.at(time.monotonic())
+        _, truth_by_wall = track.at(last.wall_time if last else time.monotonic())
+    report = {"map": map_name, "speed": speed, "seed": seed, "mock": mock, "foxglove": foxglove, "world": world.name}
     report["localized"] = result.localized
     report["wall_s"] = round(wall, 2)
     report["robot_time"] = result.last.robot_time if result.last else 0.0
     report.update(result.stats.summary())
     err = errors(result, np.asarray(truth))
     report["pos_err"], report["heading_err"] = err["pos_err"], err["heading_err"]
+    # What pairing by reception time alone (before stream times) called the error: the difference is how
+    # late the laptop read the final sample, times how fast the robot moved.
+    report["pos_err_by_wall_time"] = errors(result, np.asarray(truth_by_wall))["pos_err"]
     return {**report, **client_report}
 
 
@@ -219,6 +243,7 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return {
         "runs": len(runs),
         "localized": sum(r["localized"] for r in runs),
+        "false_confident": sum(r["localized"] and not within_bounds(r["pos_err"], r["heading_err"]) for r in runs),
         "overruns_total": sum(r["overruns"] for r in runs),
         "overruns_median": median("overruns"),
         "wall_s_median": median("wall_s"),
@@ -262,17 +287,27 @@ def main(argv: list[str] | None = None) -> int:
         help="Comma-separated off, idle (live server, nobody connected), client (a subscribed WebSocket client); "
         "every seed runs once per mode.",
     )
+    parser.add_argument("--world", choices=PROFILE_NAMES, default="paper", help="The mock's world profile.")
+    parser.add_argument(
+        "--world-set", action="append", default=[], metavar="KEY=VALUE", help="A world setting (see antnav mock -h)."
+    )
     args = parser.parse_args(argv)
+    try:
+        world = world_profile(args.world, args.world_set)
+    except SettingError as exc:
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        return 2
     runs: dict[str, list[dict[str, Any]]] = {mode: [] for mode in args.foxglove}
     with machine_timer_lateness() as machine:
         for seed in range(args.seeds):
             for mode in args.foxglove:
                 run = bench_once(
-                    args.map, args.speed, seed, args.timeout, args.until, not args.no_record, args.mock, mode
+                    args.map, args.speed, seed, args.timeout, args.until, not args.no_record, args.mock, mode, world
                 )
                 print(json.dumps(run), file=sys.stderr)
                 runs[mode].append(run)
     summary: dict[str, Any] = {"map": args.map, "speed": args.speed, "mock": args.mock}
+    summary["world"] = {"name": world.name, "settings": world.as_dict}
     if len(runs) == 1:
         summary.update(foxglove=args.foxglove[0], **summarize(runs[args.foxglove[0]]))
     else:

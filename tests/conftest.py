@@ -80,3 +80,17 @@ def format2_log() -> Path:
     foxglove-sdk's types: a simulated robot (seed 3) localized by global-mcl with 20 particles for 4 robot
     seconds, so it is small and has an estimate on every tick."""
     return Path(__file__).parent / "data" / "format2-run.mcap"
+
+
+@pytest.fixture
+def bench_json(capsys):
+    """Run `antnav bench localization ARGS --json` in this process and return its JSON document."""
+    from antnav.cli.main import main
+
+    def run(*args: str):
+        code = main(["bench", "localization", *args, "--json"])
+        out = capsys.readouterr().out
+        assert code == 0
+        return json.loads(out)
+
+    return run
