@@ -348,6 +348,88 @@ def _seconds(value: float | None) -> str:
     return "-" if value is None or not math.isfinite(value) else f"{value:.0f} s"
 
 
+@command.command("matcher")
+@map_option
+@click.option("--runs", type=click.IntRange(min=1), default=40, show_default=True, help="Independent runs.")
+@click.option("--noise", type=FRACTION, default=0.1, show_default=True, help="Sensor noise factor.")
+@seed_option
+@click.option(
+    "--sensor",
+    type=click.Choice(["paper", *CLIFF_SENSOR_POSITIONS]),
+    default="paper",
+    show_default=True,
+    help="Where the binary sensor sits (as for bench localization).",
+)
+@world_options
+@click.option(
+    "--temperatures",
+    type=FloatList(1e-4, 10.0),
+    default="0.01,0.02,0.05,0.1,0.2",
+    show_default=True,
+    help="Noise-model temperatures (rad^2 m) to score on the recorded comparisons.",
+)
+@click.option(
+    "--track",
+    type=Number(min=0.0),
+    default=300.0,
+    show_default=True,
+    help="Robot seconds each run goes on after it localized (more comparisons, while localized).",
+)
+@overrides_option
+@click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
+@json_option
+def matcher_command(
+    boundary: BoundaryMap,
+    runs: int,
+    noise: float,
+    seed: int,
+    sensor: str,
+    world: WorldProfile,
+    temperatures: tuple[float, ...],
+    track: float,
+    overrides: tuple[str, ...],
+    processes: int | None,
+    as_json: bool,
+) -> None:
+    """Calibrate land navigation's noise model: record every comparison of simulated runs with the true place,
+    then score each temperature on them (wrong declarations, boundary needed for the first one)."""
+    from antnav.evaluation.bench import LocalizationRun, parallel_map
+    from antnav.evaluation.matcher_calibration import calibrate, record_comparisons
+
+    _check_overrides("antnav", overrides, boundary.name)
+    geojson = json.dumps(boundary.to_geojson())
+    offset = PAPER_SENSOR_OFFSET if sensor == "paper" else CLIFF_SENSOR_POSITIONS[sensor]
+    specs = [
+        LocalizationRun(
+            geojson,
+            "antnav",
+            noise,
+            seed,
+            i,
+            overrides=tuple(overrides),
+            sensor_offset=offset,
+            world=world,
+            track=track,
+        )
+        for i in range(runs)
+    ]
+    with _progress(len(specs), f"matcher {boundary.name}") as bar:
+        recorded = parallel_map(record_comparisons, specs, processes, bar.update)
+    comparisons = [c for run in recorded for c in run]
+    rows = calibrate(comparisons, geojson, list(temperatures), runs)
+    report = {"map": boundary.name, "world": world.name, "runs": runs, "seed": seed, "temperatures": rows}
+    if as_json:
+        click.echo(json.dumps(_clean(report)))
+        return
+    click.echo(f"{boundary.name}, world {world.name}, {runs} runs, {len(comparisons)} comparisons")
+    for row in rows:
+        click.echo(
+            f"temperature {row['temperature']:g}: {row['decisions']} declared, {row['wrong_decisions']} wrong "
+            f"({row['wrong_rate']:.4f}), runs with a wrong one {row['runs_with_a_wrong_decision']:.3f}, "
+            f"runs decided {row['runs_decided']:.2f}, first declaration after {row['first_decision_path_median']:.1f} m"
+        )
+
+
 @command.command("wall-follower")
 @map_option
 @click.option("--a-mu", "a_mu", type=FloatList(0.0, 0.99), default="0.1,0.3,0.5,0.7,0.9", show_default=True)

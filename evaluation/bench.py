@@ -152,8 +152,14 @@ def run_overrides(run: LocalizationRun) -> list[str]:
     return overrides
 
 
-def localization_run(run: LocalizationRun) -> LocalizationResult:
-    """One simulated run from a random start pose until localized (plus work / tracking) or timeout."""
+def localization_run(
+    run: LocalizationRun, instrument: Callable[[Localizer, World], None] | None = None
+) -> LocalizationResult:
+    """One simulated run from a random start pose until localized (plus work / tracking) or timeout.
+
+    ``instrument(localizer, world)``, called once both exist, lets an evaluation look inside the run (the
+    matcher calibration records every comparison with the true place); it must not change the run.
+    """
     boundary = load_boundary(run.map_source)
     config = make_config(run.method, run_overrides(run), map_name=boundary.name)
     world_rng, localizer_rng, backend_rng, kidnap_rng = run_seeds(run.seed, run.index, 4)
@@ -165,6 +171,8 @@ def localization_run(run: LocalizationRun) -> LocalizationResult:
     else:
         robot = SerialLikeRobot(world, run.sensor_offset, backend_rng, run.backend, run.noise, _field_side(run.world))
     localizer = Localizer(boundary, config, localizer_rng, sensor_offset=robot.sensor_offset)
+    if instrument is not None:
+        instrument(localizer, world)
     monitor = RunMonitor(run, result, world, localizer, kidnap_rng)
     if isinstance(robot, SimulatedRobot):
         _step_in_process(robot, localizer, monitor, time.thread_time_ns if run.cpu_time else time.perf_counter_ns)

@@ -297,6 +297,7 @@ METHOD_PRESETS: dict[Method, dict[str, Any]] = {
         # navigation's fit measured, until the learned calibration takes those errors out.
         "particle_filter.drift_sigma": 0.01,
         "particle_filter.scale_sigma": 0.01,
+        "particle_filter.length_sigma": 0.01,
         "search.converge_heading_std": 0.05,
         "search.converge_position_std": 0.15,
         "search.converge_agreement": 0.6,

@@ -410,12 +410,13 @@ class Localizer:
         their fitted drift and turn scale centre the particles' guesses of the remaining odometry error."""
         base = np.asarray(self.config.search.seed_sigma, dtype=float)
         sigma = np.tile(base, (len(poses), 1))
-        drift = scale = np.zeros(len(poses))
+        drift = scale = length = np.zeros(len(poses))
         if places:
             sigma[:, :2] = np.maximum(sigma[:, :2], np.array([p.spread for p in places])[:, None])
             drift = -np.array([p.drift for p in places])  # a backward-arc drift a' is a forward drift -a'
             scale = np.array([p.scale for p in places])
-        self.filter.seed_gaussian(np.array(poses), sigma, drift=drift, scale=scale)
+            length = np.array([p.stretch for p in places])
+        self.filter.seed_gaussian(np.array(poses), sigma, drift=drift, scale=scale, length=length)
         self._confirmed = confirmed
         self.filter_active = True
         self._seeded_at = self.time

@@ -76,9 +76,12 @@ class ParticleFilterConfig:
     #: predicting the readings and survive resampling, so the filter tracks the bias it does not know yet.
     drift_sigma: float = 0.0
     scale_sigma: float = 0.0
-    #: Jitter of the per-particle drift (rad/m) and scale after resampling, so that they keep exploring.
+    #: ... and a distance error: odometry lengths are (1 + length) times the truth (wheel radius, slip).
+    length_sigma: float = 0.0
+    #: Jitter of the per-particle drift (rad/m), scale and length after resampling, so that they keep exploring.
     drift_roughening: float = 0.0005
     scale_roughening: float = 0.0005
+    length_roughening: float = 0.0005
 
     def __post_init__(self) -> None:
         if not 1 <= self.n_particles <= MAX_PARTICLES:
@@ -95,13 +98,20 @@ class ParticleFilterConfig:
             raise ValueError(f"agreement_smoothing must lie in [0, 1), got {self.agreement_smoothing}")
         if not (self.min_position_sigma >= 0.0 and self.min_heading_sigma >= 0.0):
             raise ValueError("min_position_sigma and min_heading_sigma must be non-negative (0 disables roughening)")
-        odometry = (self.drift_sigma, self.scale_sigma, self.drift_roughening, self.scale_roughening)
+        odometry = (
+            self.drift_sigma,
+            self.scale_sigma,
+            self.length_sigma,
+            self.drift_roughening,
+            self.scale_roughening,
+            self.length_roughening,
+        )
         if not all(0.0 <= v < 0.5 for v in odometry):
-            raise ValueError("drift_sigma, scale_sigma and their roughening must lie in [0, 0.5)")
+            raise ValueError("drift_sigma, scale_sigma, length_sigma and their roughening must lie in [0, 0.5)")
 
     @property
     def tracks_odometry_error(self) -> bool:
-        return self.drift_sigma > 0.0 or self.scale_sigma > 0.0
+        return self.drift_sigma > 0.0 or self.scale_sigma > 0.0 or self.length_sigma > 0.0
 
     @property
     def scaled_alphas(self) -> tuple[float, float, float, float]:
@@ -191,6 +201,7 @@ def sample_odometry_motion(
     delta: ArrayLike,
     alphas: tuple[float, float, float, float],
     rng: np.random.Generator,
+    trans_scale: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """Thrun's ``sample_motion_model_odometry`` for all particles at once; returns new (N, 3) poses.
 
@@ -217,6 +228,8 @@ def sample_odometry_motion(
         rot1_hat, trans_hat, rot2_hat = rot1 + noise[0], trans + noise[1], rot2 + noise[2]
     else:
         rot1_hat, trans_hat, rot2_hat = np.full(n, rot1), np.full(n, trans), np.full(n, rot2)
+    if trans_scale is not None:  # each particle's own guess of the odometry's distance error
+        trans_hat = trans_hat * trans_scale
     direction = p[:, 2] + rot1_hat
     out = np.empty(p.shape, order="F")  # column-major: every per-coordinate operation runs on contiguous memory
     out[:, 0] = p[:, 0] + trans_hat * np.cos(direction)
@@ -257,6 +270,7 @@ class ParticleFilter:
         #: Per-particle odometry error guesses (see ParticleFilterConfig.drift_sigma); zeros when off.
         self._drift: NDArray[np.float64] = np.zeros(0)
         self._scale: NDArray[np.float64] = np.zeros(0)
+        self._length: NDArray[np.float64] = np.zeros(0)
         #: (mean pose, covariance, heading std) of the current particles and weights, computed on demand.
         self._stats: tuple[NDArray[np.float64], NDArray[np.float64], float] | None = None
         #: Smoothed predictive probability of the received readings (see ``agreement``).
@@ -314,13 +328,14 @@ class ParticleFilter:
         n: int | None = None,
         drift: ArrayLike = 0.0,
         scale: ArrayLike = 0.0,
+        length: ArrayLike = 0.0,
     ) -> None:
         """Particles ~ N(mean, diag(sigma^2)) around one pose (3,) or a mixture of K poses (K, 3).
 
         ``sigma`` is (3,) (std of x, y, theta; shared) or (K, 3). The K hypotheses share the particles in
         proportion to ``mixture_weights`` (default equal), allocated systematically so that a hypothesis
-        of weight w gets floor or ceil of n*w particles. Weights start uniform. ``drift`` and ``scale``
-        (scalars or one per hypothesis) centre the per-particle odometry error guesses, when enabled.
+        of weight w gets floor or ceil of n*w particles. Weights start uniform. ``drift``, ``scale`` and
+        ``length`` (scalars or one per hypothesis) centre the per-particle odometry error guesses, when enabled.
         """
         mu = np.atleast_2d(np.asarray(means, dtype=float))
         if mu.ndim != 2 or mu.shape[1] != 3 or not np.isfinite(mu).all():
@@ -337,8 +352,8 @@ class ParticleFilter:
         component = np.sort(low_variance_resample(mix, self.rng, count))
         poses = mu[component] + sig[component] * self.rng.standard_normal((count, 3))
         poses[:, 2] = wrap_angle(poses[:, 2])
-        centre = (np.broadcast_to(np.asarray(drift, float), (k,)), np.broadcast_to(np.asarray(scale, float), (k,)))
-        self._reset(poses, centre[0][component], centre[1][component])
+        centres = [np.broadcast_to(np.asarray(v, float), (k,))[component] for v in (drift, scale, length)]
+        self._reset(poses, *centres)
 
     def seed_uniform(self, n: int | None = None) -> None:
         """Global localization: positions uniform over the field (inside the outer ring, outside every
@@ -372,16 +387,19 @@ class ParticleFilter:
         if not len(self._weights):
             raise RuntimeError("the particle filter has no particles yet; call seed_gaussian or seed_uniform first")
 
-    def _reset(self, poses: NDArray[np.float64], drift: ArrayLike = 0.0, scale: ArrayLike = 0.0) -> None:
+    def _reset(
+        self, poses: NDArray[np.float64], drift: ArrayLike = 0.0, scale: ArrayLike = 0.0, length: ArrayLike = 0.0
+    ) -> None:
         n = len(poses)
         cfg = self.config
         if cfg.tracks_odometry_error:
-            self._drift = np.broadcast_to(np.asarray(drift, float), (n,)) + cfg.drift_sigma * self.rng.standard_normal(
-                n
-            )
-            self._scale = np.broadcast_to(np.asarray(scale, float), (n,)) + cfg.scale_sigma * self.rng.standard_normal(
-                n
-            )
+
+            def draw(centre: ArrayLike, sigma: float) -> NDArray[np.float64]:
+                return np.broadcast_to(np.asarray(centre, float), (n,)) + sigma * self.rng.standard_normal(n)
+
+            self._drift = draw(drift, cfg.drift_sigma)
+            self._scale = draw(scale, cfg.scale_sigma)
+            self._length = draw(length, cfg.length_sigma)
         self._set_state(poses, np.full(n, 1.0 / n))
         self._agreement = self.config.w_hat
         self.updates_since_seed = 0
@@ -394,8 +412,10 @@ class ParticleFilter:
         (zero increment) changes nothing."""
         if not np.any(delta):
             return
-        moved = sample_odometry_motion(self._particles, delta, self._alphas, self.rng)
-        if self.config.tracks_odometry_error:
+        tracks = self.config.tracks_odometry_error
+        trans_scale = 1.0 / (1.0 + self._length) if tracks else None
+        moved = sample_odometry_motion(self._particles, delta, self._alphas, self.rng, trans_scale)
+        if tracks:
             dx, _, dtheta = (float(v) for v in np.asarray(delta, dtype=float).reshape(3))
             # each particle's own correction of the heading increment: (dtheta - drift dx) / (1 + scale)
             moved[:, 2] = wrap_angle(moved[:, 2] + (dtheta - self._drift * dx) / (1.0 + self._scale) - dtheta)
@@ -434,6 +454,7 @@ class ParticleFilter:
         if cfg.tracks_odometry_error:
             self._drift = self._drift[chosen] + cfg.drift_roughening * self.rng.standard_normal(n)
             self._scale = self._scale[chosen] + cfg.scale_roughening * self.rng.standard_normal(n)
+            self._length = self._length[chosen] + cfg.length_roughening * self.rng.standard_normal(n)
         if cfg.min_position_sigma > 0.0 or cfg.min_heading_sigma > 0.0:
             jitter = np.array([cfg.min_position_sigma, cfg.min_position_sigma, cfg.min_heading_sigma])
             poses = poses + self.rng.standard_normal((n, 3)) * jitter

@@ -50,7 +50,7 @@ class PlaceMatchConfig:
     blur: float = 0.25
     #: Path arc-length stretches tried (the path's arc is (1 + stretch) times the map's: dominant points
     #: cut corners, a wheel-radius error misjudges distance); the posterior sums over them.
-    stretches: tuple[float, ...] = (-0.045, -0.03, -0.015, 0.0, 0.015)
+    stretches: tuple[float, ...] = (-0.045, -0.03, -0.015, 0.0, 0.015, 0.03, 0.045)
     #: Compare only paths at least this long (m): a metre or two fits anywhere.
     min_length: float = 4.0
     #: Compare again after this much more path (m), and at every new dominant point.
@@ -105,6 +105,7 @@ class Place:
     scale: float  # fitted turn scale error there
     cost: float  # fit cost (rad^2 m)
     spread: float = 0.0  # standard deviation (m) of the posterior along the ring around the place
+    stretch: float = 0.0  # the path's arc length is (1 + stretch) times the ring's there
 
 
 @dataclass(frozen=True)
@@ -191,7 +192,14 @@ class PlaceMatcher:
         cells = np.arange(ring.cells)
         top = evidence[best, cells]
         log_evidence = top + np.log(np.exp(evidence - top).sum(axis=0) / len(stretches))
-        return RingFit(ring, fits.cost[best, cells], log_evidence, fits.drift[best, cells], fits.scale[best, cells])
+        return RingFit(
+            ring,
+            fits.cost[best, cells],
+            log_evidence,
+            fits.drift[best, cells],
+            fits.scale[best, cells],
+            np.asarray(stretches)[best],
+        )
 
     def posterior(
         self, points: NDArray[np.float64], priors: Priors | None = None
@@ -274,6 +282,7 @@ class PlaceMatcher:
                     float(fit.scale[cell]),
                     float(fit.cost[cell]),
                     spread,
+                    float(fit.stretch[cell]),
                 )
             )
         return places
@@ -327,7 +336,7 @@ class PlaceMatcher:
         oldest first); both end at the current sensor point."""
         cfg = self.config
         ring = self.rings[place.ring]
-        path = undistort(points, place.drift, place.scale)
+        path = undistort(points, place.drift, place.scale, place.stretch)
         length = min(path_length(path), ring.circumference)
         s = np.arange(0.0, length, cfg.fit_spacing)
         source = _points_back(path, s)
@@ -341,7 +350,7 @@ class PlaceMatcher:
             target_ring, source, weights, angle, translation, cfg.fit_iterations
         )
         if trace is not None and len(trace) >= 3:
-            straight = undistort(trace, place.drift, place.scale)
+            straight = undistort(trace, place.drift, place.scale, place.stretch)
             arc = _arc_back(straight)
             wanted = np.arange(0.0, min(length, float(arc[0])), cfg.fit_spacing)
             pick = np.unique(len(arc) - 1 - np.searchsorted(arc[::-1], wanted, side="left"))
@@ -395,14 +404,15 @@ def _points_back(points: NDArray[np.float64], s: NDArray[np.float64]) -> NDArray
     return np.stack([np.interp(s, knots, rev[:, 0]), np.interp(s, knots, rev[:, 1])], axis=-1)
 
 
-def undistort(points: NDArray[np.float64], drift: float, scale: float) -> NDArray[np.float64]:
+def undistort(points: NDArray[np.float64], drift: float, scale: float, stretch: float = 0.0) -> NDArray[np.float64]:
     """The polyline (oldest first) with the fitted odometry distortion taken out, newest point and heading kept.
 
     Relative to its newest segment, a segment u metres back turned by (1 + scale) times the truth plus
-    ``drift`` * u; the inverse is applied to every segment and the polyline rebuilt backwards.
+    ``drift`` * u, and every length is (1 + stretch) times the truth; the inverse is applied to every
+    segment and the polyline rebuilt backwards.
     """
     p = np.asarray(points, dtype=float)
-    if len(p) < 2 or (drift == 0.0 and scale == 0.0):
+    if len(p) < 2 or (drift == 0.0 and scale == 0.0 and stretch == 0.0):
         return p
     segments = np.diff(p, axis=0)[::-1]  # newest first
     lengths = np.hypot(segments[:, 0], segments[:, 1])
@@ -410,7 +420,7 @@ def undistort(points: NDArray[np.float64], drift: float, scale: float) -> NDArra
     relative = np.concatenate([[0.0], np.cumsum(wrap_angle(np.diff(heading)))])
     u = np.cumsum(lengths) - 0.5 * lengths
     corrected = heading[0] + (relative - drift * u) / (1.0 + scale)
-    steps = np.stack([np.cos(corrected), np.sin(corrected)], axis=1) * lengths[:, None]
+    steps = np.stack([np.cos(corrected), np.sin(corrected)], axis=1) * (lengths / (1.0 + stretch))[:, None]
     rebuilt = p[-1] - np.concatenate([[[0.0, 0.0]], np.cumsum(steps, axis=0)])
     return rebuilt[::-1]
 

@@ -236,6 +236,8 @@ class RingFit:
     log_evidence: NDArray[np.float64]
     drift: NDArray[np.float64]
     scale: NDArray[np.float64]
+    #: The path's arc length is (1 + stretch) times the ring's (zeros where no stretches were tried).
+    stretch: NDArray[np.float64]
 
 
 def fit_ring(path: PathCells, ring: Ring, priors: Priors) -> RingFit:
@@ -248,7 +250,7 @@ def fit_ring(path: PathCells, ring: Ring, priors: Priors) -> RingFit:
     prior's small coupling k * g is neglected: k g < 0.01 rad/m for fields over 20 m).
     """
     fit = fit_ring_batch([path], ring, priors)
-    return RingFit(ring, fit.cost[0], fit.log_evidence[0], fit.drift[0], fit.scale[0])
+    return RingFit(ring, fit.cost[0], fit.log_evidence[0], fit.drift[0], fit.scale[0], fit.stretch[0])
 
 
 def fit_ring_batch(paths: list[PathCells], ring: Ring, priors: Priors) -> RingFit:
@@ -332,7 +334,7 @@ def _solve(ring: Ring, path_sums: NDArray[np.float64], psi_sums: NDArray[np.floa
     # prior's): places whose shape pins the distortions down pay for the freedom the others do not need.
     log_det = np.log(det / (priors.drift_penalty * priors.scale_penalty))
     log_evidence = -cost / priors.temperature - 0.5 * log_det + math.log(ring.step)
-    return RingFit(ring, cost, log_evidence, drift, scale)
+    return RingFit(ring, cost, log_evidence, drift, scale, np.zeros_like(cost))
 
 
 def self_match_cost(ring: Ring, other: Ring | None = None, upsample: int = 8) -> NDArray[np.float64]:
