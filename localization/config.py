@@ -97,6 +97,8 @@ FIELD_RULES: dict[str, Bound] = {
     "wall_follower.spiral_speed": Bound(0.0, 1.0, low_open=True),
     "wall_follower.spiral_radius": POSITIVE,
     "wall_follower.spiral_growth": NON_NEGATIVE,
+    "wall_follower.recover_turn": NON_NEGATIVE,
+    "wall_follower.recover_straight": NON_NEGATIVE,
     "dominant_points.l_min": POSITIVE,
     "dominant_points.e_max": POSITIVE,
     "dominant_points.start_delay": NON_NEGATIVE,
@@ -281,6 +283,9 @@ METHOD_PRESETS: dict[Method, dict[str, Any]] = {
         "wall_follower.initial_relative_velocity": 1.0,
         "wall_follower.lost_timeout": 10.0,
         "wall_follower.contact_steps": 3,
+        # Lost outside the field: turn back towards it and drive back before spiralling.
+        "wall_follower.recover_turn": 2.5,
+        "wall_follower.recover_straight": 2.0,
         "dominant_points.start_delay": 5.0,
         "dominant_points.refine_corners": True,
         # Learn the wheel-base scale and the wheel-radius ratio from the boundary (real robots have both).

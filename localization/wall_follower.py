@@ -15,8 +15,10 @@ whose default is the paper's behaviour; the ``antnav`` method turns them on (see
 * when the boundary is lost (for ``lost_timeout`` seconds a slow average of the readings says "mostly
   inside" or "mostly outside": the robot turns on the spot deep inside or outside the field, typically
   after a few sensor flips in a row faked a contact) it searches again: inside it drives straight like
-  at the start, outside it drives a slowly widening counter-clockwise spiral (the field is on its left)
-  until the sensor is back inside.
+  at the start; outside it turns back towards the field (on its left) and drives straight back
+  (``recover_turn``, ``recover_straight``), then, if the field has still not come, a slowly widening
+  counter-clockwise spiral until the sensor is back inside. A spiral alone drifts away from the field
+  on a slipping lawn, one loop after another.
   Every new contact starts a new *episode*, so the path recorded since a fake contact can be discarded.
 
 Pure code on plain floats (it runs every 50 ms next to the particle filter, numpy scalars would be slow).
@@ -80,6 +82,10 @@ class WallFollowerConfig:
     #: Initial radius (m) and radial growth (m per second) of the recovery spiral.
     spiral_radius: float = 0.4
     spiral_growth: float = 0.05
+    #: Before the spiral: turn left on the spot by this much (rad), then drive straight back this far (m).
+    #: 0 turns and 0 metres: the spiral at once (the reference behaviour).
+    recover_turn: float = 0.0
+    recover_straight: float = 0.0
 
 
 class Mode(IntEnum):
@@ -174,8 +180,16 @@ class WallFollower:
         return Command(self.relative_velocity * cfg.v0, omega)
 
     def _spiral(self) -> Command:
+        """Recovery outside the field: turn back, drive back, then spiral (see the module docstring)."""
         cfg = self.config
         v = cfg.spiral_speed * cfg.v0
-        radius = cfg.spiral_radius + cfg.spiral_growth * self._recover_time
+        elapsed = self._recover_time
         self._recover_time += self.period
+        turning = cfg.recover_turn / cfg.omega0
+        if elapsed < turning:
+            return Command(0.0, cfg.omega0)
+        straight = cfg.recover_straight / v
+        if elapsed < turning + straight:
+            return Command(v, 0.0)
+        radius = cfg.spiral_radius + cfg.spiral_growth * (elapsed - turning - straight)
         return Command(v, min(v / radius, cfg.omega0))
