@@ -57,7 +57,7 @@ class PlaceMatchConfig:
     interval: float = 0.5
     #: A path whose best fit costs more than this per metre (rad^2 m / m) does not look like any boundary
     #: (along the boundary it costs 0.001-0.02): its newest half is compared instead.
-    max_cost_rate: float = 0.05
+    max_cost_rate: float = 0.02
     #: The current sensor point ends the compared path only while the points since the newest dominant
     #: point still lie on a line (their errorLineFit below this fraction of e_max); while the robot turns
     #: a corner that has no DP yet, the chord to the current point would cut the corner.
@@ -217,7 +217,9 @@ class PlaceMatcher:
 
         A path that fits nowhere as well as a path along the boundary does (its best cost per metre above
         ``max_cost_rate``) holds something that is no boundary: the robot was carried, slipped, or a
-        floor patch faked a stretch. Its newest half is compared instead, down to ``min_length``.
+        floor patch faked a stretch. Its newest half is compared instead, down to ``min_length``; a short
+        one that still fits nowhere is no match, however its posterior is spread (the noise model behind
+        the posterior holds only for a path along the boundary).
         """
         cfg = self.config
         length = path_length(points)
@@ -226,8 +228,10 @@ class PlaceMatcher:
         fits, probability = self.posterior(points)
         places = self._modes(fits, probability)
         best = places[0]
-        if best.cost > cfg.max_cost_rate * length and length >= 2.0 * cfg.min_length:
-            return self.match(newest_part(points, 0.5 * length))
+        if best.cost > cfg.max_cost_rate * length:  # not a boundary, or not all of it
+            if length >= 2.0 * cfg.min_length:
+                return self.match(newest_part(points, 0.5 * length))
+            return PlaceMatch(MatchStatus.NO_MATCH, tuple(places), length, 0.0, tuple(probability))
         twin_mass = self._twin_mass(best, probability)
         status, kept = MatchStatus.NO_MATCH, places
         held = [p for p in places if p.probability >= cfg.hypothesis_probability]

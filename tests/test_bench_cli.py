@@ -33,7 +33,7 @@ def bench(bench_json):
 
 def test_json_object_has_exactly_the_issue_fields(bench):
     doc = bench("--method", "antnav", "--processes", "1")
-    assert set(doc) == FIELDS | {"world", "backend"}
+    assert set(doc) == FIELDS | {"world", "backend", "odometry_calibration"}  # antnav learns its odometry
     assert set(doc["first_estimate"]) == FIRST and set(doc["localized"]) == LOCALIZED
     assert set(doc["compute"]) == COMPUTE
     assert (doc["map"], doc["method"], doc["runs"], doc["noise"], doc["seed"]) == ("paper-map-1", "antnav", 2, 0.1, 5)
