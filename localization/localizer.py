@@ -277,7 +277,7 @@ class Localizer:
         """The wall follower on the boundary, the work pattern or the way back away from it."""
         wf = self.wall_follower
         if self.phase in (Phase.WORK, Phase.RETURN_TO_BOUNDARY):
-            command = wf.step(inside)  # in search mode: notices the boundary, whatever the estimate believes
+            command = wf.step(inside, self._odom)  # search mode: notices the boundary, whatever the estimate says
             if wf.mode == Mode.FOLLOW:
                 self._set_phase(Phase.LOCALIZED, "boundary")
                 self._boundary_since = self.time
@@ -286,7 +286,7 @@ class Localizer:
             if self.phase == Phase.WORK:
                 return self.work_pattern.command(pose)
             return boundary_approach(self.boundary, pose, self.config.work)
-        command = wf.step(inside)
+        command = wf.step(inside, self._odom)
         if self.phase in (Phase.SEARCH_BOUNDARY, Phase.FOLLOW_MATCH):
             self.phase = Phase.FOLLOW_MATCH if wf.mode == Mode.FOLLOW else Phase.SEARCH_BOUNDARY
             if self.global_mode and wf.mode == Mode.FOLLOW:

@@ -15,10 +15,11 @@ whose default is the paper's behaviour; the ``antnav`` method turns them on (see
 * when the boundary is lost (for ``lost_timeout`` seconds a slow average of the readings says "mostly
   inside" or "mostly outside": the robot turns on the spot deep inside or outside the field, typically
   after a few sensor flips in a row faked a contact) it searches again: inside it drives straight like
-  at the start; outside it turns back towards the field (on its left) and drives straight back
-  (``recover_turn``, ``recover_straight``), then, if the field has still not come, a slowly widening
-  counter-clockwise spiral until the sensor is back inside. A spiral alone drifts away from the field
-  on a slipping lawn, one loop after another.
+  at the start; outside it heads back to where its sensor last was over the field, by odometry, when it
+  is given its odometry pose (over a few metres odometry is good to centimetres); without one it turns
+  back towards the field (on its left) and drives straight back (``recover_turn``, ``recover_straight``).
+  If the field has still not come, a slowly widening counter-clockwise spiral until the sensor is back
+  inside. A spiral alone drifts away from the field on a slipping lawn, one loop after another.
   Every new contact starts a new *episode*, so the path recorded since a fake contact can be discarded.
 
 Pure code on plain floats (it runs every 50 ms next to the particle filter, numpy scalars would be slow).
@@ -61,9 +62,10 @@ class WallFollowerConfig:
     #: per 20 s at 10 % noise; the reference code that produced the paper's numbers used 0.3.
     contact_threshold: float = 0.3
     #: Searching stops once mu_d has been at or below the threshold for this many steps in a row (paper:
-    #: 1). Driving straight out of the field keeps the sensor outside, while noise seldom flips several
-    #: readings in a row: 3 steps (about 6 outside readings) cost 0.1 m of overshoot and make a fake
-    #: contact rare even at 40 % noise.
+    #: 1); recovering outside the field stops once mu_d has been above 1 - threshold as long. Driving
+    #: straight out of the field keeps the sensor outside, while noise seldom flips several readings in a
+    #: row: 3 steps (about 6 outside readings) cost 0.1 m of overshoot and make a fake contact rare even at
+    #: 40 % noise (and a burst of wrong readings outside rarely fakes the field).
     contact_steps: int = 1
     #: Update mu_d once on the switch step (True) or twice like the reference code (False).
     single_mean_update: bool = False
@@ -88,6 +90,10 @@ class WallFollowerConfig:
     recover_straight: float = 0.0
 
 
+#: Homing outside the field ends within this distance (m) of where the sensor was last over the field.
+HOME_REACHED = 0.1
+
+
 class Mode(IntEnum):
     SEARCH = 0  # drive straight until the sensor leaves the field
     FOLLOW = 1  # Algorithm 1, mode 1
@@ -110,10 +116,13 @@ class WallFollower:
         self.losses = 0
         self._lost_steps = math.inf if math.isinf(config.lost_timeout) else round(config.lost_timeout / self.period)
         self.slow_mean = 1.0
-        self._below_threshold = 0  # consecutive search steps with the mean at or below the threshold
+        self._sure_steps = 0  # consecutive steps of evidence for a contact (searching) or the field (recovering)
         self._slow_gain = self.period / config.lost_window
         self._steps_off_boundary = 0
         self._recover_time = 0.0
+        #: Odometry position of the robot when its sensor was last over the field while following.
+        self._last_inside: tuple[float, float] | None = None
+        self._homing = False
 
     @property
     def following(self) -> bool:
@@ -124,21 +133,25 @@ class WallFollower:
         """Start over: drive straight until the next boundary contact (used after leaving the boundary)."""
         self.mode = Mode.SEARCH
         self.mean = 1.0
-        self._below_threshold = 0
+        self._sure_steps = 0
 
-    def step(self, inside: bool) -> Command:
-        """One control step with the latest binary reading (True: sensor over the field)."""
+    def step(self, inside: bool, pose: tuple[float, float, float] | list[float] | None = None) -> Command:
+        """One control step with the latest binary reading (True: sensor over the field) and, if known, the
+        robot's odometry pose (x, y, theta), which the recovery outside the field uses to head back."""
         cfg = self.config
         s = 1.0 if inside else 0.0
         self.mean = cfg.a_mu * self.mean + (1.0 - cfg.a_mu) * s
         self.slow_mean += self._slow_gain * (s - self.slow_mean)
         if self.mode == Mode.SEARCH:
-            self._below_threshold = self._below_threshold + 1 if self.mean <= cfg.contact_threshold else 0
-        if self.mode == Mode.SEARCH and self._below_threshold >= cfg.contact_steps:
+            self._sure_steps = self._sure_steps + 1 if self.mean <= cfg.contact_threshold else 0
+        elif self.mode == Mode.RECOVER:
+            # back over the field: as sure as a contact is (a burst of wrong readings outside is not the field)
+            self._sure_steps = self._sure_steps + 1 if self.mean > 1.0 - cfg.contact_threshold else 0
+        if self.mode == Mode.SEARCH and self._sure_steps >= cfg.contact_steps:
             self._start_following()
             if not cfg.single_mean_update:  # the reference code falls through into mode 1
                 self.mean = cfg.a_mu * self.mean + (1.0 - cfg.a_mu) * s
-        elif self.mode == Mode.RECOVER and self.mean > 0.5:
+        elif self.mode == Mode.RECOVER and self._sure_steps >= cfg.contact_steps:
             self._start_following()
         if self.mode == Mode.FOLLOW and self._boundary_lost():
             self.losses += 1
@@ -147,10 +160,16 @@ class WallFollower:
             else:
                 self.mode = Mode.RECOVER
                 self._recover_time = 0.0
+                self._homing = pose is not None and self._last_inside is not None
+            self._sure_steps = 0
+        if self.mode == Mode.FOLLOW and pose is not None and self.mean > 0.5:
+            self._last_inside = (float(pose[0]), float(pose[1]))
         if self.mode == Mode.SEARCH:
             command = Command(cfg.v0, 0.0)
         elif self.mode == Mode.FOLLOW:
             command = self._follow()
+        elif self._homing and pose is not None:
+            command = self._home(pose)
         else:
             command = self._spiral()
         self.k += 1
@@ -178,6 +197,21 @@ class WallFollower:
         self.relative_velocity = cfg.a_v * self.relative_velocity + (1.0 - cfg.a_v) * (1.0 - abs(d))
         omega = 0.5 * (d + math.cos(2.0 * math.pi * self.k / cfg.K)) * cfg.omega0
         return Command(self.relative_velocity * cfg.v0, omega)
+
+    def _home(self, pose: tuple[float, float, float] | list[float]) -> Command:
+        """Head for the odometry position where the sensor was last over the field; there, if the field has
+        not come back, give up homing for the spiral."""
+        cfg = self.config
+        assert self._last_inside is not None
+        dx, dy = self._last_inside[0] - pose[0], self._last_inside[1] - pose[1]
+        if math.hypot(dx, dy) < HOME_REACHED:
+            self._homing = False
+            self._recover_time = 0.0
+            return self._spiral()
+        error = math.atan2(dy, dx) - pose[2]
+        error = math.atan2(math.sin(error), math.cos(error))
+        omega = max(-cfg.omega0, min(cfg.omega0, 2.0 * error))
+        return Command(cfg.spiral_speed * cfg.v0 * max(0.0, math.cos(error)) ** 2, omega)
 
     def _spiral(self) -> Command:
         """Recovery outside the field: turn back, drive back, then spiral (see the module docstring)."""
