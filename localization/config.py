@@ -151,6 +151,7 @@ FIELD_RULES: dict[str, Bound] = {
     "search.divergence_position_std": POSITIVE_OR_INF,
     "search.search_timeout": POSITIVE_OR_INF,
     "search.cross_check_distance": POSITIVE,
+    "search.cross_check_persistence": NON_NEGATIVE,
     "search.cross_check_heading": POSITIVE,
     "search.confirm_distance": NON_NEGATIVE,
     "search.confirm_heading": NON_NEGATIVE,
@@ -209,11 +210,15 @@ class SearchConfig:
     #: filter's estimate is not (less than 1 - decide_probability of its posterior there), or at the same
     #: place but with a pose farther than cross_check_distance (m) or cross_check_heading (rad) from the
     #: filter's, means the filter is wrong (or drifting along a straight edge); it is seeded there again.
+    #: Once localized, a pose disagreement at the same place must persist for cross_check_persistence
+    #: metres along the boundary: a rigid fit as the robot turns a corner can be a few decimetres off along
+    #: the edge, while a localized filter that slid along an edge is set right by the corner anyway.
     #: A filter seeded from several hypotheses declares convergence only after such a comparison
     #: confirmed it (resampling can let the true hypothesis die out before the evidence arrives).
     cross_check: bool = False
     cross_check_distance: float = 1.0
     cross_check_heading: float = 0.5
+    cross_check_persistence: float = 2.0
     #: Closer than this (m, rad), land navigation's pose confirms the filter's well enough that convergence
     #: need not wait for the next corner (``converge_window`` counts from that agreement too). 0: never.
     confirm_distance: float = 0.0
@@ -301,6 +306,7 @@ METHOD_PRESETS: dict[Method, dict[str, Any]] = {
         # Particles carry guesses of the odometry's remaining drift and turn scale error, centred on what land
         # navigation's fit measured, until the learned calibration takes those errors out.
         "particle_filter.drift_sigma": 0.01,
+        "particle_filter.likelihood_exponent": 0.3,
         "particle_filter.scale_sigma": 0.01,
         "particle_filter.length_sigma": 0.01,
         "search.converge_heading_std": 0.05,

@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.config import LocalizerConfig, Method, make_config
 from antnav.localization.dominant_points import DominantPoints
-from antnav.localization.geometry import sensor_points, wrap_angle
+from antnav.localization.geometry import compose, relative, sensor_points, wrap_angle
 from antnav.localization.land_navigation import LandNavigator, Match, MatchStatus
 from antnav.localization.odometry_calibration import OdometryCalibration
 from antnav.localization.particle_filter import ParticleFilter
@@ -139,8 +139,11 @@ class Localizer:
         self._converged_for = 0.0
         self._last_corner = -math.inf  # time of the newest DP (the robot just passed a corner)
         self._confirmed = True  # the filter's hypothesis was confirmed by a unique land-navigation match
-        self._agreed_at = -math.inf  # the last time land navigation's pose agreed closely with the filter's
-        self._disagreed_at = -math.inf  # ... and the last time it did not
+        #: (time, land navigation's pose, odometry pose) of its last close agreement with the filter ...
+        self._agreed: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
+        self._disagreed_at = -math.inf  # ... and the last time it did not agree
+        #: Trace arc (m) since which cross-checks put the robot at the filter's place but far from its pose.
+        self._far_since = math.inf
         self._boundary_since = 0.0
         self.divergences = 0
         if self.global_mode:
@@ -327,12 +330,13 @@ class Localizer:
             return
         self._matched_at_arc = arc
         path = self.dominant_points.points
-        if self.dominant_points.tail_error <= self.config.places.straight_tail * self.config.dominant_points.e_max:
+        straight = self.dominant_points.tail_error <= self.config.places.straight_tail * self.config.dominant_points.e_max
+        if straight:
             path = np.vstack([path, [[sx, sy]]])
         if self.phase == Phase.FOLLOW_MATCH:
             self._place_land_navigation(navigator, path)
         elif self.filter_active and self.config.search.cross_check:
-            self._cross_check(navigator, path)
+            self._cross_check(navigator, path, compare_pose=straight)
 
     def _forget_path(self) -> None:
         """Drop the DP chain and the trace: they no longer describe the boundary the robot is on."""
@@ -340,6 +344,7 @@ class Localizer:
         self.calibration.forget_path()
         self._trace.clear()
         self._matched_at_arc = -math.inf
+        self._far_since = math.inf
 
     def _record_trace(self, sx: float, sy: float) -> None:
         if self._trace:
@@ -418,16 +423,19 @@ class Localizer:
             length = np.array([p.stretch for p in places])
         self.filter.seed_gaussian(np.array(poses), sigma, drift=drift, scale=scale, length=length)
         self._confirmed = confirmed
+        self._far_since = math.inf
         self.filter_active = True
         self._seeded_at = self.time
         self._seed_position_std = self.filter.position_std  # a mixture of hypotheses starts wide
         self._converged_for = 0.0
         self._set_phase(Phase.SYSTEMATIC_SEARCH, "seeded", detail=detail)
 
-    def _cross_check(self, navigator: PlaceMatcher, path: NDArray[np.float64]) -> None:
+    def _cross_check(self, navigator: PlaceMatcher, path: NDArray[np.float64], compare_pose: bool) -> None:
         """Land navigation keeps watching the filter: when it is sure the robot is somewhere the filter's
         estimate is not, or its pose there is far from the filter's, the filter is wrong and is seeded
-        there again; otherwise it confirms the filter."""
+        there again; otherwise it confirms the filter. Poses are compared only with ``compare_pose``: while
+        the robot turns a corner that no DP marks yet, the path ends at the previous corner and its pose
+        is extrapolated by odometry through the turn, a few decimetres off along the edge."""
         match = navigator.match(path)
         self.match = match
         if match.status != MatchStatus.MATCHED:
@@ -441,21 +449,26 @@ class Localizer:
         ring, arc = navigator.place_of(sensor_points(mean, self.sensor_offset))
         support = navigator.mass_near(match, ring, arc - path_length_after(self.trace, path))
         cfg = self.config.search
-        far = math.dist(pose[:2], mean[:2]) > cfg.cross_check_distance
+        far = compare_pose and math.dist(pose[:2], mean[:2]) > cfg.cross_check_distance
+        arc = self._trace[-1][2]
+        self._far_since = min(self._far_since, arc) if far else math.inf
+        # Once localized, the disagreement must persist along the boundary, past the corner being turned.
+        far_for_sure = far and (
+            self.phase not in LOCALIZED_PHASES or arc - self._far_since >= cfg.cross_check_persistence
+        )
         if (
             support < 1.0 - self.config.places.decide_probability
-            or far
-            or (abs(float(wrap_angle(pose[2] - mean[2]))) > cfg.cross_check_heading)
+            or far_for_sure
+            or (compare_pose and abs(float(wrap_angle(pose[2] - mean[2]))) > cfg.cross_check_heading)
         ):
             self.divergences += 1
             self._event("diverged", pose=mean, detail=f"land navigation says {detail}")
             self._seed([pose], confirmed=True, detail=f"{detail} (cross-check)", places=(best,))
             return
         self._confirmed = True
-        close = math.dist(pose[:2], mean[:2]) <= cfg.confirm_distance
-        if close and abs(float(wrap_angle(pose[2] - mean[2]))) <= cfg.confirm_heading:
-            self._agreed_at = self.time
-        else:
+        if compare_pose and self._close(pose, mean):
+            self._agreed = (self.time, pose, np.array(self._odom))
+        elif compare_pose:
             self._disagreed_at = self.time
         if self.phase == Phase.LOCALIZED and self.config.odometry.learn:
             self._learn_calibration(navigator, ring, arc)
@@ -511,7 +524,14 @@ class Localizer:
         if not work.enabled:
             return
         back_long_enough = self.time - self._boundary_since >= work.min_boundary_time
-        if self.phase == Phase.LOCALIZED and settled and back_long_enough and self._after_corner(self._boundary_since):
+        undisputed = self._far_since == math.inf  # land navigation does not put the robot elsewhere just now
+        if (
+            self.phase == Phase.LOCALIZED
+            and settled
+            and back_long_enough
+            and undisputed
+            and self._after_corner(self._boundary_since)
+        ):
             self.wall_follower.search()
             self.work_pattern.target = None
             self._set_phase(Phase.WORK, "work")
@@ -522,10 +542,21 @@ class Localizer:
 
     def _agreed_recently(self) -> bool:
         """Did land navigation, sure of the place, put the robot where the filter has it, within
-        confirm_distance and confirm_heading, in the last converge_window seconds? Its rigid fit pins the
-        position along the boundary down from the corners of the whole path, which the filter alone learns
-        only at the next corner."""
-        return self.time - self._agreed_at <= self.config.search.converge_window
+        confirm_distance and confirm_heading, in the last converge_window seconds, and is the filter still
+        where that fix has gone since by odometry? Land navigation's rigid fit pins the position along the
+        boundary down from the corners of the whole path, which the filter alone learns only at the next
+        corner; along a straight edge the filter's cloud may drift away from it again."""
+        if self._agreed is None or self.time - self._agreed[0] > self.config.search.converge_window:
+            return False
+        _, pose, odom = self._agreed
+        carried = compose(pose, relative(odom, np.array(self._odom)))
+        return self._close(carried, self.filter.estimate()[0])
+
+    def _close(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
+        cfg = self.config.search
+        return math.dist(a[:2], b[:2]) <= cfg.confirm_distance and (
+            abs(float(wrap_angle(a[2] - b[2]))) <= cfg.confirm_heading
+        )
 
     def _after_corner(self, since: float) -> bool:
         """Has the robot passed a corner after ``since``, and recently enough (``converge_window``)?"""

@@ -56,6 +56,11 @@ class ParticleFilterConfig:
     alpha_scale: float = 2.0
     #: Likelihood of a particle whose predicted reading agrees with the measurement; 1 - w_hat otherwise.
     w_hat: float = 0.8
+    #: Each reading's likelihood is raised to this power (tempering). The paper's model takes readings as
+    #: independent coin flips; a real floor errs in runs (a bare patch, a shadow, a wet stripe give dozens
+    #: of wrong readings in a row), and counted as independent they collapse the cloud onto a wrong place
+    #: within half a second. 1: the paper's independent readings.
+    likelihood_exponent: float = 1.0
     #: True: Bayesian accumulation of weights. False: paper-era behaviour, weights overwritten each step.
     accumulate_weights: bool = True
     #: Low-variance resampling when the effective sample size drops below this fraction of N (paper era: 0.9).
@@ -92,6 +97,8 @@ class ParticleFilterConfig:
             raise ValueError(f"alpha_scale must be non-negative, got {self.alpha_scale}")
         if not 0.5 < self.w_hat < 1.0:
             raise ValueError(f"w_hat must lie strictly between 0.5 and 1 (paper: 0.8), got {self.w_hat}")
+        if not 0.0 < self.likelihood_exponent <= 1.0:
+            raise ValueError(f"likelihood_exponent must lie in (0, 1], got {self.likelihood_exponent}")
         if not 0.0 <= self.resample_ess_fraction <= 1.0:
             raise ValueError(f"resample_ess_fraction must lie in [0, 1], got {self.resample_ess_fraction}")
         if not 0.0 <= self.agreement_smoothing < 1.0:
@@ -440,7 +447,7 @@ class ParticleFilter:
         # can never all vanish. Single weights may underflow to 0 after hundreds of disagreements; that
         # particle is then simply never resampled again. The paper-era variant overwrites them instead.
         prior = self._weights if cfg.accumulate_weights else 1.0
-        weights = prior * likelihood
+        weights = prior * (likelihood if cfg.likelihood_exponent == 1.0 else likelihood**cfg.likelihood_exponent)
         self._set_state(self._particles, weights / weights.sum())
         if self.ess < cfg.resample_ess_fraction * len(weights):
             self.resample()

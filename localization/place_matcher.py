@@ -184,21 +184,28 @@ class PlaceMatcher:
 
     def fit(self, points: NDArray[np.float64], ring: Ring, priors: Priors) -> RingFit:
         """The path fitted on ``ring`` at every offset, summed over the stretches: the evidence of an offset is
-        the sum over stretches (uniform prior), its drift, scale and cost those of its best stretch."""
-        stretches = self.config.stretches
+        the sum over stretches (uniform prior); its cost is the best stretch's, and its drift, scale and
+        stretch the averages over the stretches weighted by their evidence (a path that fits several
+        stretches alike gets a moderate one, not the grid's extreme)."""
+        stretches = np.asarray(self.config.stretches)
         fits = fit_ring_batch([self.path_cells(points, ring, s) for s in stretches], ring, priors)
         evidence = fits.log_evidence
-        best = np.argmax(evidence, axis=0)
-        cells = np.arange(ring.cells)
-        top = evidence[best, cells]
-        log_evidence = top + np.log(np.exp(evidence - top).sum(axis=0) / len(stretches))
+        top = evidence.max(axis=0)
+        weights = np.exp(evidence - top)
+        total = weights.sum(axis=0)
+        log_evidence = top + np.log(total / len(stretches))
+        weights /= total
+
+        def average(values: NDArray[np.float64]) -> NDArray[np.float64]:
+            return (weights * values).sum(axis=0)
+
         return RingFit(
             ring,
-            fits.cost[best, cells],
+            fits.cost.min(axis=0),
             log_evidence,
-            fits.drift[best, cells],
-            fits.scale[best, cells],
-            np.asarray(stretches)[best],
+            average(fits.drift),
+            average(fits.scale),
+            average(np.broadcast_to(stretches[:, None], fits.cost.shape)),
         )
 
     def posterior(
