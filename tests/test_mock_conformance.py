@@ -274,7 +274,7 @@ def test_full_keeps_driving_on_wheel_drop(field):
 
 def test_stop_ends_streams_and_goes_off(client):
     client.send(START, STREAM, 1, 35)
-    assert len(client.frames_with(2, 3)) == 3
+    assert len(client.frames_with(2, 3)) >= 3  # the stream runs (one read may bring more than three frames)
     client.send(STOP)
     client.drain(quiet=0.3)  # longer than this VM's worst scheduling stalls (~160 ms): Stop has been read
     assert client.read_for(0.1) == b""  # no stream
