@@ -178,6 +178,8 @@ def execute(
                     options.boundary,
                     robot_id=options.robot_id,
                     overwrite=options.overwrite,
+                    # A simulator waits for the disk (nothing is late there); a real robot's log may drop.
+                    lossless=not getattr(robot, "real_time", True),
                     time_base_ns=live.time_base_ns if live is not None else None,
                     forward=live.send if live is not None else None,
                 )

@@ -110,6 +110,9 @@ def _close_open_robots() -> None:
 class Create2:
     """An iRobot Create 2 on a serial port; see the module docstring for connection, safety and time."""
 
+    #: The robot streams on its own clock (see :attr:`antnav.driver.interface.Robot.real_time`).
+    real_time = True
+
     def __init__(
         self,
         port: str,

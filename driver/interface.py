@@ -54,6 +54,11 @@ class Robot(Protocol):
 
     #: Position (x, y) in base_link, metres, of the sensor that gives the binary floor signal.
     sensor_offset: tuple[float, float]
+    #: True when samples come on the robot's own clock (a Create 2 streams every 15 ms, whatever the laptop
+    #: does), so a loop that falls behind loses real time; False for a simulator that makes the next sample
+    #: when asked, as fast as the CPU goes: nothing is late there, and the log waits for the disk instead of
+    #: dropping records.
+    real_time: bool
 
     def next_sample(self, timeout: float) -> RobotSample:
         """Block until the next sensor reading (at most ``timeout`` wall seconds).

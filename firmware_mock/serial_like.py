@@ -78,6 +78,9 @@ def cliff_sensor_name(offset: tuple[float, float]) -> str | None:
 class SerialLikeRobot:
     """A :class:`antnav.driver.interface.Robot` over a world, with the serial path's ingredients."""
 
+    #: Samples are made on demand, in robot time (see :attr:`antnav.driver.interface.Robot.real_time`).
+    real_time = False
+
     def __init__(
         self,
         world: World,

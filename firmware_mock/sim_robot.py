@@ -21,6 +21,9 @@ PAPER_SENSOR_OFFSET = (0.3, 0.0)
 class SimulatedRobot:
     """A robot whose samples come from a :class:`SimulatedWorld` every ``period`` seconds of robot time."""
 
+    #: Samples are made on demand, as fast as the CPU goes (see :attr:`antnav.driver.interface.Robot.real_time`).
+    real_time = False
+
     def __init__(
         self,
         world: SimulatedWorld,

@@ -6,8 +6,10 @@ second with an fsync, so a killed process or a power cut loses at most about a s
 complete files keep mcap's chunking, compression and index. Each flushed chunk carries a CRC, so a reader
 can tell a damaged chunk from a sound one and skip only that.
 
-The queue between the loop and the writer is bounded (:data:`QUEUE_LIMIT` records): a disk slower than
-the loop costs records, never the loop's memory or time. What is dropped is counted
+The queue between the loop and the writer is bounded (:data:`QUEUE_LIMIT` records): on a real-time robot a
+disk slower than the loop costs records, never the loop's memory or time. A ``lossless`` recorder (the loop
+of a simulator that makes samples as fast as the CPU goes, where nothing can be late) waits for the disk
+instead, so such a log is always complete. What is dropped is counted
 (:attr:`Recorder.dropped`, the ``recorder_dropped`` field of every state message) and said in the log
 itself (a ``/antnav/log`` warning at the next flush); replay reports the ticks it lacks.
 
@@ -117,11 +119,14 @@ class Recorder:
         time_base_ns: int | None = None,
         overwrite: bool = False,
         queue_limit: int = QUEUE_LIMIT,
+        lossless: bool = False,
         forward: Callable[[str, int, bytes], None] | None = None,
     ) -> None:
         """``forward(topic, log_time, data)``, called on the writer thread with every message it writes (encoded
-        once), feeds the Foxglove live server (:meth:`antnav.transport.foxglove_live.LiveServer.send`)."""
+        once), feeds the Foxglove live server (:meth:`antnav.transport.foxglove_live.LiveServer.send`).
+        ``lossless``: a full queue makes the caller wait for the writer instead of dropping the record."""
         self.path = Path(path)
+        self.lossless = lossless
         self._forward = forward
         self.robot_id = robot_id
         self.flush_interval = float(flush_interval)
@@ -213,11 +218,20 @@ class Recorder:
     def _put(self, fn: Callable[..., None], *args: Any) -> None:
         if self._error is not None:
             raise RecorderError(f"writing the log {str(self.path)!r} failed: {self._error}") from self._error
-        if not self._closed:
-            try:
-                self._queue.put_nowait((fn, args))
-            except queue.Full:  # the disk is slower than the loop: lose this record, not the loop's pace
-                self.dropped += 1
+        if self._closed:
+            return
+        if self.lossless:
+            while True:  # wait for the writer, but not for one that has failed and no longer drains
+                try:
+                    self._queue.put((fn, args), timeout=0.1)
+                    return
+                except queue.Full:
+                    if self._error is not None or not self._thread.is_alive():
+                        raise RecorderError(f"writing the log {str(self.path)!r} failed: {self._error}") from None
+        try:
+            self._queue.put_nowait((fn, args))
+        except queue.Full:  # the disk is slower than the loop: lose this record, not the loop's pace
+            self.dropped += 1
 
     # -- the writer thread ----------------------------------------------------------------------------
     def _run(self) -> None:

@@ -324,6 +324,37 @@ def test_a_full_queue_drops_records_counts_them_and_says_so_in_the_log(tmp_path,
     assert f"{rec.dropped} in all" in warning.message and warning.level == foxglove.LogLevel.Warning.value
 
 
+def test_a_lossless_recorder_waits_for_a_slow_disk_and_keeps_every_record(tmp_path, boundary):
+    path = tmp_path / "simulated.mcap"
+    gate = threading.Event()
+    rec = Recorder(path, RUN_INFO, boundary, queue_limit=10, lossless=True)
+    rec._put(gate.wait)  # the writer hangs on its first record until the loop has filled the queue
+    writer = threading.Thread(target=lambda: [rec.tick(tick_record(i)) for i in range(50)])
+    writer.start()
+    deadline = time.monotonic() + 10.0
+    while rec._queue.qsize() < 10 and time.monotonic() < deadline:  # the loop is now waiting on the full queue
+        time.sleep(0.01)
+    assert writer.is_alive() and rec.dropped == 0
+    gate.set()
+    writer.join(10.0)
+    rec.close()
+    assert rec.dropped == 0 and _input_ticks(path) == list(range(50))
+
+
+def test_a_lossless_recorder_whose_writer_failed_raises_instead_of_waiting_forever(tmp_path, boundary):
+    rec = Recorder(tmp_path / "broken.mcap", RUN_INFO, boundary, queue_limit=2, lossless=True)
+
+    def fail() -> None:
+        raise OSError("disk gone")
+
+    rec._put(fail)
+    with pytest.raises(RecorderError, match="disk gone"):
+        for i in range(100):
+            rec.tick(tick_record(i))
+    with pytest.raises(RecorderError):
+        rec.close()
+
+
 def test_not_mcap_and_foreign_mcap_give_one_line_errors(tmp_path):
     text = tmp_path / "notes.mcap"
     text.write_text("hello")
