@@ -1,14 +1,24 @@
 """The iRobot Create 2 over its serial Open Interface, as a :class:`antnav.driver.interface.Robot`.
 
-Connect: Start, then **Full** mode (Safe mode would stop the motors and drop to Passive at every cliff
-crossing, and a cliff sensor is our boundary sensor), verified from packet 35, then a stream of the
-packets below every 15 ms. Full mode has no built-in safety, so the driver does it in software, on the
-reader thread, for every frame (see :class:`SafetyConfig`):
+Connect: Start and a stream of the packets below every 15 ms, in Passive first: a robot on a powered
+charger (its home base, or the charger's plug; packets 34 and 21) is refused with :class:`RobotCharging`
+before it could move, and left in Passive to charge. Then **Full** mode (Safe mode would stop the motors
+and drop to Passive at every cliff crossing, and a cliff sensor is our boundary sensor), verified from
+packet 35. A robot that started at 19200 baud (``baud=19200``: Clean held 10 s at power-off) is switched
+to 115200 first with the Baud command (129), and the port with it: the loop's 52-byte frame needs more
+than the 28 bytes a 15 ms slot carries at 19200. A robot that does not answer is woken by a pulse on its
+BRC pin when the cable wires it to a control line (``brc="rts"``/``"dtr"``, :mod:`antnav.driver.brc`),
+which also keeps a robot held in Passive from falling asleep after 5 minutes. ``drive=False`` opens a
+read-only session that stays in Passive (``antnav status``).
+
+Full mode has no built-in safety, so the driver does it in software, on the reader thread, for every
+frame (see :class:`SafetyConfig`):
 
 - wheel drop (packet 7 bits 2-3), bumper (bits 0-1, configurable), an unrequested mode change (a button,
-  the dock, a low battery; packet 35), a low battery (25/26): the wheels are stopped at once and a
-  :class:`SafetyStop` is latched: ``next_sample`` raises it once, ``drive`` raises it until
-  :meth:`Create2.rearm`. After a mode change the robot is left stopped in Passive.
+  the dock, a low battery; packet 35), a charger appearing (34: :class:`ChargerConnected`), a low battery
+  (25/26: :class:`LowBattery`): the wheels are stopped at once and a :class:`SafetyStop` is latched:
+  ``next_sample`` raises it once, ``drive`` raises it until :meth:`Create2.rearm`. After a mode change
+  the robot is left stopped in Passive.
 - no valid frame for ``stream_timeout`` (100 ms wall time): the wheels are stopped, ``next_sample``
   raises :class:`RobotTimeout` once, ``drive`` keeps the wheels stopped (without raising: ``next_sample``
   reports the loss, and a command racing with the report must not end a run; the same for a write to a
@@ -19,7 +29,8 @@ reader thread, for every frame (see :class:`SafetyConfig`):
 
 Exit of the context manager, :meth:`close`, any exception through ``with``, Ctrl-C, SIGTERM, SIGHUP and
 SIGQUIT (turned into ``SystemExit`` while a Create2 is open in the main thread) and interpreter exit all
-stop the wheels, pause the stream and leave the robot in Passive (Start, 128) so it charges. Deaths no
+stop the wheels, pause the stream and leave the robot in Passive (Start, 128) so it charges; after
+:meth:`Create2.seek_dock` they leave it to its own docking behaviour instead. Deaths no
 handler sees (SIGKILL, the OOM killer, a native crash) and freezes (SIGSTOP, Ctrl-Z) are covered by the
 dead man (:mod:`antnav.driver.dead_man`), a watcher process started with the port that sends the same stop
 (:data:`DEAD_MAN_STOP`) the moment this process is gone; when the watcher dies instead, the driver stops
@@ -42,16 +53,36 @@ import signal
 import threading
 import time
 import weakref
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import FrameType, TracebackType
 
+from antnav.driver.brc import BRC_LINES, WAKE_BOOT, WAKE_PULSE, KeepAwake
 from antnav.driver.dead_man import DeadMan, DeadManError
-from antnav.driver.errors import PortClosed, RobotModeError, RobotNotAnswering, StreamTooLarge, WrongBaud
+from antnav.driver.errors import (
+    ChargerConnected,
+    LowBattery,
+    PortClosed,
+    RobotCharging,
+    RobotModeError,
+    RobotNotAnswering,
+    StreamTooLarge,
+    WrongBaud,
+)
 from antnav.driver.floor_signal import FloorSignal, FloorSpec, open_floor_signal
 from antnav.driver.interface import RobotError, RobotSample, RobotTimeout, SafetyStop
 from antnav.driver.oi import codec
-from antnav.driver.oi.spec import STREAM_PERIOD, OIMode
+from antnav.driver.oi.spec import (
+    BAUD_RATES,
+    BAUD_SETTLE,
+    CHARGING_STATE_NAMES,
+    DEFAULT_BAUD,
+    HOME_BASE,
+    INTERNAL_CHARGER,
+    STREAM_PERIOD,
+    ChargingState,
+    OIMode,
+)
 from antnav.driver.oi.stream import StreamParser
 from antnav.driver.robot_model import CREATE2, RobotModel
 from antnav.driver.serial_session import RESYNC, SerialSession
@@ -70,8 +101,20 @@ QUEUE_LENGTH = 256
 #: Connect: attempts of Start/Full/Stream, and how long each waits for a frame in Full mode.
 CONNECT_ATTEMPTS = 3
 CONNECT_WAIT = 1.0
+#: query_mode(): how long to wait for the one-byte answer.
+QUERY_WAIT = 0.3
+#: reset(): the banner is complete once the robot has been silent this long (at most RESET_WAIT).
+RESET_QUIET = 0.5
+RESET_WAIT = 10.0
 #: Pause after a mode command before the next command (the older SCI spec asks for >= 20 ms).
 MODE_SETTLE = 0.05
+#: The stream always runs at this rate: a robot found at a lower one is switched (Baud, 129).
+STREAM_BAUD = DEFAULT_BAUD
+#: Packet 21 states that mean a charger is connected (Fault is left out: a battery fault without a charger
+#: must not keep the robot from driving forever).
+CHARGER_STATES = frozenset(
+    {ChargingState.RECONDITIONING, ChargingState.FULL_CHARGING, ChargingState.TRICKLE, ChargingState.WAITING}
+)
 #: close(): how long to wait for a frame that confirms the wheels stopped.
 STOP_CONFIRM_WAIT = 0.2
 #: What the dead man writes when this process is gone or frozen: complete any half-written command, stop
@@ -115,23 +158,41 @@ class Create2:
         port: str,
         floor: FloorSignal | FloorSpec | str = "cliff:right",
         *,
-        baud: int = 115200,
+        baud: int = DEFAULT_BAUD,
+        brc: str | None = None,
         safety: SafetyConfig | None = None,
         model: RobotModel = CREATE2,
+        max_speed: float | None = None,
+        extra_packets: tuple[int, ...] = (),
+        drive: bool = True,
     ) -> None:
+        """``baud``: the rate the robot talks at now (115200, or 19200; the stream runs at 115200 either
+        way). ``brc``: the control line wired to BRC (``rts``, ``dtr``) or None. ``max_speed`` (m/s) caps
+        the faster wheel of every drive command, both wheels scaled together so the curvature stays.
+        ``extra_packets`` are streamed besides the loop's. ``drive=False``: a read-only session in Passive."""
+        if baud not in BAUD_RATES or baud > STREAM_BAUD:
+            raise ValueError(f"baud {baud} is not one the OI starts at (115200 or 19200)")
+        if brc is not None and brc not in BRC_LINES:
+            raise ValueError(f"BRC line {brc!r} must be one of {', '.join(BRC_LINES)} or None")
+        if max_speed is not None and not 0.0 < max_speed <= model.max_wheel_speed:
+            raise ValueError(f"max speed {max_speed} m/s must be within (0, {model.max_wheel_speed}]")
         self.port = port
         self.baud = baud
+        self.brc = brc
         self.safety = safety or SafetyConfig()
         self.model = model
+        self.drives = drive
+        self.max_wheel_speed = model.max_wheel_speed if max_speed is None else max_speed
         self.floor = open_floor_signal(floor)
         self.sensor_offset = self.floor.offset
-        self.packet_ids = tuple(dict.fromkeys((*LOOP_PACKETS, *self.floor.packet_ids)))
+        self.packet_ids = tuple(dict.fromkeys((*LOOP_PACKETS, *self.floor.packet_ids, *extra_packets)))
         length = codec.stream_frame_length(self.packet_ids)
-        capacity = codec.slot_capacity(baud)
+        capacity = codec.slot_capacity(STREAM_BAUD)
         if length > capacity:
+            self.floor.close()
             raise StreamTooLarge(
-                f"the stream needs {length} bytes per 15 ms frame but only {capacity} fit at {baud} baud "
-                "(the robot would corrupt it): request fewer packets or a higher baud rate"
+                f"the stream needs {length} bytes per 15 ms frame but only {capacity} fit at {STREAM_BAUD} baud "
+                "(the robot would corrupt it): request fewer packets"
             )
         self.parser = StreamParser(self.packet_ids)
         self._cond = threading.Condition()
@@ -151,10 +212,23 @@ class Create2:
         self._moving = False
         self._last_drive_wall = time.monotonic()
         self._closed = False
+        self._docking = False
+        self._keep_awake = KeepAwake()
+        self._brc_low = False
+        #: Raw received bytes while a caller listens (the mode query and the Reset banner of a status).
+        self._capture: bytearray | None = None
+        #: Packet 35 as the robot answered it before this session's Start (read-only sessions; None: silent).
+        self.mode_before: int | None = None
         self._previous_handlers: dict[int, Callable[[int, FrameType | None], object] | int | None] = {}
         self._dead_man: DeadMan | None = None
         try:
-            self.session = SerialSession(port, baud, self, reopen_interval=self.safety.recovery_interval)
+            self.session = SerialSession(
+                port,
+                baud,
+                self,
+                reopen_interval=self.safety.recovery_interval,
+                idle_lines=(brc,) if brc is not None else (),
+            )
         except BaseException:
             self.floor.close()
             raise
@@ -190,7 +264,7 @@ class Create2:
 
     # -- connecting ----------------------------------------------------------------------------------------
     def _send_mode_and_stream(self) -> None:
-        """Resync, Start, Full, Stream: the sequence for connect and for every recovery."""
+        """Resync, Start, Full, Stream: the sequence of every recovery (the port is at the stream's rate)."""
         self._mode_grace_until = time.monotonic() + self.safety.mode_grace + 2 * MODE_SETTLE
         self._expected_mode = OIMode.FULL
         self.session.write(RESYNC + codec.start())
@@ -199,28 +273,64 @@ class Create2:
         time.sleep(MODE_SETTLE)
         self.session.write(codec.stream(self.packet_ids))
 
+    def _start_and_stream(self) -> float:
+        """Passive and the stream at 115200, switching a robot that talks at ``baud`` first; when it was sent."""
+        if self.baud != STREAM_BAUD:
+            self.session.set_baud(self.baud)
+            self.session.write(RESYNC + codec.start())  # Baud is refused in Off
+            time.sleep(MODE_SETTLE)
+            self.session.write(codec.baud(STREAM_BAUD))
+            time.sleep(BAUD_SETTLE)  # the robot switches once it has the command; nothing is sent meanwhile
+            self.session.set_baud(STREAM_BAUD)
+        self._expected_mode = OIMode.PASSIVE
+        self.session.write(RESYNC + codec.start())
+        time.sleep(MODE_SETTLE)
+        sent = time.monotonic()
+        self.session.write(codec.stream(self.packet_ids))
+        return sent
+
+    def _await_frame(self, sent: float, mode: OIMode | None = None) -> RobotSample | None:
+        """The first sample received after ``sent`` (in ``mode``, if given) within CONNECT_WAIT; None if none."""
+        deadline = sent + CONNECT_WAIT
+        with self._cond:
+            while True:
+                latest = self.latest
+                if latest is not None and latest.wall_time > sent and (mode is None or latest.packets[35] == mode):
+                    return latest
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self._cond.wait(remaining)
+
     def _connect(self) -> None:
         seen_mode: int | None = None
+        woke = False
+        if not self.drives:
+            self.mode_before = self.query_mode()
         for _ in range(CONNECT_ATTEMPTS):
-            self._send_mode_and_stream()
+            sent = self._start_and_stream()
+            passive = self._await_frame(sent)
+            if passive is None:
+                if self.brc is not None and not woke:
+                    woke = True
+                    self._wake()
+                continue
+            seen_mode = passive.packets[35]
+            if not self.drives:
+                self._queue.clear()
+                return
+            self._refuse_a_charger(passive.packets)
+            self._mode_grace_until = time.monotonic() + self.safety.mode_grace + 2 * MODE_SETTLE
+            self._expected_mode = OIMode.FULL
             sent = time.monotonic()
-            deadline = sent + CONNECT_WAIT
-            with self._cond:
-                while True:
-                    latest = self.latest
-                    if latest is not None and latest.wall_time > sent:
-                        seen_mode = latest.packets[35]
-                        if seen_mode == OIMode.FULL:
-                            break
-                    remaining = deadline - time.monotonic()
-                    if remaining <= 0:
-                        break
-                    self._cond.wait(remaining)
-                if seen_mode == OIMode.FULL:
-                    self._queue.clear()  # frames from before Full are not the loop's business
-                    self._last_frame_wall = time.monotonic()
-                    self._armed = True
-                    return
+            self.session.write(codec.full())
+            full = self._await_frame(sent, OIMode.FULL)
+            if full is not None:
+                self._queue.clear()  # frames from before Full are not the loop's business
+                self._last_frame_wall = time.monotonic()
+                self._armed = True
+                return
+            seen_mode = self.latest.packets[35] if self.latest is not None else seen_mode
         if seen_mode is not None:
             raise RobotModeError(
                 f"the robot on {self.port} stays in {_mode_name(seen_mode)} mode after Full (132): take it off the "
@@ -228,26 +338,110 @@ class Create2:
             )
         raise self._silence_error(f"no stream from the robot on {self.port} after {CONNECT_ATTEMPTS} tries")
 
+    def _refuse_a_charger(self, packets: Mapping[int, int]) -> None:
+        """On a powered charger: stay in Passive (it charges there) and refuse before anything moves."""
+        where = _charger_names(packets[34])
+        state = packets[21]
+        if not where and state not in CHARGER_STATES:
+            return
+        with contextlib.suppress(RobotError):
+            self.session.write(codec.pause_resume_stream(False))
+        name = CHARGING_STATE_NAMES.get(ChargingState(state), str(state)) if state <= 5 else str(state)
+        raise RobotCharging(
+            f"the robot on {self.port} is on a powered charger ({where or 'charging'}; charging state {name!r}): "
+            "antnav does not drive it off its dock or charger cable; take it off the dock or unplug the charger "
+            "(`antnav status` shows both)"
+        )
+
+    def _wake(self) -> None:
+        """Pulse BRC low (1 s, too long to count as a baud-change pulse) and give the robot time to come up."""
+        with contextlib.suppress(PortClosed):
+            self._set_brc(True)
+            time.sleep(WAKE_PULSE)
+            self._set_brc(False)
+            time.sleep(WAKE_BOOT)
+
+    def _set_brc(self, low: bool) -> None:
+        assert self.brc is not None
+        self.session.set_line(self.brc, low)
+        self._brc_low = low
+
+    def query_mode(self) -> int | None:
+        """Packet 35 asked once with Sensors (142), the stream paused; None when the robot does not answer (Off,
+        asleep, another rate). For a look at the robot before this session changed its mode."""
+        self.session.write(codec.pause_resume_stream(False))
+        time.sleep(MODE_SETTLE)  # frames in flight arrive before the answer is listened for
+        self._capture = bytearray()
+        try:
+            self.session.write(codec.sensors(35))
+            deadline = time.monotonic() + QUERY_WAIT
+            while not self._capture and time.monotonic() < deadline:
+                time.sleep(0.005)
+            answer = bytes(self._capture)
+        finally:
+            self._capture = None
+        return answer[0] if len(answer) == 1 and answer[0] <= OIMode.FULL else None
+
+    def reset(self) -> str:
+        """Reset (7): the robot reboots, prints its banner (a few seconds on a real one) and ends in Off at
+        115200; then Passive and the stream again. Returns the banner's text (read-only sessions only)."""
+        if self.drives:
+            raise RobotError("Reset is for read-only sessions (antnav status --reset): it would end the run")
+        self._capture = bytearray()
+        try:
+            self.session.write(codec.reset())
+            start = last_change = time.monotonic()
+            seen = 0
+            while time.monotonic() - start < RESET_WAIT:
+                time.sleep(0.02)
+                if len(self._capture) != seen:
+                    seen, last_change = len(self._capture), time.monotonic()
+                elif seen and time.monotonic() - last_change >= RESET_QUIET:
+                    break
+            banner = bytes(self._capture)
+        finally:
+            self._capture = None
+        self.baud = DEFAULT_BAUD  # Reset is a power-on: the robot talks 115200 now
+        for _ in range(CONNECT_ATTEMPTS):
+            if self._await_frame(self._start_and_stream()) is not None:
+                self._queue.clear()
+                return banner.decode("ascii", "replace")
+        raise self._silence_error(f"no stream from the robot on {self.port} after its Reset")
+
     def _silence_error(self, what: str) -> RobotError:
         """Why no frame arrives, from what the port delivered: nothing, text only, or garbage."""
         received = self.session.bytes_received
         garbage = self.parser.bytes_discarded - self.parser.text_bytes
         if received == 0:
+            if self.brc is not None:
+                wake = f"BRC was pulsed on {self.brc.upper()} and it stayed silent: the cable may not wire BRC"
+            else:
+                wake = "asleep after 5 minutes in Passive? press Clean once, or wire BRC and pass --brc rts|dtr"
             return RobotNotAnswering(
                 f"{what}: nothing received at {self.baud} baud; is it switched on (press Clean once), the cable "
-                "seated, and the baud right (115200; 19200 after holding Clean 10 s at power-off)?"
+                f"seated, the baud right ({self._baud_advice()})? {wake}"
             )
         if garbage > 0.5 * received:
             return WrongBaud(
                 f"{what}: {received} bytes received but no valid frame, only garbage: the robot runs at another "
-                f"baud rate than {self.baud} (try --baud 19200) or this is not a Create 2"
+                f"baud rate ({self._baud_advice()}) or this is not a Create 2"
             )
         return RobotNotAnswering(
             f"{what}: the robot sends text but no stream ({received} bytes); power-cycle it or check the cable"
         )
 
+    def _baud_advice(self) -> str:
+        if self.baud == STREAM_BAUD:
+            return "try --baud 19200: a robot powered off with Clean held 10 s starts at 19200"
+        return (
+            f"it answered neither at {self.baud} nor after the switch to {STREAM_BAUD}; remove the battery a "
+            "moment to bring it back to 115200"
+        )
+
     # -- the reader thread (LinkHandler) -------------------------------------------------------------------
     def on_bytes(self, data: bytes, wall_time: float) -> None:
+        if self._capture is not None:
+            self._capture += data
         for frame in self.parser.feed(data):
             self._on_frame(frame.values, frame.raw, frame.slot * SLOT_MS / 1000.0, wall_time)
 
@@ -257,6 +451,8 @@ class Create2:
             self._lost = False
         if self._armed:
             self._check_safety(values, wall_time)
+        if self.brc is not None and not self._closed:
+            self._keep_awake_pulse(robot_time, values[35] == OIMode.PASSIVE)
         try:
             floor = self.floor.update(values, robot_time)
         except RobotError as exc:
@@ -281,6 +477,13 @@ class Create2:
             self.latest = sample
             self._cond.notify_all()
 
+    def _keep_awake_pulse(self, robot_time: float, passive: bool) -> None:
+        """In Passive, pulse BRC once a minute of robot time, so the robot never reaches its 5-minute sleep."""
+        level = self._keep_awake.update(robot_time, passive)
+        if level is not None:
+            with contextlib.suppress(RobotError):  # a line that fails was reported when the session opened
+                self._set_brc(level)
+
     def _check_safety(self, values: dict[int, int], wall_time: float) -> None:
         if self._latched is not None:
             return
@@ -297,12 +500,18 @@ class Create2:
                 "a button press, the dock, a low battery, or the dead man stopped this process while it was frozen",
                 leave_passive=True,
             )
+        elif values[34]:
+            self._trip(
+                f"a charger appeared ({_charger_names(values[34])}): stopped rather than drag it along",
+                kind=ChargerConnected,
+            )
         elif values[26] > 0 and values[25] < self.safety.low_battery_fraction * values[26]:
             percent = 100.0 * values[25] / values[26]
-            self._trip(f"battery low ({percent:.0f} % of {values[26]} mAh): charge it before driving on")
+            reason = f"battery low ({percent:.0f} % of {values[26]} mAh): charge it before driving on"
+            self._trip(reason, kind=LowBattery)
 
-    def _trip(self, reason: str, leave_passive: bool = False) -> None:
-        error = SafetyStop(f"safety stop: {reason}; wheels stopped")
+    def _trip(self, reason: str, leave_passive: bool = False, kind: type[SafetyStop] = SafetyStop) -> None:
+        error = kind(f"safety stop: {reason}; wheels stopped")
         with self.session.lock, contextlib.suppress(RobotError):  # a dead link: the stream watchdog reports it
             self._latched = error
             self._moving = False
@@ -387,6 +596,9 @@ class Create2:
         return RobotTimeout(f"no sensor frame for {timeout:.2f} s from {self.port}; recovering (power? cable?)")
 
     def drive(self, v: float, omega: float) -> None:
+        if not self.drives or self._docking:
+            why = "it is docking (Seek Dock)" if self._docking else "this session is read-only (drive=False)"
+            raise RobotError(f"drive({v}, {omega}) refused: {why}")
         if not (math.isfinite(v) and math.isfinite(omega)):
             self.stop()
             raise ValueError(f"drive(v, omega) needs finite numbers, got ({v}, {omega}); wheels stopped")
@@ -406,11 +618,12 @@ class Create2:
             self._moving = left != 0 or right != 0
 
     def _wheel_speeds_mm(self, v: float, omega: float) -> tuple[int, int]:
-        """(left, right) in mm/s, both scaled down together beyond the limit, so the curvature stays."""
+        """(left, right) in mm/s, both scaled down together beyond the limit (the wheels' or ``max_speed``), so
+        the curvature stays."""
         left, right = self.model.wheel_speeds(v, omega)
         peak = max(abs(left), abs(right))
-        if peak > self.model.max_wheel_speed:
-            scale = self.model.max_wheel_speed / peak
+        if peak > self.max_wheel_speed:
+            scale = self.max_wheel_speed / peak
             left, right = left * scale, right * scale
         limit = codec.MAX_WHEEL_SPEED_MM_S
         return (
@@ -427,9 +640,21 @@ class Create2:
         with contextlib.suppress(RobotError):
             self.session.write(codec.drive_direct(left=0, right=0))
 
+    def seek_dock(self) -> None:
+        """Hand the robot over to its own docking behaviour (Seek Dock, 143; it enters Passive and drives onto
+        its home base once it sees the dock's beams). The wheels are stopped first; from then on the driver's
+        safety checks are off (the robot's own behaviour has its bumpers and cliff sensors), drive() is
+        refused, and close() lets the behaviour go on instead of sending Start."""
+        with self.session.lock:
+            self._armed = False
+            self._docking = True
+            self._moving = False
+            self._expected_mode = OIMode.PASSIVE
+            self.session.write(codec.drive_direct(left=0, right=0) + codec.seek_dock())
+
     def rearm(self) -> None:
         """Clear a latched safety stop once its cause is gone: Full mode again, driving allowed."""
-        if self._latched is None:
+        if self._latched is None or self._docking:
             return
         self._send_mode_and_stream()
         self._latched = None
@@ -452,8 +677,13 @@ class Create2:
         _OPEN_ROBOTS.discard(self)
         self._restore_signal_handlers()
         try:
-            self._stop_and_confirm()
-            self.session.write(codec.pause_resume_stream(False) + codec.start())
+            if self._brc_low:
+                self._set_brc(False)
+            if self._docking:  # a stop or Start would end the docking behaviour
+                self.session.write(codec.pause_resume_stream(False))
+            else:
+                self._stop_and_confirm()
+                self.session.write(codec.pause_resume_stream(False) + codec.start())
         except RobotError:
             pass
         self._release()
@@ -499,6 +729,12 @@ class Create2:
             if signal.getsignal(signum) is _signal_to_exit and previous is not None:
                 signal.signal(signum, previous)
         self._previous_handlers.clear()
+
+
+def _charger_names(sources: int) -> str:
+    """The charging sources of packet 34, as words ('' for none)."""
+    names = [name for bit, name in ((HOME_BASE, "home base"), (INTERNAL_CHARGER, "internal charger")) if sources & bit]
+    return " and ".join(names)
 
 
 def _mode_name(value: int) -> str:

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import glob
 
-from antnav.driver.interface import RobotError, RobotTimeout
+from antnav.driver.interface import RobotError, RobotTimeout, SafetyStop
 
 
 class PortNotFound(RobotError):
@@ -36,6 +36,19 @@ class RobotModeError(RobotError):
 
 class StreamTooLarge(RobotError):
     """The requested stream does not fit in one 15 ms slot at the baud rate."""
+
+
+class RobotCharging(RobotError):
+    """The robot is on a powered charger (its home base or the internal charger's plug): antnav will not drive
+    it off dragging the cable or tearing it off its dock."""
+
+
+class ChargerConnected(SafetyStop):
+    """A charger appeared while driving (the robot ran onto its dock, somebody plugged it in)."""
+
+
+class LowBattery(SafetyStop):
+    """The battery fell below the safety limit while driving."""
 
 
 class PortClosed(RobotTimeout):

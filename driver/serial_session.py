@@ -1,7 +1,8 @@
 """The serial link to a Create 2: one port, atomic command writes, and a reader thread.
 
-``serial.serial_for_url`` opens the port, so ``/dev/ttyUSB0``, a pseudo-terminal path (the mock) and
-``socket://host:port`` all work. 8N1 is set explicitly (libcreate once confused opcodes 7 and 135 on a
+``serial.serial_for_url`` opens the port, so ``/dev/ttyUSB0``, a pseudo-terminal path (the mock),
+``socket://host:port`` and ``rfc2217://host:port`` (a remote serial port with its control lines: ser2net,
+or the mock) all work. 8N1 is set explicitly (libcreate once confused opcodes 7 and 135 on a
 port left at another setting). The reader thread reads ``max(1, in_waiting)`` bytes with a short
 timeout (``inter_byte_timeout`` does nothing on POSIX) and hands them, with the monotonic time they
 arrived, to a :class:`LinkHandler`; it never blocks the caller's loop. When the port fails (cable pulled,
@@ -10,6 +11,12 @@ mock stopped) it closes it, tells the handler, and tries to reopen it every ``re
 Writes happen under a lock, one whole command per ``write``: a command cut short makes the OI swallow
 whatever follows as its data (spec p.8). If a write is interrupted (Ctrl-C in the middle), the session
 marks itself desynchronised; :attr:`RESYNC` bytes then complete any pending command harmlessly.
+
+Control lines: pyserial asserts RTS and DTR when it opens a port; lines named in ``idle_lines`` are held
+deasserted from the open on instead (the line that drives the robot's BRC pin must idle high, see
+:mod:`antnav.driver.brc`); :meth:`SerialSession.set_line` changes one. On a real USB serial port the
+driver asks for the kernel's low-latency mode (an FTDI's latency timer at 1 ms instead of 16 ms, which
+otherwise holds each 15 ms frame back), best effort: a pty or a socket has none.
 """
 
 from __future__ import annotations
@@ -47,8 +54,8 @@ class LinkHandler(Protocol):
     def on_reconnect(self) -> None: ...
 
 
-def open_port(url: str, baud: int) -> serial.SerialBase:
-    """Open ``url`` at ``baud`` 8N1, no flow control; every failure becomes a one-line RobotError."""
+def open_port(url: str, baud: int, idle_lines: tuple[str, ...] = ()) -> serial.SerialBase:
+    """Open ``url`` at ``baud`` 8N1, no flow control, ``idle_lines`` deasserted; failures are one-line RobotErrors."""
     try:
         port = serial.serial_for_url(
             url,
@@ -60,10 +67,13 @@ def open_port(url: str, baud: int) -> serial.SerialBase:
             rtscts=False,
             dsrdtr=False,
             timeout=READ_TIMEOUT,
-            write_timeout=WRITE_TIMEOUT,
+            # pyserial's RFC 2217 client has no write timeout (its socket's own is 5 s)
+            write_timeout=None if url.startswith("rfc2217://") else WRITE_TIMEOUT,
             exclusive=True,
             do_not_open=True,
         )
+        for line in idle_lines:
+            setattr(port, line, False)  # applied by open(): no glitch on the line
         port.open()
     except ValueError as exc:
         raise RobotError(
@@ -71,6 +81,8 @@ def open_port(url: str, baud: int) -> serial.SerialBase:
         ) from None
     except serial.SerialException as exc:
         raise _open_error(url, exc) from None
+    with contextlib.suppress(AttributeError, NotImplementedError, ValueError):
+        port.set_low_latency_mode(True)  # type: ignore[attr-defined]  # Linux serial devices only
     return port
 
 
@@ -98,9 +110,17 @@ def _open_error(url: str, exc: serial.SerialException) -> RobotError:
 class SerialSession:
     """One open port plus its reader thread; see the module docstring."""
 
-    def __init__(self, url: str, baud: int, handler: LinkHandler, reopen_interval: float = REOPEN_INTERVAL) -> None:
+    def __init__(
+        self,
+        url: str,
+        baud: int,
+        handler: LinkHandler,
+        reopen_interval: float = REOPEN_INTERVAL,
+        idle_lines: tuple[str, ...] = (),
+    ) -> None:
         self.url = url
         self.baud = baud
+        self.idle_lines = idle_lines
         self.handler = handler
         self.reopen_interval = reopen_interval
         self.bytes_received = 0
@@ -112,7 +132,7 @@ class SerialSession:
         self.lock = threading.RLock()
         self._write_lock = self.lock
         self._closing = threading.Event()
-        self._port: serial.SerialBase | None = open_port(url, baud)
+        self._port: serial.SerialBase | None = open_port(url, baud, idle_lines)
         self._thread = threading.Thread(target=self._run, name=f"antnav-serial-{url}", daemon=True)
 
     @property
@@ -127,7 +147,9 @@ class SerialSession:
         try:
             return port.fileno()
         except (AttributeError, OSError, ValueError):  # pyserial's loop:// and friends have none
-            return None
+            pass
+        remote = getattr(port, "_socket", None)  # RFC 2217: the TCP connection carries the robot's bytes
+        return remote.fileno() if remote is not None else None
 
     def start(self) -> None:
         self._thread.start()
@@ -159,6 +181,29 @@ class SerialSession:
             raise PortClosed(f"writing to {self.url} failed ({exc}); reconnecting") from None
         self.desynchronised = False
         self.bytes_sent += len(data)
+
+    def set_baud(self, rate: int) -> None:
+        """Talk at ``rate`` from now on (and after a reopen)."""
+        with self._write_lock:
+            self.baud = rate
+            if self._port is not None:
+                try:
+                    self._port.baudrate = rate
+                except (serial.SerialException, OSError, ValueError) as exc:
+                    raise PortClosed(f"cannot set {self.url} to {rate} baud ({exc}); reconnecting") from None
+
+    def set_line(self, line: str, asserted: bool) -> None:
+        """Assert or deassert the control line ``rts`` or ``dtr``; RobotError when the port has no such line."""
+        with self._write_lock:
+            if self._port is None:
+                raise PortClosed(f"serial port {self.url} is closed; reconnecting")
+            try:
+                setattr(self._port, line, asserted)
+            except (serial.SerialException, OSError, ValueError) as exc:
+                raise RobotError(
+                    f"cannot set {line.upper()} on {self.url} ({exc}): this port has no {line.upper()} line "
+                    "(a pseudo-terminal or socket:// has none); pass --brc none"
+                ) from None
 
     # -- reading ----------------------------------------------------------------------------------------
     def _run(self) -> None:
@@ -200,7 +245,7 @@ class SerialSession:
 
     def _try_reopen(self) -> None:
         try:
-            port = open_port(self.url, self.baud)
+            port = open_port(self.url, self.baud, self.idle_lines)
         except RobotError:
             self._call(self.handler.on_idle, time.monotonic())
             return

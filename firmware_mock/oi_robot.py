@@ -24,9 +24,26 @@ down here so a client author can rely on it:
 - Distance (19) and angle (20) are computed from the encoders, reset when sent, and correct (the banner
   reports firmware 3.4.1, after both fixes listed in appendix B).
 - Baud (129) sets :attr:`OIRobot.baud` at once (the spec's 100 ms settling time is not modelled); the
-  transport decides what a mismatch looks like. Reset goes back to 115200.
-- Not modelled: Passive's sleep after 5 minutes (a pty has no BRC pin to wake it), charging text,
-  the boot delay after Reset, LEDs, the clock and schedule (their commands are consumed and ignored).
+  transport decides what a mismatch looks like. The robot powers on at :attr:`FirmwareConfig.baud`
+  (115200, or 19200 as after holding Clean 10 s at power-off) and Reset goes back to 115200 ("as if you
+  had removed and reinserted the battery"). Three BRC pulses of 50-500 ms, the first at least 2 s after
+  power-on while the OI is still Off, switch it to 19200 (spec p.4, method 2).
+- Sleep (p.4, p.7): in Passive the robot sleeps after 5 minutes (robot time) without activity, unless a
+  powered charger is present (a docked robot does not sleep). Activity is a mode command (Start, Safe,
+  Full, the cleaning and dock commands) or a BRC pulse (its falling edge); sensor requests, streams and
+  the actuator commands Passive ignores are not (users report a streaming robot falling asleep). Asleep
+  the OI hears nothing, sends nothing, stops its stream and is Off; a BRC falling edge wakes it in Off
+  (send Start again), with its baud rate kept. :meth:`OIRobot.set_brc` is the pin: the server drives it
+  from a control line of an RFC 2217 client (a pty has no modem lines the other side could see).
+- Charging (firmware_mock.power): in Passive on a powered charger the battery charges through
+  Reconditioning, Full and Trickle Charging to Waiting; never in Safe or Full. Packet 34 has the charging
+  sources: :attr:`OIRobot.charging_sources` (an internal charger plugged in, set by tests and the mock's
+  options) and the home base while the robot stands on its contacts (firmware_mock.dock).
+- Seek Dock (143) enters Passive and drives the robot onto its home base (:attr:`FirmwareConfig.home_base`)
+  by itself, on the truth (a real robot follows the dock's beams); without a home base it stays put. Any
+  mode command ends the behaviour.
+- Not modelled: charging text, the boot delay after Reset and waking, LEDs, the clock and schedule (their
+  commands are consumed and ignored).
 """
 
 from __future__ import annotations
@@ -37,8 +54,22 @@ from dataclasses import dataclass
 
 from antnav.driver.odometry import encoder_delta
 from antnav.driver.oi.codec import encode_packets, encode_stream_frame, expand_packet_ids
-from antnav.driver.oi.spec import BAUD_RATES, FIXED_DATA_BYTES, GROUPS, PACKETS, STREAM_PERIOD, OIMode, Opcode
+from antnav.driver.oi.spec import (
+    BAUD_RATES,
+    DEFAULT_BAUD,
+    FIXED_DATA_BYTES,
+    GROUPS,
+    HOME_BASE,
+    PACKETS,
+    PASSIVE_SLEEP_AFTER,
+    STREAM_PERIOD,
+    ChargingState,
+    OIMode,
+    Opcode,
+)
 from antnav.driver.robot_model import CREATE2, RobotModel
+from antnav.firmware_mock.dock import in_contact, seek_command
+from antnav.firmware_mock.power import BatteryConfig, charging
 from antnav.firmware_mock.sensors import CliffReading, CliffSensors
 from antnav.firmware_mock.world import SimulatedWorld
 
@@ -52,7 +83,11 @@ BOOT_BANNER = (
     "2016-08-10-mock\r\n"
 ).encode("ascii")
 
-DEFAULT_BAUD = 115200
+#: BRC baud-change pulses (spec p.4, method 2): three of this length, from this long after power-on.
+BAUD_PULSE = (0.05, 0.5)
+BAUD_PULSES_AFTER = 2.0
+BAUD_PULSE_COUNT = 3
+BAUD_PULSE_RATE = 19200
 #: The world is always integrated in steps of this many seconds, so that observers at 20 ms or 50 ms
 #: and stream slots at 15 ms never change how it is integrated (bit-identical runs whatever is observed).
 SUBSTEP = 0.005
@@ -71,7 +106,7 @@ _ACTUATOR_OPS = frozenset(
         Opcode.PLAY,
     }
 )
-_TO_PASSIVE_OPS = frozenset({Opcode.START, Opcode.POWER, Opcode.SPOT, Opcode.CLEAN, Opcode.MAX, Opcode.SEEK_DOCK})
+_TO_PASSIVE_OPS = frozenset({Opcode.START, Opcode.POWER, Opcode.SPOT, Opcode.CLEAN, Opcode.MAX})
 _OPCODES = frozenset(int(op) for op in Opcode)
 #: Bits of packet 7.
 BUMP_RIGHT, BUMP_LEFT, WHEEL_DROP_RIGHT, WHEEL_DROP_LEFT = 1, 2, 4, 8
@@ -80,21 +115,23 @@ BUTTON_HOLD = 1.0 / 6.0  # s, buttons pushed by opcode 165 release after 1/6 s (
 
 
 @dataclass(frozen=True)
-class BatteryConfig:
-    """A simple battery: a charge in mAh drained by a base load plus the motors' currents."""
+class FirmwareConfig:
+    """How the simulated robot is set up before it powers on (see the module text)."""
 
-    capacity_mah: float = 2600.0
-    initial_charge_mah: float = 2400.0
-    idle_current_ma: float = 180.0
-    #: Motor current per wheel at full speed (0.5 m/s), on top of a small base when it turns.
-    wheel_current_full_ma: float = 450.0
-    wheel_current_base_ma: float = 80.0
-    main_brush_current_ma: float = 300.0
-    side_brush_current_ma: float = 120.0
-    charge_current_ma: float = 1500.0
-    empty_voltage_mv: float = 12000.0
-    full_voltage_mv: float = 16500.0
-    temperature_c: float = 25.0
+    #: The rate the OI talks at after power-on: 115200, or 19200 as after holding Clean 10 s at power-off.
+    baud: int = DEFAULT_BAUD
+    #: Where the robot stands when docked (x, y, theta in the map frame; facing the dock); None: no dock.
+    home_base: tuple[float, float, float] | None = None
+    #: Packet 34 bits of chargers present and powered from the start (1: the internal charger's plug).
+    charging_sources: int = 0
+    #: Passive sleeps after this many robot seconds without activity.
+    sleep_after: float = PASSIVE_SLEEP_AFTER
+
+    def __post_init__(self) -> None:
+        if self.baud not in BAUD_RATES:
+            raise ValueError(f"baud {self.baud} is not an OI rate ({', '.join(map(str, BAUD_RATES))})")
+        if not 0 <= self.charging_sources <= 3:
+            raise ValueError(f"charging sources {self.charging_sources} must be bits of packet 34 (0-3)")
 
 
 @dataclass
@@ -115,20 +152,27 @@ class OIRobot:
         cliff_sensors: CliffSensors,
         battery: BatteryConfig | None = None,
         model: RobotModel = CREATE2,
+        firmware: FirmwareConfig | None = None,
     ) -> None:
         self.world = world
         self.cliff_sensors = cliff_sensors
         self.battery = battery or BatteryConfig()
         self.model = model
+        self.firmware = firmware or FirmwareConfig()
         self.charge_mah = self.battery.initial_charge_mah
         #: Set by tests and fault injection: bits of packet 7 (bumps 0-1, wheel drops 2-3).
         self.bumps_and_drops = 0
-        #: Set by tests: packet 34 bits (1 internal charger, 2 home base), powered chargers.
-        self.charging_sources = 0
+        #: Powered chargers other than the home base (packet 34 bits; 1 internal charger). Set by tests too.
+        self.charging_sources = self.firmware.charging_sources
+        #: The BRC pin is held low (see :meth:`set_brc`); True while the OI sleeps.
+        self.brc_low = False
+        self.asleep = False
+        #: Seek Dock's behaviour is driving the robot onto its home base.
+        self.seeking_dock = False
         self._substeps = 0
         self._command_time = 0.0
         self._observers: list[tuple[int, Callable[[float], None]]] = []
-        self._reset_state()
+        self._reset_state(self.firmware.baud)
         self.cliff: CliffReading = cliff_sensors.read(world)
         self._last_counts = world.encoder_counts
         self._distance_mm = 0.0
@@ -148,6 +192,43 @@ class OIRobot:
     def streaming(self) -> bool:
         """True while stream frames go out every slot."""
         return bool(self.stream_ids) and not self.stream_paused and self.mode != OIMode.OFF
+
+    @property
+    def sources_present(self) -> int:
+        """Packet 34: the powered charging sources, the home base while the robot stands on its contacts."""
+        home = self.firmware.home_base
+        docked = home is not None and in_contact(self.world.pose, home)
+        return (self.charging_sources | (HOME_BASE if docked else 0)) & 0x03
+
+    @property
+    def charging_state(self) -> int:
+        """Packet 21."""
+        return int(self._charging()[0])
+
+    def set_brc(self, low: bool, robot_time: float | None = None) -> None:
+        """The BRC pin (Mini-DIN pin 5) goes low or high at ``robot_time`` (default: the last tick).
+
+        A falling edge wakes a sleeping robot and restarts Passive's sleep timer; pulses of 50-500 ms
+        change the baud rate as the spec's method 2 says (see the module text).
+        """
+        if low == self.brc_low:
+            return
+        t = self.robot_time if robot_time is None else max(robot_time, self.robot_time)
+        self.brc_low = low
+        if low:
+            self._brc_fell_at = t
+            self._idle_since = t
+            if self.asleep:
+                self.asleep = False
+                self._powered_at = t  # waking up is a power-on for the baud-pulse rule
+            return
+        width = t - self._brc_fell_at
+        started = self._brc_fell_at - self._powered_at
+        valid = self.mode == OIMode.OFF and started >= BAUD_PULSES_AFTER and BAUD_PULSE[0] <= width <= BAUD_PULSE[1]
+        self._baud_pulses = self._baud_pulses + 1 if valid else 0
+        if self._baud_pulses == BAUD_PULSE_COUNT:
+            self.baud = BAUD_PULSE_RATE
+            self._baud_pulses = 0
 
     def add_observer(self, period: float, callback: Callable[[float], None]) -> None:
         """Call ``callback(robot_time)`` every ``period`` s of robot time, with the world exactly there."""
@@ -185,17 +266,17 @@ class OIRobot:
                 18: self._buttons,
                 19: _saturate16(self._distance_mm),
                 20: _saturate16(self._angle_deg),
-                21: 2 if self._charging else 0,
+                21: self.charging_state,
                 22: round(min(max(voltage, 0.0), 65535.0)),
                 23: round(current),
-                24: round(b.temperature_c + 5.0 * (1.0 - soc)),
+                24: round(self._battery_temperature()),
                 25: round(self.charge_mah),
                 26: round(b.capacity_mah),
                 28: self.cliff.signals[0],
                 29: self.cliff.signals[1],
                 30: self.cliff.signals[2],
                 31: self.cliff.signals[3],
-                34: self.charging_sources & 0x03,
+                34: self.sources_present,
                 35: int(self.mode),
                 36: self.song_number,
                 37: int(self._song_end > self.robot_time),
@@ -223,6 +304,8 @@ class OIRobot:
         timers a command sets (a song's end, a pushed button's release), so they are exact within a slot.
         """
         self._command_time = self.robot_time if robot_time is None else max(robot_time, self.robot_time)
+        if self.asleep:
+            return b""  # the UART sleeps too: nothing is heard, not even Reset
         out = bytearray()
         for byte in data:
             if not self._pending:
@@ -255,6 +338,8 @@ class OIRobot:
                     callback(self.robot_time)
         self._sample()
         self._apply_safety()
+        self._seek_dock_step()
+        self._maybe_sleep()
         if self._buttons and self.robot_time >= self._buttons_until:
             self._buttons = 0
         if not self.streaming:
@@ -265,10 +350,15 @@ class OIRobot:
         return frame
 
     # -- internals ---------------------------------------------------------------------------------
-    def _reset_state(self) -> None:
-        """Power-on state (also what Reset gives)."""
+    def _reset_state(self, baud: int = DEFAULT_BAUD) -> None:
+        """Power-on state (also what Reset gives, at 115200)."""
         self.mode = OIMode.OFF
-        self.baud = DEFAULT_BAUD
+        self.baud = baud
+        self._powered_at = self.robot_time
+        self._idle_since = self.robot_time
+        self._brc_fell_at = self.robot_time
+        self._baud_pulses = 0
+        self.seeking_dock = False
         self._pending = bytearray()
         self.stream_ids: list[int] = []
         self.stream_paused = False
@@ -294,19 +384,28 @@ class OIRobot:
         self.world.set_command(*self.model.body_velocity(left, right))
 
     def _enter(self, mode: OIMode) -> None:
+        """A mode change (a command, or a safety trip): it ends Seek Dock and restarts the sleep timer."""
         if mode in (OIMode.OFF, OIMode.PASSIVE):
             self._stop_wheels()
         self.mode = mode
+        self.seeking_dock = False
+        self._idle_since = max(self._command_time, self.robot_time)
 
-    @property
-    def _charging(self) -> bool:
-        return bool(self.charging_sources) and self.mode == OIMode.PASSIVE
+    def _battery_temperature(self) -> float:
+        return self.battery.temperature_c + 5.0 * (1.0 - self.charge_mah / self.battery.capacity_mah)
+
+    def _charging(self) -> tuple[ChargingState, float | None]:
+        passive = self.mode == OIMode.PASSIVE and not self.asleep
+        return charging(self.battery, self.charge_mah, self._battery_temperature(), passive, bool(self.sources_present))
 
     def _battery_current(self) -> float:
         """Battery current in mA: + charging (Passive on a powered charger), - discharging."""
         b = self.battery
-        if self._charging:
-            return b.charge_current_ma
+        _, charge_current = self._charging()
+        if charge_current is not None:
+            return charge_current
+        if self.asleep:
+            return -b.sleep_current_ma
         wheels = sum(self._wheel_current(w) for w in self._wheels)
         return -(b.idle_current_ma + wheels + sum(self._brush_currents()))
 
@@ -344,6 +443,31 @@ class OIRobot:
         if wheel_drop or cliff or self.charging_sources:
             self._enter(OIMode.PASSIVE)
 
+    def _seek_dock_step(self) -> None:
+        """Seek Dock's behaviour for the next slot: towards the home base, stopped on its contacts."""
+        home = self.firmware.home_base
+        if not self.seeking_dock or home is None or self.mode != OIMode.PASSIVE:
+            return
+        command = seek_command(self.world.pose, home)
+        if command is None:
+            self._stop_wheels()
+            self.seeking_dock = False
+            return
+        self._set_wheels(*self.model.wheel_speeds(*command))
+
+    def _maybe_sleep(self) -> None:
+        """Passive sleeps after :attr:`FirmwareConfig.sleep_after` without activity, off the charger."""
+        if self.mode != OIMode.PASSIVE or self.sources_present:
+            return
+        if self.robot_time - self._idle_since >= self.firmware.sleep_after:
+            self._stop_wheels()
+            self.stream_ids = []
+            self.stream_paused = False
+            self._pending.clear()
+            self.mode = OIMode.OFF
+            self.seeking_dock = False
+            self.asleep = True
+
     def _cliff_rule_applies(self) -> bool:
         v, omega = self.model.body_velocity(*self._wheels)
         if v > 0.0:
@@ -375,6 +499,11 @@ class OIRobot:
 
     def _to_passive(self, data: bytes) -> bytes:
         self._enter(OIMode.PASSIVE)
+        return b""
+
+    def _seek_dock(self, data: bytes) -> bytes:
+        self._enter(OIMode.PASSIVE)
+        self.seeking_dock = self.firmware.home_base is not None
         return b""
 
     def _safe(self, data: bytes) -> bytes:
@@ -479,6 +608,7 @@ def _ignore(robot: OIRobot, data: bytes) -> bytes:
 
 _HANDLERS: dict[Opcode, Callable[[OIRobot, bytes], bytes]] = {
     **dict.fromkeys(_TO_PASSIVE_OPS, OIRobot._to_passive),
+    Opcode.SEEK_DOCK: OIRobot._seek_dock,
     Opcode.CONTROL: OIRobot._safe,
     Opcode.SAFE: OIRobot._safe,
     Opcode.FULL: OIRobot._full,

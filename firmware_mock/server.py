@@ -17,6 +17,14 @@ Transport details a client may meet:
   for (14400, 28800) are not compared. Reset returns the robot to 115200.
 - TCP: 127.0.0.1 only, one client at a time (a second connection is accepted and closed at once); a
   client may reconnect after it or a disconnect fault dropped it; there is no line rate to mismatch.
+- RFC 2217 (``rfc2217://127.0.0.1:PORT``, pyserial's ``serial_for_url`` speaks it): TCP as above, plus
+  the telnet COM-port options a client uses to set its serial port. The rate the client sets is compared
+  with the robot's as on a pty, and its control lines are the cable's: the one :attr:`MockHandle.brc_line`
+  names (``rts`` by default, ``dtr``, or None for a cable that does not wire BRC) drives the robot's BRC
+  pin, low while the line is asserted (an FTDI's RTS#/DTR# outputs are active low). A client that
+  disconnects releases its lines (the kernel deasserts them when a real port closes). This is how a test
+  pulses BRC through the same pyserial calls (``port.rts = ...``) a real USB cable gets; a pty cannot
+  carry modem lines to the other side.
 - A disconnect fault on a pty closes the master: the client's reads fail (like a pulled USB cable) and
   the port cannot be reopened; the robot itself goes on with its last command.
 """
@@ -39,10 +47,11 @@ from typing import IO
 
 import numpy as np
 from numpy.typing import NDArray
+from serial.rfc2217 import PortManager
 
 from antnav.driver.oi.spec import BAUD_RATES, STREAM_PERIOD
 from antnav.firmware_mock.faults import FaultInjector, FaultSpec, parse_faults
-from antnav.firmware_mock.oi_robot import DEFAULT_BAUD, BatteryConfig, OIRobot
+from antnav.firmware_mock.oi_robot import DEFAULT_BAUD, BatteryConfig, FirmwareConfig, OIRobot
 from antnav.firmware_mock.sensors import CanLineSensor, CanLineSensorConfig, CliffSensorConfig, CliffSensors
 from antnav.firmware_mock.session import MockSession
 from antnav.firmware_mock.world import SimulatedWorld, WorldConfig, random_start_pose
@@ -126,6 +135,10 @@ class _PtyTransport:
         if self.connected:
             self.outbox.flush(lambda b: os.write(self.master, b))
 
+    def line_changes(self) -> list[tuple[str, bool]]:
+        """A pty carries no modem lines to this side."""
+        return []
+
     def client_baud(self) -> int | None:
         """The rate the client set on its end of the pty (None when Linux cannot tell it)."""
         if not self.connected:
@@ -142,8 +155,63 @@ class _PtyTransport:
         os.close(self.slave)
 
 
+class _RemotePort:
+    """The serial port an RFC 2217 client configures (pyserial's PortManager sets its attributes): its rate
+    and the control-line changes, in order, for the sim thread to apply to the robot."""
+
+    def __init__(self) -> None:
+        self.baudrate: int | None = None  # None until the client has said
+        self.bytesize, self.parity, self.stopbits = 8, "N", 1
+        self.xonxoff = self.rtscts = self.break_condition = False
+        self.cts = self.dsr = self.ri = self.cd = False
+        self.lines = {"rts": False, "dtr": False}
+        self.changes: list[tuple[str, bool]] = []
+
+    @property
+    def rts(self) -> bool:
+        return self.lines["rts"]
+
+    @rts.setter
+    def rts(self, asserted: bool) -> None:
+        self._set("rts", asserted)
+
+    @property
+    def dtr(self) -> bool:
+        return self.lines["dtr"]
+
+    @dtr.setter
+    def dtr(self, asserted: bool) -> None:
+        self._set("dtr", asserted)
+
+    def _set(self, line: str, asserted: bool) -> None:
+        if self.lines[line] != asserted:
+            self.lines[line] = asserted
+            self.changes.append((line, asserted))
+
+    def release(self) -> None:
+        """The client is gone: its lines drop, as a real port's do when it is closed."""
+        for line in self.lines:
+            self._set(line, False)
+
+    def reset_input_buffer(self) -> None:
+        """Nothing is buffered towards the robot: bytes are fed to it as they arrive."""
+
+    def reset_output_buffer(self) -> None:
+        """Nothing is buffered towards the client beyond the outbox, which a purge need not empty."""
+
+
+class _RawWriter:
+    """PortManager's connection: telnet negotiation goes out unescaped, next to the data."""
+
+    def __init__(self, transport: _TcpTransport) -> None:
+        self.transport = transport
+
+    def write(self, data: bytes) -> None:
+        self.transport.push_raw(data)
+
+
 class _TcpTransport:
-    def __init__(self, host: str, port: int) -> None:
+    def __init__(self, host: str, port: int, rfc2217: bool = False) -> None:
         if host not in ("127.0.0.1", "localhost"):
             raise ValueError(f"the TCP mock listens on 127.0.0.1 only, not {host!r} (it has no authentication)")
         self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -155,9 +223,13 @@ class _TcpTransport:
             raise ValueError(f"cannot listen on 127.0.0.1:{port}: {exc.strerror}; choose another port") from None
         self.listener.listen(1)
         self.listener.setblocking(False)
-        self.port = f"socket://127.0.0.1:{self.listener.getsockname()[1]}"
+        scheme = "rfc2217" if rfc2217 else "socket"
+        self.port = f"{scheme}://127.0.0.1:{self.listener.getsockname()[1]}"
         self.client: socket.socket | None = None
         self.outbox = _Outbox()
+        self.rfc2217 = rfc2217
+        self.remote = _RemotePort()
+        self._manager: PortManager | None = None
 
     def fds(self) -> list[int]:
         fds = [self.listener.fileno()]
@@ -181,6 +253,8 @@ class _TcpTransport:
             data = b""
         if not data:
             self.disconnect()
+        if self._manager is not None:
+            return b"".join(self._manager.filter(data))
         return data
 
     def _accept(self) -> None:
@@ -195,8 +269,16 @@ class _TcpTransport:
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.client = conn
         self.outbox = _Outbox()
+        if self.rfc2217:
+            self.remote.baudrate = None
+            self._manager = PortManager(self.remote, _RawWriter(self))  # starts the telnet negotiation
 
     def write(self, data: bytes) -> None:
+        if self._manager is not None:
+            data = data.replace(b"\xff", b"\xff\xff")  # IAC is doubled in a telnet data stream
+        self.push_raw(data)
+
+    def push_raw(self, data: bytes) -> None:
         if self.client is not None:
             self.outbox.push(data)
             self.flush()
@@ -210,12 +292,20 @@ class _TcpTransport:
             self.disconnect()
 
     def client_baud(self) -> int | None:
-        return None
+        return self.remote.baudrate if self._manager is not None else None
+
+    def line_changes(self) -> list[tuple[str, bool]]:
+        """Control lines the client set since the last call, in order: (``rts``/``dtr``, asserted)."""
+        changes, self.remote.changes = self.remote.changes, []
+        return changes
 
     def disconnect(self) -> None:
         if self.client is not None:
             self.client.close()
             self.client = None
+        if self._manager is not None:
+            self._manager = None
+            self.remote.release()
 
     def close(self) -> None:
         self.disconnect()
@@ -233,8 +323,11 @@ class MockHandle:
         line_noise: np.random.Generator,
         truth_out: IO[str] | None,
         on_close: Callable[[], None] | None = None,
+        brc_line: str | None = "rts",
     ) -> None:
         self.session = session
+        #: The client's control line the simulated cable wires to BRC (RFC 2217 only; None: not wired).
+        self.brc_line = brc_line
         self.oi: OIRobot = session.robot
         self.world: SimulatedWorld = session.robot.world
         self.port = transport.port
@@ -330,6 +423,7 @@ class MockHandle:
                 time.sleep(timeout)
                 readable = []
             data = transport.read(readable)
+            self._apply_lines(transport)
             if data and self._baud_matches(transport):
                 with self.lock:
                     answer = self.session.receive(data)
@@ -345,6 +439,13 @@ class MockHandle:
                 next_slot += period
                 if now - next_slot > MAX_LAG_SLOTS * period:
                     next_slot = now + period
+
+    def _apply_lines(self, transport: _PtyTransport | _TcpTransport) -> None:
+        """The cable's BRC wire follows the client's line: low while it is asserted."""
+        for line, asserted in transport.line_changes():
+            if line == self.brc_line:
+                with self.lock:
+                    self.oi.set_brc(asserted, self.session.robot_time)
 
     def _baud_matches(self, transport: _PtyTransport | _TcpTransport) -> bool:
         client = transport.client_baud()
@@ -397,6 +498,7 @@ def build_session(
     faults: str | FaultSpec | None = None,
     cliff: CliffSensorConfig | None = None,
     battery: BatteryConfig | None = None,
+    firmware: FirmwareConfig | None = None,
 ) -> MockSession:
     """The sans-I/O robot :func:`serve_mock` serves, for tests that step it with robot time."""
     if not 0.0 <= noise <= 1.0:
@@ -410,7 +512,7 @@ def build_session(
             raise ValueError(f"start pose must be three finite numbers x,y,theta, got {start!r}")
     world = SimulatedWorld(boundary, pose, rng, WorldConfig(noise_factor=noise))
     cliff_config = cliff or CliffSensorConfig(noise_factor=noise)
-    robot = OIRobot(world, CliffSensors(cliff_config, _rng(seed, CLIFF_STREAM)), battery)
+    robot = OIRobot(world, CliffSensors(cliff_config, _rng(seed, CLIFF_STREAM)), battery, firmware=firmware)
     spec = faults if isinstance(faults, FaultSpec) else parse_faults(faults)
     injector = None if spec.empty else FaultInjector(spec, _rng(seed, FAULT_STREAM))
     return MockSession(robot, injector)
@@ -432,22 +534,34 @@ def serve_mock(
     can: CanLineSensorConfig | None = None,
     cliff: CliffSensorConfig | None = None,
     battery: BatteryConfig | None = None,
+    firmware: FirmwareConfig | None = None,
+    brc_line: str | None = "rts",
 ) -> Iterator[MockHandle]:
     """Run a mock Create 2 until the ``with`` block ends; yields its :class:`MockHandle`.
 
     ``speed`` N runs robot time N times faster than the wall clock. ``start`` None draws a random start
     pose from ``seed``. ``faults`` is a spec string (firmware_mock.faults). ``can`` adds the external
-    line sensor on a python-can bus.
+    line sensor on a python-can bus. ``transport`` ``rfc2217`` is TCP with the cable's control lines;
+    ``brc_line`` is the one wired to BRC. ``firmware`` sets the power-on baud, home base and chargers.
     """
     if not (math.isfinite(speed) and speed > 0.0):
         raise ValueError(f"speed {speed} must be a positive number (1 = real time)")
-    if transport not in ("pty", "tcp"):
-        raise ValueError(f"transport {transport!r} must be 'pty' or 'tcp'")
+    if transport not in ("pty", "tcp", "rfc2217"):
+        raise ValueError(f"transport {transport!r} must be 'pty', 'tcp' or 'rfc2217'")
+    if brc_line not in ("rts", "dtr", None):
+        raise ValueError(f"BRC line {brc_line!r} must be 'rts', 'dtr' or None (not wired)")
     # The simulation thread gets its own polygon: the caller's may be in use by a localizer thread.
     session = build_session(
-        boundary.copy(), noise=noise, seed=seed, start=start, faults=faults, cliff=cliff, battery=battery
+        boundary.copy(),
+        noise=noise,
+        seed=seed,
+        start=start,
+        faults=faults,
+        cliff=cliff,
+        battery=battery,
+        firmware=firmware,
     )
-    link = _PtyTransport() if transport == "pty" else _TcpTransport(host, port)
+    link = _PtyTransport() if transport == "pty" else _TcpTransport(host, port, rfc2217=transport == "rfc2217")
     truth_out = None
     bus = None
     try:
@@ -470,6 +584,7 @@ def serve_mock(
         _rng(seed, LINE_NOISE_STREAM),
         truth_out,
         on_close=bus.shutdown if bus is not None else None,
+        brc_line=brc_line,
     )
     try:
         yield handle

@@ -37,7 +37,7 @@ from antnav.driver.interface import Robot, RobotError, RobotTimeout, SafetyStop
 from antnav.driver.oi.codec import drive_direct, encode_stream_frame, start, stream
 from antnav.driver.oi.spec import PACKETS, OIMode
 from antnav.driver.serial_session import RESYNC, SerialSession, _open_error
-from antnav.firmware_mock.oi_robot import BatteryConfig
+from antnav.firmware_mock.oi_robot import BatteryConfig, FirmwareConfig
 from antnav.firmware_mock.server import serve_mock
 from antnav.localization.boundary_map import load_map
 
@@ -316,21 +316,28 @@ def test_bad_url_and_refused_connection():
 
 
 def test_stream_that_does_not_fit_the_slot(boundary):
-    with pytest.raises(StreamTooLarge, match=r"needs 52 bytes per 15 ms frame but only 28 fit at 19200 baud"):
-        Create2("/dev/null", baud=19200)
+    """The stream runs at 115200 whatever rate the robot started at (19200 is switched): more than 172 bytes
+    a frame is refused before the port is opened."""
+    with pytest.raises(StreamTooLarge, match=r"needs 215 bytes per 15 ms frame but only 172 fit at 115200 baud"):
+        Create2("/dev/null", baud=19200, extra_packets=(100, 101, 6))
 
 
-def test_wrong_baud_is_named(boundary, monkeypatch):
+def test_wrong_baud_is_named_and_its_advice_connects(boundary, monkeypatch):
+    """A robot that powered on at 19200 (Clean held 10 s) and still streams from an earlier session: at 115200
+    only garbage arrives, the error says --baud 19200, and with it the driver connects (switching the robot
+    and the port to 115200 with the Baud command)."""
     monkeypatch.setattr(create2_module, "CONNECT_WAIT", 0.3)
-    with _mock(boundary) as mock:
-        # A robot still streaming from an earlier session at 115200 (at a wrong rate it would not even
-        # understand our Start: then nothing arrives at all, see test_robot_not_answering).
-        earlier = serial.serial_for_url(mock.port, baudrate=115200)
-        earlier.write(start() + stream(list(LOOP_PACKETS)))
+    with _mock(boundary, firmware=FirmwareConfig(baud=19200)) as mock:
+        earlier = serial.serial_for_url(mock.port, baudrate=19200)
+        earlier.write(start() + stream([35]))  # a short stream: one that fits a 19200 slot
         assert _eventually(lambda: mock.oi.streaming)
         earlier.close()
-        with pytest.raises(WrongBaud, match=r"only garbage.*another baud rate than 57600"):
-            Create2(mock.port, baud=57600)  # what arrives at the wrong rate is noise
+        with pytest.raises(WrongBaud, match=r"only garbage: the robot runs at another baud rate \(try --baud 19200"):
+            Create2(mock.port)  # what arrives at the wrong rate is noise
+        with Create2(mock.port, baud=19200) as robot:
+            assert mock.baud == 115200 and robot.session.baud == 115200
+            assert _next(robot).packets[35] == OIMode.FULL
+        _assert_released(mock)
 
 
 class _FakePty:

@@ -87,6 +87,32 @@ class OIMode(IntEnum):
     FULL = 3
 
 
+class ChargingState(IntEnum):
+    """Packet 21 (spec p.28)."""
+
+    NOT_CHARGING = 0
+    RECONDITIONING = 1
+    FULL_CHARGING = 2
+    TRICKLE = 3
+    WAITING = 4
+    FAULT = 5
+
+
+#: The spec's own names of the charging states (p.28, p.37).
+CHARGING_STATE_NAMES: dict[ChargingState, str] = {
+    ChargingState.NOT_CHARGING: "Not charging",
+    ChargingState.RECONDITIONING: "Reconditioning Charging",
+    ChargingState.FULL_CHARGING: "Full Charging",
+    ChargingState.TRICKLE: "Trickle Charging",
+    ChargingState.WAITING: "Waiting",
+    ChargingState.FAULT: "Charging Fault Condition",
+}
+
+#: Bits of packet 34, charging sources available: set = present and powered (spec p.29).
+INTERNAL_CHARGER = 0x01
+HOME_BASE = 0x02
+
+
 @dataclass(frozen=True)
 class PacketSpec:
     """One sensor packet: id, name, size in bytes, signedness, unit and valid range."""
@@ -185,6 +211,13 @@ def packet_size(packet_id: int) -> int:
         return PACKETS[packet_id].size
     return sum(PACKETS[m].size for m in GROUPS[packet_id])
 
+
+#: The OI's default rate (spec p.4); the other one it starts at is 19200 (Clean held 10 s, or BRC pulsed).
+DEFAULT_BAUD = 115200
+#: After Baud (129) wait this long before sending at the new rate (spec p.9).
+BAUD_SETTLE = 0.1
+#: Passive mode sleeps after this long without activity; a BRC pulse wakes the robot and restarts it (p.4, p.7).
+PASSIVE_SLEEP_AFTER = 300.0
 
 #: Stream frames every 15 ms; at 115200 baud 8N1 a slot holds 172 bytes (spec notes).
 STREAM_PERIOD = 0.015
