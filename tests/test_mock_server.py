@@ -1,4 +1,5 @@
-"""serve_mock over a real pty and TCP socket: streams, driving, ground truth, clean shutdown, time scaling.
+"""serve_mock over a real pty, TCP and RFC 2217: streams, driving, ground truth, clean shutdown, time scaling,
+and the cable's control lines on RFC 2217.
 
 The client here speaks raw bytes typed from the OI specification; nothing from driver/ is used.
 """
@@ -45,11 +46,14 @@ def split_frames(data: bytes, n: int) -> list[bytes]:
     return frames
 
 
-@pytest.mark.parametrize("transport", ["pty", "tcp"])
+PORT_PREFIX = {"pty": "/dev/pts/", "tcp": "socket://127.0.0.1:", "rfc2217": "rfc2217://127.0.0.1:"}
+
+
+@pytest.mark.parametrize("transport", ["pty", "tcp", "rfc2217"])
 def test_stream_and_drive_direct_over_the_port(field, transport, tmp_path):
     truth_file = tmp_path / "truth.jsonl"
     with serve_mock(field, transport=transport, speed=10.0, seed=3, noise=0.0, truth_file=truth_file) as mock:
-        assert mock.port.startswith("/dev/pts/" if transport == "pty" else "socket://127.0.0.1:")
+        assert mock.port.startswith(PORT_PREFIX[transport])
         with serial.serial_for_url(mock.port, baudrate=115200, timeout=0.05) as port:
             # right wheel 100 mm/s, left wheel 100 mm/s; stream mode (35) and requested right/left (41, 42)
             port.write(bytes([START, FULL, DRIVE_DIRECT, 0, 100, 0, 100, STREAM, 3, 35, 41, 42]))
@@ -106,3 +110,90 @@ def test_a_client_that_stops_reading_never_blocks_the_robot(field):
         read_frames(port, 0.2)  # what was still buffered
         port.write(bytes([SENSORS, 35]))
         assert port.read(1) == bytes([1])  # still answering
+
+
+# -- RFC 2217: the cable's control lines and the client's rate ---------------------------------------------
+def _eventually(condition, limit: float = 2.0) -> bool:
+    deadline = time.monotonic() + limit
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.005)
+    return True
+
+
+def _rfc2217_client(url: str, **settings) -> serial.SerialBase:
+    """A pyserial RFC 2217 client with RTS and DTR deasserted from the open on (pyserial asserts both)."""
+    port = serial.serial_for_url(url, baudrate=115200, timeout=0.5, do_not_open=True, **settings)
+    port.rts = port.dtr = False
+    port.open()
+    return port
+
+
+@pytest.mark.parametrize(("wired", "line"), [("rts", "rts"), ("dtr", "dtr"), ("rts", "dtr"), (None, "rts")])
+def test_the_wired_control_line_drives_brc_low_while_asserted(field, wired, line):
+    with serve_mock(field, transport="rfc2217", speed=5.0, seed=1, brc_line=wired) as mock:
+        port = _rfc2217_client(mock.port)
+        try:
+            assert not mock.oi.brc_low
+            setattr(port, line, True)  # an FTDI's RTS#/DTR# output goes low: BRC low
+            pulled = _eventually(lambda: mock.oi.brc_low, 0.5)
+            assert pulled == (wired == line)
+            setattr(port, line, False)
+            assert _eventually(lambda: not mock.oi.brc_low)
+            setattr(port, line, True)
+        finally:
+            port.close()  # a closed port releases its lines
+        assert _eventually(lambda: not mock.oi.brc_low)
+
+
+def test_a_pulse_on_the_wired_line_wakes_the_sleeping_robot(field):
+    with serve_mock(field, transport="rfc2217", speed=5.0, seed=1, brc_line="rts") as mock:
+        with mock.lock:
+            mock.oi.feed(bytes([START]))
+            mock.oi.asleep, mock.oi.mode = True, 0  # as after 5 minutes in Passive (tests/test_mock_power.py)
+        port = _rfc2217_client(mock.port)
+        try:
+            port.write(bytes([START, SENSORS, 35]))
+            assert port.read(1) == b""  # asleep: nothing heard
+            port.rts = True
+            port.rts = False
+            assert _eventually(lambda: not mock.oi.asleep)
+            port.write(bytes([START, SENSORS, 35]))
+            assert port.read(1) == bytes([1])
+        finally:
+            port.close()
+
+
+def test_the_rate_a_client_sets_must_match_the_robots(field):
+    with serve_mock(field, transport="rfc2217", speed=5.0, seed=1) as mock:
+        port = _rfc2217_client(mock.port)
+        try:
+            port.write(bytes([START, SENSORS, 35]))
+            assert port.read(1) == bytes([1])
+            port.baudrate = 19200
+            port.write(bytes([SENSORS, 35]))  # framing errors on the robot's side: dropped
+            assert port.read(1) == b""
+            port.write(bytes([129, 7]))  # not heard either: Baud needs the same rate
+            port.baudrate = 115200
+            port.write(bytes([129, 7]))  # Baud 19200
+            time.sleep(0.1)
+            port.baudrate = 19200
+            port.write(bytes([SENSORS, 35]))
+            assert port.read(1) == bytes([1]) and mock.baud == 19200
+        finally:
+            port.close()
+
+
+def test_bytes_0xff_of_the_robot_survive_the_telnet_stream(field):
+    """Encoder counts below zero are 0xFF.. on the wire; telnet doubles IAC (0xFF) and the client undoubles."""
+    with serve_mock(field, transport="rfc2217", speed=10.0, seed=1, noise=0.0) as mock:
+        port = _rfc2217_client(mock.port)
+        try:
+            port.write(bytes([START, STREAM, 2, 43, 44, FULL, DRIVE_DIRECT, 0xFF, 0x9C, 0xFF, 0x9C]))  # -100 mm/s
+            frames = split_frames(read_frames(port, 0.5), 6)
+        finally:
+            port.close()
+        lefts = [int.from_bytes(frame[3:5], "big", signed=True) for frame in frames]  # every checksum was right
+        assert any(0xFF in frame for frame in frames) and lefts[-1] < 0
+        assert all(b <= a <= 0 for a, b in zip(lefts, lefts[1:], strict=False))
