@@ -6,6 +6,7 @@ The client here speaks raw bytes typed from the OI specification; nothing from d
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import time
@@ -196,4 +197,4 @@ def test_bytes_0xff_of_the_robot_survive_the_telnet_stream(field):
             port.close()
         lefts = [int.from_bytes(frame[3:5], "big", signed=True) for frame in frames]  # every checksum was right
         assert any(0xFF in frame for frame in frames) and lefts[-1] < 0
-        assert all(b <= a <= 0 for a, b in zip(lefts, lefts[1:], strict=False))
+        assert all(b <= a <= 0 for a, b in itertools.pairwise(lefts))
