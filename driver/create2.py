@@ -57,7 +57,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import FrameType, TracebackType
 
-from antnav.driver.brc import BRC_LINES, WAKE_BOOT, WAKE_PULSE, KeepAwake
+from antnav.driver.brc import BRC_LINES, WAKE_BOOT, WAKE_PULSE, KeepAwake, brc_problem
 from antnav.driver.dead_man import DeadMan, DeadManError
 from antnav.driver.errors import (
     ChargerConnected,
@@ -221,6 +221,9 @@ class Create2:
         self.mode_before: int | None = None
         self._previous_handlers: dict[int, Callable[[int, FrameType | None], object] | int | None] = {}
         self._dead_man: DeadMan | None = None
+        if (problem := brc_problem(port, brc)) is not None:
+            self.floor.close()
+            raise RobotError(problem)
         try:
             self.session = SerialSession(
                 port,
@@ -233,6 +236,8 @@ class Create2:
             self.floor.close()
             raise
         try:
+            if brc is not None:
+                self._set_brc(False)  # a port without the line (a pty) says so now, not at the first wake
             self._dead_man = self._start_dead_man()
             self.session.start()
             self._connect()

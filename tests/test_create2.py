@@ -24,6 +24,7 @@ import serial
 from antnav.driver import create2 as create2_module
 from antnav.driver.create2 import LOOP_PACKETS, Create2, SafetyConfig
 from antnav.driver.errors import (
+    LowBattery,
     PortBusy,
     PortClosed,
     PortNotFound,
@@ -228,7 +229,7 @@ def test_bump_stops_only_when_configured(boundary):
 
 def test_low_battery_is_a_safety_stop(boundary):
     with _robot_on_mock(boundary, battery=BatteryConfig(initial_charge_mah=200.0)) as (mock, robot):
-        with pytest.raises(SafetyStop, match=r"battery low \(8 % of 2600 mAh\)"):
+        with pytest.raises(LowBattery, match=r"battery low \(8 % of 2600 mAh\)"):  # a SafetyStop
             _drive_until(robot, 0.1, 0.0, lambda s: False)
         assert _stopped(mock)
 
