@@ -17,7 +17,7 @@ from typing import Any
 import click
 import tomli_w
 
-from antnav.cli.common import OUTPUT_FILE, Checked, Number
+from antnav.cli.common import OUTPUT_FILE, Checked, Number, baud_option, brc_option, check_brc
 from antnav.driver.create2 import Create2
 from antnav.driver.floor_signal import (
     WEAK_MARGIN_SIGMAS,
@@ -115,23 +115,21 @@ def _write_config(path: Path, calibration: Calibration, seconds: float) -> None:
     help="TOML file to write the [floor] spec to (other tables of an existing file are kept).",
 )
 @click.option("--creep", is_flag=True, help=f"Drive straight ahead at {CREEP_SPEED} m/s instead of being pushed.")
-@click.option(
-    "--baud",
-    type=click.Choice(["115200", "19200"]),
-    default="115200",
-    show_default=True,
-    help="Serial rate of the robot (the Open Interface's two).",
-)
-def command(port: str, sensor: CliffFloorSpec, seconds: float, output: Path, creep: bool, baud: str) -> None:
+@baud_option
+@brc_option
+def command(
+    port: str, sensor: CliffFloorSpec, seconds: float, output: Path, creep: bool, baud: int, brc: str | None
+) -> None:
     """Propose a cliff-sensor threshold from a recording over field and outside, and save it.
 
     Start with the robot over the field. During the recording push it across the boundary and back a
     few times (do not lift it), or pass --creep with the robot facing the boundary.
     """
+    check_brc(port, brc)
     packet_id = sensor.packet_ids[0]
     how = f"creeping ahead at {CREEP_SPEED} m/s" if creep else "push the robot across the boundary and back"
     click.echo(f"recording cliff {sensor.sensor} for {seconds:g} s: {how}", err=True)
-    with Create2(port, floor=sensor, baud=int(baud)) as robot:
+    with Create2(port, floor=sensor, baud=baud, brc=brc) as robot:
         values = _record(robot, packet_id, seconds, creep)
     try:
         calibration = calibrate_threshold(values, sensor.sensor, sensor.field)

@@ -344,3 +344,75 @@ def refuse_existing_record(path: Path | None, overwrite: bool) -> None:
 
     if path is not None and path.exists() and not overwrite:
         raise click.BadParameter(existing_log_message(path), param_hint="--record")
+
+
+# -- the robot's serial link: rate, BRC line, speed cap ------------------------------------------------------
+def _baud(ctx: click.Context, param: click.Parameter, value: str) -> int:
+    return int(value)
+
+
+baud_option = click.option(
+    "--baud",
+    type=click.Choice(["115200", "19200"]),
+    default="115200",
+    show_default=True,
+    callback=_baud,
+    help="The rate the robot talks at now: 115200, or 19200 after Clean was held 10 s at power-off. At 19200 "
+    "antnav switches the robot to 115200 with the Baud command (the sensor stream needs it) until its next "
+    "power cycle.",
+)
+
+
+def _brc(ctx: click.Context, param: click.Parameter, value: str) -> str | None:
+    return None if value == "none" else value
+
+
+brc_option = click.option(
+    "--brc",
+    type=click.Choice(["rts", "dtr", "none"]),
+    default="none",
+    show_default=True,
+    callback=_brc,
+    help="The cable's control line wired to the robot's BRC pin: antnav pulses it to wake a sleeping robot "
+    "and, in Passive, once a minute to keep it awake. FTDI cables made for the Create 2 use rts; iRobot's own "
+    "cable reportedly wires none (docs/first-day.md).",
+)
+
+
+def check_brc(port: str, brc: str | None) -> None:
+    """A BRC line on a port that cannot carry one (a pty, socket://) is a usage error before it is opened."""
+    from antnav.driver.brc import brc_problem
+
+    problem = brc_problem(port, brc)
+    if problem is not None:
+        raise click.BadParameter(problem, param_hint="--brc")
+
+
+def max_speed_option(default: float | None, what: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """``--max-speed``: m/s, up to the Create 2's wheel limit of 0.5 m/s."""
+    return click.option(
+        "--max-speed",
+        type=Number(min=0.0, min_open=True, max=0.5),
+        default=default,
+        show_default=default is not None,
+        help=f"{what} (m/s, at most the wheels' 0.5).",
+    )
+
+
+def _robot_timeout(text: str) -> float | None:
+    """Robot seconds (finite, more than 0), or ``none`` for no limit."""
+    if text.strip().lower() == "none":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"{text!r} is not a number of robot seconds or 'none'") from None
+    if not math.isfinite(value):
+        raise ValueError(f"{text!r} is not a finite number")
+    if value <= 0.0:
+        raise ValueError(f"{text!r}: give more than 0 robot seconds, or 'none' for no limit")
+    return value
+
+
+#: ``--timeout SECONDS|none``.
+ROBOT_TIMEOUT = Checked("SECONDS|none", _robot_timeout)

@@ -27,6 +27,8 @@ SUBCOMMANDS: dict[str, str] = {
     "bench": "antnav.cli.bench",
     "view": "antnav.cli.view",
     "calibrate": "antnav.cli.calibrate",
+    "status": "antnav.cli.status",
+    "drive": "antnav.cli.drive",
 }
 
 

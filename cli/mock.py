@@ -1,7 +1,8 @@
 """`antnav mock`: a simulated Create 2 speaking the Open Interface on a pty or a loopback TCP port.
 
-The first line on stdout is the port to open (``port: /dev/pts/7`` or ``port: socket://127.0.0.1:PORT``),
-so scripts can read it and start a driver; the mock then serves until Ctrl-C or SIGTERM.
+The first line on stdout is the port to open (``port: /dev/pts/7``, ``port: socket://127.0.0.1:PORT`` or
+``port: rfc2217://127.0.0.1:PORT``), so scripts can read it and start a driver; the mock then serves until
+Ctrl-C or SIGTERM. ``--rfc2217`` carries the cable's control lines too (``--brc rts`` wakes it).
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ from antnav.cli.common import (
     seed_option,
     zenoh_config_option,
 )
+from antnav.driver.oi.spec import INTERNAL_CHARGER
+from antnav.firmware_mock.oi_robot import FirmwareConfig
 from antnav.firmware_mock.sensors import CanLineSensorConfig
 from antnav.firmware_mock.server import MockHandle, serve_mock
 from antnav.localization.boundary_map import BoundaryMap
@@ -121,6 +124,29 @@ def _serve_until_signalled(mock: MockHandle) -> None:
 @click.option("--pty", "use_pty", is_flag=True, help="Serve on a new pseudo-terminal (the default).")
 @click.option("--tcp", "tcp_port", type=TcpAddress(), default=None, help="Serve on a loopback TCP port instead.")
 @click.option(
+    "--rfc2217",
+    "rfc2217_port",
+    type=TcpAddress(),
+    default=None,
+    help="Serve RFC 2217 on a loopback TCP port instead: a serial port with control lines (rfc2217://...).",
+)
+@click.option(
+    "--brc-line",
+    type=click.Choice(["rts", "dtr", "none"]),
+    default="rts",
+    show_default=True,
+    help="The control line the simulated cable wires to BRC (RFC 2217 only; none: a cable without it).",
+)
+@click.option(
+    "--baud",
+    type=click.Choice(["115200", "19200"]),
+    default="115200",
+    show_default=True,
+    help="The rate the robot powers on at (19200: as after holding Clean 10 s at power-off).",
+)
+@click.option("--home-base", type=StartPose(), default=None, help="Where the robot stands when docked: x,y,theta.")
+@click.option("--charger", is_flag=True, help="The internal charger's plug is in and powered.")
+@click.option(
     "--speed",
     type=POSITIVE,
     default=1.0,
@@ -154,6 +180,11 @@ def command(
     boundary: BoundaryMap,
     use_pty: bool,
     tcp_port: int | None,
+    rfc2217_port: int | None,
+    brc_line: str,
+    baud: str,
+    home_base: tuple[float, float, float] | None,
+    charger: bool,
     speed: float,
     noise: float,
     seed: int,
@@ -166,8 +197,10 @@ def command(
     zenoh_config: Path | None,
 ) -> int:
     """Serve a simulated Create 2 (Open Interface over a pty or TCP) until Ctrl-C; prints the port first."""
-    if use_pty and tcp_port is not None:
-        raise click.UsageError("choose one of --pty and --tcp")
+    if sum((use_pty, tcp_port is not None, rfc2217_port is not None)) > 1:
+        raise click.UsageError("choose one of --pty, --tcp and --rfc2217")
+    transport = "tcp" if tcp_port is not None else "rfc2217" if rfc2217_port is not None else "pty"
+    firmware = FirmwareConfig(baud=int(baud), home_base=home_base, charging_sources=INTERNAL_CHARGER if charger else 0)
     with ExitStack() as stack:
         truth_listener = None
         if use_zenoh:
@@ -177,8 +210,8 @@ def command(
             mock = stack.enter_context(
                 serve_mock(
                     boundary,
-                    transport="tcp" if tcp_port is not None else "pty",
-                    port=tcp_port or 0,
+                    transport=transport,
+                    port=tcp_port or rfc2217_port or 0,
                     speed=speed,
                     noise=noise,
                     seed=seed,
@@ -186,6 +219,8 @@ def command(
                     faults=faults,
                     truth_file=truth_file,
                     can=can_config,
+                    firmware=firmware,
+                    brc_line=None if brc_line == "none" else brc_line,
                 )
             )
         except ValueError as exc:

@@ -12,15 +12,20 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import click
+from click.core import ParameterSource
 
 from antnav.cli.common import (
     FLOOR_SENSOR,
     OUTPUT_FILE,
-    POSITIVE,
+    ROBOT_TIMEOUT,
     SETTINGS_FILE,
+    baud_option,
+    brc_option,
+    check_brc,
     foxglove_option,
     json_option,
     map_option,
+    max_speed_option,
     overrides_option,
     overwrite_option,
     refuse_existing_record,
@@ -28,6 +33,7 @@ from antnav.cli.common import (
     seed_option,
     zenoh_config_option,
 )
+from antnav.driver.errors import LowBattery
 from antnav.driver.floor_signal import FloorSpec, parse_floor_spec
 from antnav.driver.interface import Robot
 from antnav.hil.loop import Loop, LoopConfig, LoopResult, RemoteControl, Terminated, raise_on_termination
@@ -48,14 +54,17 @@ from antnav.transport.zenoh_bus import Bus, BusError, RobotIdInUse, open_loop_bu
 
 #: The live status line is redrawn at most this often (wall seconds).
 STATUS_PERIOD = 0.1
+#: `run --until localized` gives up after this many robot seconds unless told otherwise (half an hour:
+#: localizations on the shipped maps take 200-300 s; the map family's slowest median was 932 s).
+DEFAULT_TIMEOUT = 1800.0
 
 
 class StatusLine:
     """The live one-line status: redrawn in place on a terminal, a line per phase change otherwise."""
 
-    def __init__(self, stream: TextIO = sys.stderr) -> None:
-        self.stream = stream
-        self.tty = stream.isatty()
+    def __init__(self, stream: TextIO | None = None) -> None:
+        self.stream = stream or sys.stderr  # looked up now: sys.stderr may have been replaced since import
+        self.tty = self.stream.isatty()
         self._last_draw = 0.0
         self._phase = ""
 
@@ -273,7 +282,26 @@ def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
 @robot_id_option("robot")
 @zenoh_config_option
 @click.option("--until", type=click.Choice(["localized", "forever"]), default="localized", show_default=True)
-@click.option("--timeout", type=POSITIVE, default=None, help="Robot seconds.")
+@click.option(
+    "--timeout",
+    type=ROBOT_TIMEOUT,
+    default=None,
+    help=f"Robot seconds after which the run gives up (exit 1), or 'none' for no limit [default: "
+    f"{DEFAULT_TIMEOUT:g} with --until localized, none with --until forever].",
+)
+@max_speed_option(
+    default=None,
+    what="Cap on the drive commands: the faster wheel never exceeds it, both wheels scaled together so each "
+    "command's curvature is kept (the path's shape stays, it is driven slower)",
+)
+@click.option(
+    "--dock",
+    is_flag=True,
+    help="End the run (localized, timeout, remote stop, low battery) with Seek Dock (143): the robot drives onto "
+    "its home base by itself instead of waiting in Passive.",
+)
+@baud_option
+@brc_option
 @click.option(
     "--method",
     type=click.Choice([m.value for m in Method]),
@@ -301,6 +329,10 @@ def command(
     zenoh_config: Path | None,
     until: str,
     timeout: float | None,
+    max_speed: float | None,
+    dock: bool,
+    baud: int,
+    brc: str | None,
     method: str | None,
     overrides: tuple[str, ...],
     seed: int,
@@ -308,7 +340,11 @@ def command(
     foxglove_address: tuple[str, int] | None,
     as_json: bool,
 ) -> int:
-    """Localize a Create 2 on MAP; exit 0 once localized (1 on --timeout with localized: false)."""
+    """Localize a Create 2 on MAP; exit 0 once localized (1 on --timeout with localized: false, and when the
+    robot refuses: on its charger, a safety stop)."""
+    if timeout is None and click.get_current_context().get_parameter_source("timeout") == ParameterSource.DEFAULT:
+        timeout = DEFAULT_TIMEOUT if until == "localized" else None
+    check_brc(port, brc)
     settings = settings or RunSettings()
     floor = sensor or parse_floor_spec(settings.floor_spec or DEFAULT_FLOOR_SPEC)  # the file's was checked
     options = RunOptions(
@@ -332,10 +368,18 @@ def command(
         with (
             open_loop_bus(robot_id, zenoh_config, "antnav run") as bus,
             live_server(foxglove_address, boundary, robot_id) as live,
-            Create2(port, floor=floor) as robot,
+            Create2(port, floor=floor, baud=baud, brc=brc, max_speed=max_speed) as robot,
         ):
-            info = {"port": port, "floor": str(floor)}
-            result = execute(robot, options, backend="create2", extra_info=info, bus=bus, live=live)
+            info = {"port": port, "floor": str(floor), "baud": baud, "brc": brc, "max_speed": max_speed, "dock": dock}
+            try:
+                result = execute(robot, options, backend="create2", extra_info=info, bus=bus, live=live)
+            except LowBattery:
+                if dock:
+                    robot.seek_dock()
+                    click.echo("antnav: battery low: the robot is seeking its dock", err=True)
+                raise
+            if dock:
+                robot.seek_dock()
         click.echo(json.dumps(result_json(result)) if as_json else result_text(result))
         return 0 if result.localized else 1
 
