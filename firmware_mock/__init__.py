@@ -7,6 +7,6 @@
   the home base and Seek Dock.
 - :mod:`antnav.firmware_mock.faults`: ``drop=P,flip=P,garbage=P,stall=D@T,disconnect@T,mode_drop@T,wheel_drop@T``.
 - :mod:`antnav.firmware_mock.session`: OI + faults stepped slot by slot with robot time (for tests).
-- :mod:`antnav.firmware_mock.server`: ``serve_mock(boundary, transport="pty"|"tcp"|"rfc2217", speed=N, ...)`` -> MockHandle.
+- :mod:`antnav.firmware_mock.server`: ``serve_mock(boundary, transport="pty"|"tcp"|"rfc2217", speed=N)`` -> MockHandle.
 - :mod:`antnav.firmware_mock.sim_robot`: the in-process Robot backend the bench uses (no serial protocol).
 """
