@@ -55,7 +55,7 @@ class KeepAwake:
 
     Sans-I/O, on robot time (the stream's clock, so a mock N times faster gets its pulses N times faster):
     feed it every frame's time and mode; it answers the level BRC must go to now (True: low), or None.
-    The period restarts whenever the robot is not in Passive (a mode change restarts the robot's timer).
+    The period starts at the first frame in Passive (entering Passive restarts the robot's timer too).
     """
 
     period: float = KEEP_AWAKE_PERIOD
@@ -69,7 +69,10 @@ class KeepAwake:
                 return None
             self._low_until = None
             return False
-        if not passive or self._next is None:
+        if not passive:
+            self._next = None
+            return None
+        if self._next is None:  # the first frame in Passive: the robot's own timer starts about now
             self._next = robot_time + self.period
             return None
         if robot_time < self._next:

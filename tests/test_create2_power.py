@@ -14,6 +14,7 @@ import time
 
 import pytest
 
+from antnav.driver.brc import KeepAwake, brc_problem
 from antnav.driver.create2 import Create2
 from antnav.driver.errors import ChargerConnected, RobotCharging, RobotNotAnswering
 from antnav.driver.interface import RobotError, RobotTimeout
@@ -195,3 +196,23 @@ def test_a_read_only_session_stays_in_passive_knows_the_mode_before_and_reads_th
             assert robot.next_sample(1.0).packets[35] == OIMode.PASSIVE  # streaming again after the Reset
         with Create2(mock.port, drive=False) as robot:
             assert robot.mode_before == OIMode.PASSIVE
+
+
+# -- the BRC helpers alone ----------------------------------------------------------------------------------
+def test_keep_awake_pulses_one_second_a_minute_in_passive_only():
+    keep = KeepAwake()
+    assert keep.update(0.0, passive=True) is None  # the period starts
+    assert keep.update(59.9, passive=True) is None
+    assert keep.update(60.0, passive=True) is True  # low ...
+    assert keep.update(60.5, passive=True) is None
+    assert keep.update(61.0, passive=True) is False  # ... for 1 s
+    assert keep.update(100.0, passive=False) is None  # Full: no pulses, and the minute starts over
+    assert keep.update(150.0, passive=True) is None
+    assert keep.update(209.9, passive=True) is None
+    assert keep.update(210.0, passive=True) is True
+
+
+def test_brc_problem_names_ports_without_lines():
+    assert brc_problem("/dev/ttyUSB0", "rts") is None and brc_problem("rfc2217://robot:2217", "dtr") is None
+    assert brc_problem("socket://127.0.0.1:1", None) is None
+    assert "carries no control lines" in brc_problem("loop://", "rts")

@@ -120,3 +120,28 @@ def test_a_burst_of_sigterms_still_exits():
                 proc.kill()
                 proc.communicate()
         assert proc.returncode in (0, -signal.SIGTERM)  # exited, or a later SIGTERM cut the shutdown: never hung
+
+
+STATUS_ARGS = ("--baud", "19200", "--brc", "rts", "--json")
+
+
+def test_the_first_day_options_as_a_user_meets_them(capsys):
+    """`antnav mock --rfc2217 ... --baud 19200 --charger` with `antnav status --baud 19200 --brc rts --json`
+    against it, each in its own process: the robot at 19200 is switched, the charger is reported."""
+    proc = start_mock("--rfc2217", "127.0.0.1:0", "--baud", "19200", "--charger", "--home-base", "1,1,0")
+    try:
+        first = proc.stdout.readline().strip()
+        assert re.fullmatch(r"port: rfc2217://127\.0\.0\.1:\d+", first), first
+        status = subprocess.run(
+            [sys.executable, "-m", "antnav", "status", "--port", first.removeprefix("port: "), *STATUS_ARGS],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    finally:
+        code, err = stop_mock(proc)
+    assert code == 0, err
+    assert status.returncode == 0, status.stderr
+    report = json.loads(status.stdout)
+    assert report["baud"] == 115200 and report["connected_at_baud"] == 19200
+    assert report["charging"]["internal_charger"] and report["charging"]["state"] == "Full Charging"
