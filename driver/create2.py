@@ -307,41 +307,44 @@ class Create2:
                     return None
                 self._cond.wait(remaining)
 
-    def _connect(self) -> None:
-        seen_mode: int | None = None
+    def _passive_and_stream(self) -> RobotSample:
+        """Start and the stream at 115200 (a silent robot is woken by BRC, once): the first sample in Passive."""
         woke = False
+        for _ in range(CONNECT_ATTEMPTS):
+            sample = self._await_frame(self._start_and_stream())
+            if sample is not None:
+                return sample
+            if self.brc is not None and not woke:
+                woke = True
+                self._wake()
+        raise self._silence_error(f"no stream from the robot on {self.port} after {CONNECT_ATTEMPTS} tries")
+
+    def _connect(self) -> None:
         if not self.drives:
             self.mode_before = self.query_mode()
+            self._passive_and_stream()
+            self._queue.clear()
+            return
+        seen = self._passive_and_stream()
+        self._refuse_a_charger(seen.packets)
         for _ in range(CONNECT_ATTEMPTS):
-            sent = self._start_and_stream()
-            passive = self._await_frame(sent)
-            if passive is None:
-                if self.brc is not None and not woke:
-                    woke = True
-                    self._wake()
-                continue
-            seen_mode = passive.packets[35]
-            if not self.drives:
-                self._queue.clear()
-                return
-            self._refuse_a_charger(passive.packets)
             self._mode_grace_until = time.monotonic() + self.safety.mode_grace + 2 * MODE_SETTLE
             self._expected_mode = OIMode.FULL
             sent = time.monotonic()
             self.session.write(codec.full())
-            full = self._await_frame(sent, OIMode.FULL)
-            if full is not None:
+            if self._await_frame(sent, OIMode.FULL) is not None:
                 self._queue.clear()  # frames from before Full are not the loop's business
                 self._last_frame_wall = time.monotonic()
                 self._armed = True
                 return
-            seen_mode = self.latest.packets[35] if self.latest is not None else seen_mode
-        if seen_mode is not None:
-            raise RobotModeError(
-                f"the robot on {self.port} stays in {_mode_name(seen_mode)} mode after Full (132): take it off the "
-                "dock or charger (a long-docked robot refuses Full), release its buttons, or charge the battery"
-            )
-        raise self._silence_error(f"no stream from the robot on {self.port} after {CONNECT_ATTEMPTS} tries")
+            latest = self.latest
+            if latest is None or latest.wall_time <= sent:
+                raise self._silence_error(f"the stream from the robot on {self.port} stopped after Full (132)")
+            seen = latest
+        raise RobotModeError(
+            f"the robot on {self.port} stays in {_mode_name(seen.packets[35])} mode after Full (132): take it off "
+            "the dock or charger (a long-docked robot refuses Full), release its buttons, or charge the battery"
+        )
 
     def _refuse_a_charger(self, packets: Mapping[int, int]) -> None:
         """On a powered charger: stay in Passive (it charges there) and refuse before anything moves."""
@@ -407,11 +410,9 @@ class Create2:
         finally:
             self._capture = None
         self.baud = DEFAULT_BAUD  # Reset is a power-on: the robot talks 115200 now
-        for _ in range(CONNECT_ATTEMPTS):
-            if self._await_frame(self._start_and_stream()) is not None:
-                self._queue.clear()
-                return banner.decode("ascii", "replace")
-        raise self._silence_error(f"no stream from the robot on {self.port} after its Reset")
+        self._passive_and_stream()
+        self._queue.clear()
+        return banner.decode("ascii", "replace")
 
     def _silence_error(self, what: str) -> RobotError:
         """Why no frame arrives, from what the port delivered: nothing, text only, or garbage."""

@@ -359,6 +359,12 @@ class MockHandle:
         return self.oi.baud
 
     @property
+    def control_lines(self) -> dict[str, bool]:
+        """The RFC 2217 client's control lines as it set them last (``rts``, ``dtr``: asserted); {} otherwise."""
+        transport = self._transport
+        return dict(transport.remote.lines) if isinstance(transport, _TcpTransport) and transport.rfc2217 else {}
+
+    @property
     def dropped_bytes(self) -> int:
         """Bytes lost because the client did not read them fast enough (see the module text)."""
         return self._transport.outbox.dropped if self._transport is not None else 0

@@ -16,6 +16,7 @@ import pytest
 
 from antnav.cli.main import main
 from antnav.driver.oi.spec import INTERNAL_CHARGER, OIMode
+from antnav.evaluation.dead_man_bench import wait_for
 from antnav.firmware_mock.dock import in_contact
 from antnav.firmware_mock.oi_robot import BUMP_LEFT, FIRMWARE_VERSION, WHEEL_DROP_RIGHT, FirmwareConfig
 from antnav.firmware_mock.power import BatteryConfig
@@ -33,15 +34,6 @@ def boundary():
     return load_map("paper-map-1")
 
 
-def _eventually(condition, limit=10.0) -> bool:
-    deadline = time.monotonic() + limit
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
-
-
 def _run(capsys, *args: str) -> tuple[int, str, str]:
     code = main(list(args))
     captured = capsys.readouterr()
@@ -55,7 +47,7 @@ def test_status_json_reports_every_field_with_the_mocks_values(boundary, capsys)
     with serve_mock(boundary, seed=2, start=EDGE, cliff=EXACT_CLIFFS, battery=battery, firmware=firmware) as mock:
         with mock.lock:  # drive a little (encoders off zero), stop in Passive, press a bumper, lift a wheel
             mock.oi.feed(bytes([128, 132, 145, 0, 50, 0, 50]), mock.robot_time)
-        assert _eventually(lambda: mock.oi.world.encoder_counts[0] > 20)
+        wait_for(lambda: mock.oi.world.encoder_counts[0] > 20, 10, "the encoders to count")
         with mock.lock:
             mock.oi.feed(bytes([128]), mock.robot_time)
             mock.oi.bumps_and_drops = BUMP_LEFT | WHEEL_DROP_RIGHT
@@ -135,7 +127,7 @@ def test_run_with_dock_ends_by_seeking_the_dock_and_the_robot_docks(boundary, ca
             capsys, "run", "--port", mock.port, "--timeout", "3", "--dock", "--json", "--robot-id", "dock-test"
         )
         assert code == 1 and json.loads(out.splitlines()[-1])["reason"] == "timeout", err
-        assert _eventually(lambda: in_contact(mock.world.pose, home), 30.0)  # on its own, after antnav ended
+        wait_for(lambda: in_contact(mock.world.pose, home), 30, "the robot to dock")  # by itself, after antnav
         assert mock.oi.charging_state == 2
 
 
@@ -146,7 +138,7 @@ def test_low_battery_stops_the_run_and_with_dock_the_robot_seeks_its_dock(bounda
     with serve_mock(boundary, speed=5.0, seed=2, start=(2.0, 2.0, 0.0), battery=battery, firmware=firmware) as mock:
         code, _, err = _run(capsys, "run", "--port", mock.port, "--dock", "--robot-id", "battery-test")
         assert code == 1 and "battery low (8 % of 2600 mAh)" in err and "seeking its dock" in err
-        assert _eventually(lambda: in_contact(mock.world.pose, home), 30.0)
+        wait_for(lambda: in_contact(mock.world.pose, home), 30, "the robot to dock")
 
 
 def test_run_max_speed_caps_every_command_sent(boundary, capsys):

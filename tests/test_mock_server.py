@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import serial
 
+from antnav.evaluation.dead_man_bench import wait_for
 from antnav.firmware_mock.server import serve_mock
 from antnav.localization.boundary_map import load_map
 
@@ -114,15 +115,6 @@ def test_a_client_that_stops_reading_never_blocks_the_robot(field):
 
 
 # -- RFC 2217: the cable's control lines and the client's rate ---------------------------------------------
-def _eventually(condition, limit: float = 2.0) -> bool:
-    deadline = time.monotonic() + limit
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
-
-
 def _rfc2217_client(url: str, **settings) -> serial.SerialBase:
     """A pyserial RFC 2217 client with RTS and DTR deasserted from the open on (pyserial asserts both)."""
     port = serial.serial_for_url(url, baudrate=115200, timeout=0.5, do_not_open=True, **settings)
@@ -138,14 +130,18 @@ def test_the_wired_control_line_drives_brc_low_while_asserted(field, wired, line
         try:
             assert not mock.oi.brc_low
             setattr(port, line, True)  # an FTDI's RTS#/DTR# output goes low: BRC low
-            pulled = _eventually(lambda: mock.oi.brc_low, 0.5)
-            assert pulled == (wired == line)
-            setattr(port, line, False)
-            assert _eventually(lambda: not mock.oi.brc_low)
-            setattr(port, line, True)
+            if wired == line:
+                wait_for(lambda: mock.oi.brc_low, 2, "BRC low")
+                setattr(port, line, False)
+                wait_for(lambda: not mock.oi.brc_low, 2, "BRC high again")
+                setattr(port, line, True)
+                wait_for(lambda: mock.oi.brc_low, 2, "BRC low")
+            else:
+                wait_for(lambda: mock.control_lines.get(line), 2, f"the mock to see {line} asserted")
+                assert not mock.oi.brc_low  # the cable does not wire that line to BRC
         finally:
             port.close()  # a closed port releases its lines
-        assert _eventually(lambda: not mock.oi.brc_low)
+        wait_for(lambda: not mock.oi.brc_low and not any(mock.control_lines.values()), 2, "the lines released")
 
 
 def test_a_pulse_on_the_wired_line_wakes_the_sleeping_robot(field):
@@ -159,7 +155,7 @@ def test_a_pulse_on_the_wired_line_wakes_the_sleeping_robot(field):
             assert port.read(1) == b""  # asleep: nothing heard
             port.rts = True
             port.rts = False
-            assert _eventually(lambda: not mock.oi.asleep)
+            wait_for(lambda: not mock.oi.asleep, 2, "the robot to wake")
             port.write(bytes([START, SENSORS, 35]))
             assert port.read(1) == bytes([1])
         finally:
