@@ -4,7 +4,7 @@ Every value a command is given is checked here, during parsing, so that a bad on
 error (exit status 2) before the command has opened a port or commanded a robot: maps, numbers (finite;
 click's FloatRange lets nan and inf through), output paths (writable before a run starts, not after it),
 robot ids (one Zenoh key chunk), Zenoh config files and endpoints, localizer overrides, settings files
-floor sensor specs and the Foxglove live address.
+floor sensor specs, the Foxglove live address, and the simulated world (``--world``/``--world-set``).
 """
 
 from __future__ import annotations
@@ -344,6 +344,76 @@ def refuse_existing_record(path: Path | None, overwrite: bool) -> None:
 
     if path is not None and path.exists() and not overwrite:
         raise click.BadParameter(existing_log_message(path), param_hint="--record")
+
+
+def settings_options(
+    kind: str,
+    choices: tuple[str, ...],
+    default: str,
+    resolve: Callable[[str, tuple[str, ...]], Any],
+    name_help: str,
+    set_help: str,
+) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """``--KIND NAME`` and ``--KIND-set KEY=VALUE``: the command gets ``KIND``, ``resolve(name, assignments)``.
+
+    ``--KIND`` is eager and leaves its name in ``ctx.meta`` for ``--KIND-set`` (like ``--map-crs`` for
+    ``--map``), so a bad setting is a usage error while click parses, naming the option.
+    """
+    from antnav.firmware_mock.settings import SettingError
+
+    key = f"antnav.{kind}"
+
+    def remember(ctx: click.Context, param: click.Parameter, value: str) -> str:
+        ctx.meta[key] = value
+        return value
+
+    def settings(ctx: click.Context, param: click.Parameter, value: tuple[str, ...]) -> Any:
+        try:
+            return resolve(ctx.meta.get(key, default), value)
+        except SettingError as exc:
+            raise click.BadParameter(str(exc), ctx, param) from None
+
+    def decorate(fn: Callable[..., Any]) -> Callable[..., Any]:
+        fn = click.option(f"--{kind}-set", kind, multiple=True, metavar="KEY=VALUE", callback=settings, help=set_help)(
+            fn
+        )
+        return click.option(
+            f"--{kind}",
+            f"{kind}_name",
+            type=click.Choice(choices),
+            default=default,
+            show_default=True,
+            is_eager=True,
+            expose_value=False,
+            callback=remember,
+            help=name_help,
+        )(fn)
+
+    return decorate
+
+
+def _world_options() -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    from antnav.firmware_mock.profiles import DEFAULT_PROFILE, PROFILE_NAMES, profile_help, world_profile
+
+    return settings_options(
+        "world",
+        PROFILE_NAMES,
+        DEFAULT_PROFILE,
+        world_profile,
+        name_help="The simulated world: paper (the paper's model, exact map, coin-flip noise) or create2 (a real "
+        "Create 2 on a real lawn: wheel errors, slip, sensor mounting and survey errors, bursty floor).",
+        set_help="A setting of the create2 world (repeatable); an ..._error is a bound drawn within per run, its "
+        "twin fixes the value. " + profile_help("create2"),
+    )
+
+
+#: ``--world NAME --world-set KEY=VALUE``: the command gets ``world``, a resolved WorldProfile.
+world_options = _world_options()
+
+
+def drawn_text(drawn: dict[str, float]) -> str:
+    """The world's values drawn for this robot, for a status line ("" for the paper world)."""
+    return "".join(f", {key} {value:.4g}" for key, value in drawn.items())
 
 
 # -- the robot's serial link: rate, BRC line, speed cap ------------------------------------------------------

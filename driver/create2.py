@@ -48,6 +48,7 @@ from __future__ import annotations
 import atexit
 import collections
 import contextlib
+import dataclasses
 import math
 import signal
 import threading
@@ -182,7 +183,9 @@ class Create2:
         self.safety = safety or SafetyConfig()
         self.model = model
         self.drives = drive
-        self.max_wheel_speed = model.max_wheel_speed if max_speed is None else max_speed
+        #: The model the drive commands are computed with: its wheel limit is ``max_speed`` when given, so both
+        #: wheels are scaled down together beyond it and every command keeps its curvature.
+        self.command_model = model if max_speed is None else dataclasses.replace(model, max_wheel_speed=max_speed)
         self.floor = open_floor_signal(floor)
         self.sensor_offset = self.floor.offset
         self.packet_ids = tuple(dict.fromkeys((*LOOP_PACKETS, *self.floor.packet_ids, *extra_packets)))
@@ -608,7 +611,7 @@ class Create2:
         if not (math.isfinite(v) and math.isfinite(omega)):
             self.stop()
             raise ValueError(f"drive(v, omega) needs finite numbers, got ({v}, {omega}); wheels stopped")
-        left, right = self._wheel_speeds_mm(v, omega)
+        left, right = self.command_model.drive_direct_mm(v, omega)
         with self.session.lock:  # a watchdog stop cannot fall between this check and this command
             if self._latched is not None:
                 self._stop_quietly()
@@ -622,20 +625,6 @@ class Create2:
                 return  # the reader saw the port fail too: next_sample reports it
             self._last_drive_wall = time.monotonic()
             self._moving = left != 0 or right != 0
-
-    def _wheel_speeds_mm(self, v: float, omega: float) -> tuple[int, int]:
-        """(left, right) in mm/s, both scaled down together beyond the limit (the wheels' or ``max_speed``), so
-        the curvature stays."""
-        left, right = self.model.wheel_speeds(v, omega)
-        peak = max(abs(left), abs(right))
-        if peak > self.max_wheel_speed:
-            scale = self.max_wheel_speed / peak
-            left, right = left * scale, right * scale
-        limit = codec.MAX_WHEEL_SPEED_MM_S
-        return (
-            max(-limit, min(limit, round(left * 1000.0))),
-            max(-limit, min(limit, round(right * 1000.0))),
-        )
 
     def stop(self) -> None:
         """Stop the wheels now (best effort: a dead link cannot be stopped and must not mask an error)."""

@@ -71,7 +71,7 @@ from antnav.driver.robot_model import CREATE2, RobotModel
 from antnav.firmware_mock.dock import in_contact, seek_command
 from antnav.firmware_mock.power import BatteryConfig, charging
 from antnav.firmware_mock.sensors import CliffReading, CliffSensors
-from antnav.firmware_mock.world import SimulatedWorld
+from antnav.firmware_mock.world import World
 
 FIRMWARE_VERSION = "r3_robot/tags/release-3.4.1"
 #: Printed after Reset (7). ASCII, CR LF line ends, like the robot's own boot text.
@@ -148,7 +148,7 @@ class OIRobot:
 
     def __init__(
         self,
-        world: SimulatedWorld,
+        world: World,
         cliff_sensors: CliffSensors,
         battery: BatteryConfig | None = None,
         model: RobotModel = CREATE2,

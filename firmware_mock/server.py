@@ -52,9 +52,10 @@ from serial.rfc2217 import PortManager
 from antnav.driver.oi.spec import BAUD_RATES, STREAM_PERIOD
 from antnav.firmware_mock.faults import FaultInjector, FaultSpec, parse_faults
 from antnav.firmware_mock.oi_robot import DEFAULT_BAUD, BatteryConfig, FirmwareConfig, OIRobot
+from antnav.firmware_mock.profiles import PAPER, WorldProfile
 from antnav.firmware_mock.sensors import CanLineSensor, CanLineSensorConfig, CliffSensorConfig, CliffSensors
 from antnav.firmware_mock.session import MockSession
-from antnav.firmware_mock.world import SimulatedWorld, WorldConfig, random_start_pose
+from antnav.firmware_mock.world import World, build_world
 from antnav.localization.boundary_map import BoundaryMap
 
 #: Bytes the mock holds for a slow client beyond what the kernel (pty) or socket buffers.
@@ -66,7 +67,9 @@ CLIFF_STREAM, FAULT_STREAM, LINE_NOISE_STREAM = 0xC11F, 0xFA17, 0x11E
 #: If the thread falls this many slots behind the wall clock it lets robot time slip instead of bursting.
 MAX_LAG_SLOTS = 8
 
-TruthListener = Callable[[float, NDArray[np.float64]], None]
+#: ``listener(robot_time, pose, stream_time)``: the mock's robot time, the true pose, and the serial driver's
+#: robot time of the same moment (MockSession.stream_time; None while the robot does not stream).
+TruthListener = Callable[[float, NDArray[np.float64], float | None], None]
 _SPEEDS = {getattr(termios, f"B{rate}"): rate for rate in BAUD_RATES if hasattr(termios, f"B{rate}")}
 
 
@@ -329,7 +332,7 @@ class MockHandle:
         #: The client's control line the simulated cable wires to BRC (RFC 2217 only; None: not wired).
         self.brc_line = brc_line
         self.oi: OIRobot = session.robot
-        self.world: SimulatedWorld = session.robot.world
+        self.world: World = session.robot.world
         self.port = transport.port
         self.speed = speed
         #: Held by the sim thread while it touches the robot; hold it to inspect or change ``oi``/``world``.
@@ -376,7 +379,8 @@ class MockHandle:
             return t, pose.copy()
 
     def add_truth_listener(self, listener: TruthListener) -> None:
-        """Call ``listener(robot_time, pose)`` every 50 ms of robot time (from the sim thread: be quick)."""
+        """Call ``listener(robot_time, pose, stream_time)`` every 50 ms of robot time (from the sim thread: be
+        quick); see :data:`TruthListener`."""
         with self.lock:
             self._listeners.append(listener)
 
@@ -466,12 +470,13 @@ class MockHandle:
 
     def _on_truth(self, robot_time: float) -> None:
         pose = self.world.pose.copy()
+        stream_time = self.session.stream_time(robot_time)
         self._truth = (robot_time, pose)
-        self._write_truth(robot_time, pose)
+        self._write_truth(robot_time, pose, stream_time)
         for listener in self._listeners:
-            listener(robot_time, pose.copy())
+            listener(robot_time, pose.copy(), stream_time)
 
-    def _write_truth(self, robot_time: float, pose: NDArray[np.float64]) -> None:
+    def _write_truth(self, robot_time: float, pose: NDArray[np.float64], stream_time: float | None = None) -> None:
         if self._truth_out is None:
             return
         left, right = self.oi.wheel_speeds
@@ -486,8 +491,10 @@ class MockHandle:
             "right": float(right),
             "mode": int(self.oi.mode),
             # CLOCK_MONOTONIC is one clock for every process on the machine: a reader in another process
-            # pairs its samples (RobotSample.wall_time) with the truth of the same moment.
+            # pairs its samples (RobotSample.wall_time) with the truth of the same moment ...
             "wall_time": time.monotonic(),
+            # ... and the serial driver's robot time of this moment pairs them exactly (MockSession.stream_time).
+            "stream_time": None if stream_time is None else round(stream_time, 6),
         }
         self._truth_out.write(json.dumps(line) + "\n")
         self._truth_lines += 1
@@ -505,23 +512,38 @@ def build_session(
     cliff: CliffSensorConfig | None = None,
     battery: BatteryConfig | None = None,
     firmware: FirmwareConfig | None = None,
+    world: WorldProfile = PAPER,
 ) -> MockSession:
-    """The sans-I/O robot :func:`serve_mock` serves, for tests that step it with robot time."""
+    """The sans-I/O robot :func:`serve_mock` serves, for tests that step it with robot time.
+
+    ``world`` is the profile (firmware_mock.profiles); with create2 the cliff sensors' levels and the
+    firmware's cliff threshold default to the profile's mean levels.
+    """
     if not 0.0 <= noise <= 1.0:
         raise ValueError(f"noise factor {noise} must be within 0..1")
     rng = np.random.default_rng(seed)
-    if start is None:
-        pose = random_start_pose(boundary, rng)
-    else:
+    pose = None
+    if start is not None:
         pose = np.asarray(start, dtype=float)
         if pose.shape != (3,) or not np.all(np.isfinite(pose)):
             raise ValueError(f"start pose must be three finite numbers x,y,theta, got {start!r}")
-    world = SimulatedWorld(boundary, pose, rng, WorldConfig(noise_factor=noise))
-    cliff_config = cliff or CliffSensorConfig(noise_factor=noise)
-    robot = OIRobot(world, CliffSensors(cliff_config, _rng(seed, CLIFF_STREAM)), battery, firmware=firmware)
+    simulated = build_world(world, boundary, rng, noise, pose)
+    cliff_config = cliff or _cliff_config(world, noise)
+    robot = OIRobot(simulated, CliffSensors(cliff_config, _rng(seed, CLIFF_STREAM)), battery, firmware=firmware)
     spec = faults if isinstance(faults, FaultSpec) else parse_faults(faults)
     injector = None if spec.empty else FaultInjector(spec, _rng(seed, FAULT_STREAM))
     return MockSession(robot, injector)
+
+
+def _cliff_config(world: WorldProfile, noise: float) -> CliffSensorConfig:
+    if world.name == "paper":
+        return CliffSensorConfig(noise_factor=noise)
+    return CliffSensorConfig(
+        field_level=world.number("field_level"),
+        outside_level=world.number("outside_level"),
+        sigma=world.number("signal_sigma"),
+        noise_factor=noise,
+    )
 
 
 @contextmanager
@@ -542,13 +564,15 @@ def serve_mock(
     battery: BatteryConfig | None = None,
     firmware: FirmwareConfig | None = None,
     brc_line: str | None = "rts",
+    world: WorldProfile = PAPER,
 ) -> Iterator[MockHandle]:
     """Run a mock Create 2 until the ``with`` block ends; yields its :class:`MockHandle`.
 
     ``speed`` N runs robot time N times faster than the wall clock. ``start`` None draws a random start
     pose from ``seed``. ``faults`` is a spec string (firmware_mock.faults). ``can`` adds the external
-    line sensor on a python-can bus. ``transport`` ``rfc2217`` is TCP with the cable's control lines;
-    ``brc_line`` is the one wired to BRC. ``firmware`` sets the power-on baud, home base and chargers.
+    line sensor on a python-can bus. ``world`` is the world profile (firmware_mock.profiles). ``transport``
+    ``rfc2217`` is TCP with the cable's control lines; ``brc_line`` is the one wired to BRC. ``firmware``
+    sets the power-on baud, home base and chargers.
     """
     if not (math.isfinite(speed) and speed > 0.0):
         raise ValueError(f"speed {speed} must be a positive number (1 = real time)")
@@ -566,6 +590,7 @@ def serve_mock(
         cliff=cliff,
         battery=battery,
         firmware=firmware,
+        world=world,
     )
     link = _PtyTransport() if transport == "pty" else _TcpTransport(host, port, rfc2217=transport == "rfc2217")
     truth_out = None
