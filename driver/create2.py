@@ -76,7 +76,6 @@ from antnav.driver.oi import codec
 from antnav.driver.oi.spec import (
     BAUD_RATES,
     BAUD_SETTLE,
-    CHARGING_STATE_NAMES,
     DEFAULT_BAUD,
     HOME_BASE,
     INTERNAL_CHARGER,
@@ -87,6 +86,7 @@ from antnav.driver.oi.spec import (
 from antnav.driver.oi.stream import StreamParser
 from antnav.driver.robot_model import CREATE2, RobotModel
 from antnav.driver.serial_session import RESYNC, SerialSession
+from antnav.driver.status import charging_state_name
 
 #: What the loop and the safety checks need, in this order: bumps and wheel drops, cliff bits,
 #: charging state, voltage, charge, capacity, cliff signals, charger sources, mode, requested wheel
@@ -357,9 +357,9 @@ class Create2:
             return
         with contextlib.suppress(RobotError):
             self.session.write(codec.pause_resume_stream(False))
-        name = CHARGING_STATE_NAMES.get(ChargingState(state), str(state)) if state <= 5 else str(state)
         raise RobotCharging(
-            f"the robot on {self.port} is on a powered charger ({where or 'charging'}; charging state {name!r}): "
+            f"the robot on {self.port} is on a powered charger ({where or 'charging'}; charging state "
+            f"{charging_state_name(state)!r}): "
             "antnav does not drive it off its dock or charger cable; take it off the dock or unplug the charger "
             "(`antnav status` shows both)"
         )
@@ -425,10 +425,10 @@ class Create2:
             if self.brc is not None:
                 wake = f"BRC was pulsed on {self.brc.upper()} and it stayed silent: the cable may not wire BRC"
             else:
-                wake = "asleep after 5 minutes in Passive? press Clean once, or wire BRC and pass --brc rts|dtr"
+                wake = "antnav wakes it itself where the cable wires BRC: pass --brc rts|dtr"
             return RobotNotAnswering(
-                f"{what}: nothing received at {self.baud} baud; is it switched on (press Clean once), the cable "
-                f"seated, the baud right ({self._baud_advice()})? {wake}"
+                f"{what}: nothing received at {self.baud} baud; is it switched on and awake (press Clean once: it "
+                f"sleeps after 5 minutes in Passive), the cable seated, the baud right ({self._baud_advice()})? {wake}"
             )
         if garbage > 0.5 * received:
             return WrongBaud(

@@ -571,7 +571,10 @@ def test_a_sleeping_robot_is_woken_by_a_pulse_on_the_brc_line(boundary):
 def test_a_cable_that_does_not_wire_brc_cannot_wake_it_and_the_errors_say_so(boundary):
     with _mock(boundary, speed=30.0, transport="rfc2217", firmware=FAST_SLEEP, brc_line=None) as mock:
         _asleep(mock)
-        with pytest.raises(RobotNotAnswering, match=r"asleep after 5 minutes in Passive\? .*--brc rts\|dtr"):
+        with pytest.raises(
+            RobotNotAnswering,
+            match=r"sleeps after 5 minutes in Passive.*wakes it itself where the cable wires BRC: pass --brc rts\|dtr",
+        ):
             Create2(mock.port)
         with pytest.raises(RobotNotAnswering, match=r"BRC was pulsed on RTS and it stayed silent"):
             Create2(mock.port, brc="rts")
