@@ -54,24 +54,27 @@ def teleoperate(robot: Robot, teleop: Teleop, fd: int, out: TextIO) -> None:
     """Until q: keys from ``fd`` to drive commands, one per sample of the robot's stream."""
     decoder = KeyDecoder()
     last_sample = last_status = time.monotonic()
-    while not teleop.quit:
-        try:
-            sample = robot.next_sample(SAMPLE_WAIT)
-            last_sample = time.monotonic()
-        except RobotTimeout:  # the driver has stopped the wheels; it recovers if the robot comes back
-            if time.monotonic() - last_sample > LOST_AFTER:
-                raise
-            sample = None
-        now = time.monotonic()
-        for key in decoder.feed(read_ready(fd), now):
-            teleop.key(key, now)
-        v, omega = teleop.command(now)
-        robot.drive(v, omega)
-        if now - last_status >= STATUS_PERIOD:
-            last_status = now
-            out.write("\r\x1b[2K" + _status(v, omega, teleop.motion, sample))
-            out.flush()
-    out.write("\n")
+    try:
+        while not teleop.quit:
+            try:
+                sample = robot.next_sample(SAMPLE_WAIT)
+                last_sample = time.monotonic()
+            except RobotTimeout:  # the driver has stopped the wheels; it recovers if the robot comes back
+                if time.monotonic() - last_sample > LOST_AFTER:
+                    raise
+                sample = None
+            now = time.monotonic()
+            for key in decoder.feed(read_ready(fd), now):
+                teleop.key(key, now)
+            v, omega = teleop.command(now)
+            robot.drive(v, omega)  # a safety stop (a bump, a wheel drop, a charger) raises here and ends it
+            if now - last_status >= STATUS_PERIOD:
+                last_status = now
+                out.write("\r\x1b[2K" + _status(v, omega, teleop.motion, sample))
+                out.flush()
+    finally:
+        out.write("\n")  # whatever ends it prints on a line of its own
+        out.flush()
 
 
 def _status(v: float, omega: float, motion: Key | None, sample: object) -> str:
