@@ -111,8 +111,9 @@ def test_no_key_event_within_the_first_hold_no_motion(events, now):
 
 # -- `antnav drive` on a pty --------------------------------------------------------------------------------------
 @contextlib.contextmanager
-def drive_on_a_terminal(port: str, *args: str) -> Iterator[tuple[subprocess.Popen[bytes], int]]:
-    """`antnav drive` with a pty as its terminal: the process and the keyboard end (write keys there)."""
+def drive_on_a_terminal(port: str, *args: str) -> Iterator[tuple[subprocess.Popen[bytes], int, bytearray]]:
+    """`antnav drive` with a pty as its terminal: the process, the keyboard end (write keys there) and what the
+    terminal has shown so far."""
     master, slave = os.openpty()
     proc = subprocess.Popen(
         [sys.executable, "-m", "antnav", "drive", "--port", port, *args],
@@ -122,10 +123,11 @@ def drive_on_a_terminal(port: str, *args: str) -> Iterator[tuple[subprocess.Pope
         start_new_session=True,
     )
     os.close(slave)
-    screen = threading.Thread(target=_drain, args=(master,), daemon=True)  # it writes a status line: read it
+    shown = bytearray()
+    screen = threading.Thread(target=_drain, args=(master, shown), daemon=True)  # it writes a status line
     screen.start()
     try:
-        yield proc, master
+        yield proc, master, shown
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -133,10 +135,10 @@ def drive_on_a_terminal(port: str, *args: str) -> Iterator[tuple[subprocess.Pope
         os.close(master)
 
 
-def _drain(fd: int) -> None:
+def _drain(fd: int, shown: bytearray) -> None:
     with contextlib.suppress(OSError):
-        while os.read(fd, 4096):
-            pass
+        while data := os.read(fd, 4096):
+            shown += data
 
 
 class KeyRepeat:
@@ -165,7 +167,7 @@ def test_antnav_drive_drives_while_a_key_is_held_stops_without_one_and_quits_to_
             with mock.lock:
                 return mock.oi.requested_left, mock.oi.requested_right
 
-        with drive_on_a_terminal(mock.port, "--max-speed", "0.15") as (proc, keyboard):
+        with drive_on_a_terminal(mock.port, "--max-speed", "0.15") as (proc, keyboard, shown):
             held = KeyRepeat(keyboard, b"\x1b[A")  # the Up arrow, held
             try:
                 wait_for(lambda: wheels() == (150, 150), 20, "the wheels to turn at 0.15 m/s")
@@ -176,8 +178,24 @@ def test_antnav_drive_drives_while_a_key_is_held_stops_without_one_and_quits_to_
             assert time.monotonic() - released < REPEAT_HOLD + 0.5 and proc.poll() is None
             os.write(keyboard, b"q")
             assert proc.wait(20) == 0
+            wait_for(lambda: b"stopped; the robot is in Passive" in shown, 5, "the goodbye on the terminal")
+            assert b"arrows or WASD: drive while held" in shown and b"forward  v +0.15 m/s" in shown
         with mock.lock:
             assert mock.oi.mode == OIMode.PASSIVE and mock.oi.stream_paused
+
+
+def test_a_safety_stop_ends_antnav_drive_with_the_wheels_stopped_in_passive():
+    boundary = load_map("paper-map-1")
+    with serve_mock(boundary, speed=1.0, seed=3, start=(2.0, 2.0, 0.0), faults="bump=1s@2s") as mock:
+        with drive_on_a_terminal(mock.port) as (proc, keyboard, shown):
+            held = KeyRepeat(keyboard, b"w")
+            try:
+                assert proc.wait(30) == 1
+            finally:
+                held.release()
+            wait_for(lambda: b"safety stop: bumper pressed" in shown, 5, "the error on the terminal")
+        with mock.lock:
+            assert mock.oi.mode == OIMode.PASSIVE and mock.oi.wheel_speeds == (0.0, 0.0)
 
 
 def test_antnav_drive_refuses_to_start_without_a_terminal():
@@ -197,7 +215,7 @@ def test_killing_antnav_drive_while_it_drives_stops_the_wheels_at_once(tmp_path)
     """The dead man covers `antnav drive` as it covers `run` (the same driver): SIGKILL, no handler runs, and
     the wheels stand still within 100 ms, far sooner than the hold-to-drive timeout would stop them."""
     with mock_process(tmp_path / "truth.jsonl") as (port, truth):
-        with drive_on_a_terminal(port) as (proc, keyboard):
+        with drive_on_a_terminal(port) as (proc, keyboard, _):
             held = KeyRepeat(keyboard, b"w")
             try:
                 wait_for(lambda: any(moving(line) for line in truth.poll()), 30, "antnav drive to drive the mock")
