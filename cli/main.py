@@ -25,6 +25,8 @@ SUBCOMMANDS: dict[str, str] = {
     "view": "antnav.cli.view",
     "calibrate": "antnav.cli.calibrate",
     "maps": "antnav.cli.maps",
+    "status": "antnav.cli.status",
+    "drive": "antnav.cli.drive",
 }
 
 

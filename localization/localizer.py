@@ -330,7 +330,8 @@ class Localizer:
             return
         self._matched_at_arc = arc
         path = self.dominant_points.points
-        straight = self.dominant_points.tail_error <= self.config.places.straight_tail * self.config.dominant_points.e_max
+        straight_tail = self.config.places.straight_tail * self.config.dominant_points.e_max
+        straight = self.dominant_points.tail_error <= straight_tail
         if straight:
             path = np.vstack([path, [[sx, sy]]])
         if self.phase == Phase.FOLLOW_MATCH:
