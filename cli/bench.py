@@ -23,6 +23,7 @@ from antnav.cli.common import (
     settings_options,
     world_options,
 )
+from antnav.driver.floor_signal import DEFAULT_CLIFF_SENSOR
 from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
 from antnav.firmware_mock.profiles import WorldProfile
 from antnav.firmware_mock.serial_like import BACKENDS, SERIAL_LIKE_SETTINGS, backend_settings
@@ -152,9 +153,10 @@ backend_options = settings_options(
 @click.option(
     "--sensor",
     type=click.Choice(["paper", *CLIFF_SENSOR_POSITIONS]),
-    default="paper",
+    default=DEFAULT_CLIFF_SENSOR,
     show_default=True,
-    help="Where the binary sensor sits: the paper's (0.3 m, 0) ahead, or one of the Create 2's cliff sensors.",
+    help="Where the binary sensor sits: one of the Create 2's cliff sensors (the default is `antnav run`'s), or "
+    "the paper's, (0.3 m, 0) ahead.",
 )
 @world_options
 @backend_options
@@ -356,7 +358,7 @@ def _seconds(value: float | None) -> str:
 @click.option(
     "--sensor",
     type=click.Choice(["paper", *CLIFF_SENSOR_POSITIONS]),
-    default="paper",
+    default=DEFAULT_CLIFF_SENSOR,
     show_default=True,
     help="Where the binary sensor sits (as for bench localization).",
 )

@@ -20,6 +20,7 @@ import tomli_w
 from antnav.cli.common import OUTPUT_FILE, Checked, Number, baud_option, brc_option, check_brc
 from antnav.driver.create2 import Create2
 from antnav.driver.floor_signal import (
+    DEFAULT_CLIFF_SENSOR,
     WEAK_MARGIN_SIGMAS,
     Calibration,
     CliffFloorSpec,
@@ -102,7 +103,7 @@ def _write_config(path: Path, calibration: Calibration, seconds: float) -> None:
 @click.option(
     "--sensor",
     type=Checked("SPEC", _cliff_sensor),
-    default="cliff:right",
+    default=f"cliff:{DEFAULT_CLIFF_SENSOR}",
     show_default=True,
     help="Cliff sensor to calibrate: cliff:<left|front-left|front-right|right>[:field=bright|dark].",
 )

@@ -70,7 +70,7 @@ from antnav.driver.errors import (
     StreamTooLarge,
     WrongBaud,
 )
-from antnav.driver.floor_signal import FloorSignal, FloorSpec, open_floor_signal
+from antnav.driver.floor_signal import DEFAULT_CLIFF_SENSOR, FloorSignal, FloorSpec, open_floor_signal
 from antnav.driver.interface import RobotError, RobotSample, RobotTimeout, SafetyStop
 from antnav.driver.oi import codec
 from antnav.driver.oi.spec import (
@@ -160,7 +160,7 @@ class Create2:
     def __init__(
         self,
         port: str,
-        floor: FloorSignal | FloorSpec | str = "cliff:right",
+        floor: FloorSignal | FloorSpec | str = f"cliff:{DEFAULT_CLIFF_SENSOR}",
         *,
         baud: int = DEFAULT_BAUD,
         brc: str | None = None,

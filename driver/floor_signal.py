@@ -36,6 +36,10 @@ if TYPE_CHECKING:
 
 #: Cliff signal packet per sensor (spec p.29), and the sensors in the order of packets 28-31.
 CLIFF_SIGNAL_PACKETS: dict[str, int] = {"left": 28, "front-left": 29, "front-right": 30, "right": 31}
+#: The cliff sensor antnav uses unless told otherwise. Measured (bench, 40 runs, paper-map-1): median time
+#: to localized 432 s with the right cliff sensor against 234 s with the front-right one, whose lever arm
+#: ahead of the wheel axis sweeps it across the boundary line when the robot turns.
+DEFAULT_CLIFF_SENSOR = "front-right"
 SIGNAL_MAX = 4095
 FIELDS = ("bright", "dark")
 
@@ -250,7 +254,7 @@ class CliffFloorSpec:
     side the robot starts on.
     """
 
-    sensor: str = "right"
+    sensor: str = DEFAULT_CLIFF_SENSOR
     field: str | None = None
     threshold: float | None = None
     hysteresis: float | None = None
@@ -311,7 +315,7 @@ class CliffFloorSignal:
 
     def __init__(
         self,
-        sensor: str = "right",
+        sensor: str = DEFAULT_CLIFF_SENSOR,
         *,
         field: str = "bright",
         threshold: float | None = None,
@@ -622,7 +626,7 @@ def parse_floor_spec(spec: str) -> FloorSpec:
 
 
 def _cliff_spec(tokens: list[str], spec: str) -> CliffFloorSpec:
-    sensor = "right"
+    sensor = DEFAULT_CLIFF_SENSOR
     if tokens and "=" not in tokens[0]:
         sensor = tokens.pop(0)
         if sensor not in CLIFF_SIGNAL_PACKETS:

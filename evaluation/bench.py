@@ -184,8 +184,8 @@ def localization_run(
     result.step_us = (np.asarray(monitor.step_ns, dtype=np.float64) / 1e3).astype(np.float32)
     if result.world:
         result.odometry_truth = monitor.odometry.factors()
-    calibration = getattr(localizer, "odometry_calibration", None)
-    if calibration is not None:
+    if localizer.config.odometry.learn:  # a calibration it only applies says nothing about its estimate
+        calibration = localizer.odometry_calibration
         result.odometry_calibration = {k: float(calibration[k]) for k in ("wheel_base_scale", "wheel_ratio")}
     if run.keep_trajectory:
         result.trajectory = monitor.trajectory()

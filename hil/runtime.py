@@ -16,10 +16,11 @@ from typing import Any
 
 import numpy as np
 
+from antnav.driver.floor_signal import DEFAULT_CLIFF_SENSOR
 from antnav.inputs import InputFileError, read_text_file
 from antnav.localization.boundary_map import BoundaryMap, MapError, map_from_geojson
 
-DEFAULT_FLOOR_SPEC = "cliff:right"
+DEFAULT_FLOOR_SPEC = f"cliff:{DEFAULT_CLIFF_SENSOR}"
 DEFAULT_METHOD = "antnav"
 
 

@@ -138,6 +138,7 @@ FIELD_RULES: dict[str, Bound] = {
     "odometry.gain": Bound(0.0, 1.0, low_open=True),
     "odometry.max_step": POSITIVE,
     "odometry.max_error": Bound(0.0, 0.5, low_open=True),
+    "odometry.max_cost_rate": POSITIVE,
     "search.seed_sigma": NON_NEGATIVE,
     "search.converge_heading_std": POSITIVE_OR_INF,
     "search.converge_position_std": POSITIVE_OR_INF,

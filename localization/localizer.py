@@ -451,11 +451,11 @@ class Localizer:
         support = navigator.mass_near(match, ring, arc - path_length_after(self.trace, path))
         cfg = self.config.search
         far = compare_pose and math.dist(pose[:2], mean[:2]) > cfg.cross_check_distance
-        arc = self._trace[-1][2]
-        self._far_since = min(self._far_since, arc) if far else math.inf
+        travelled = self._trace[-1][2]
+        self._far_since = min(self._far_since, travelled) if far else math.inf
         # Once localized, the disagreement must persist along the boundary, past the corner being turned.
         far_for_sure = far and (
-            self.phase not in LOCALIZED_PHASES or arc - self._far_since >= cfg.cross_check_persistence
+            self.phase not in LOCALIZED_PHASES or travelled - self._far_since >= cfg.cross_check_persistence
         )
         if (
             support < 1.0 - self.config.places.decide_probability
@@ -471,7 +471,9 @@ class Localizer:
             self._agreed = (self.time, pose, np.array(self._odom))
         elif compare_pose:
             self._disagreed_at = self.time
-        if self.phase == Phase.LOCALIZED and self.config.odometry.learn:
+        # Learn only where land navigation and the filter agree on the pose: a fit taken at a disputed place
+        # explains the misalignment with a wrong turn scale.
+        if self.phase == Phase.LOCALIZED and self.config.odometry.learn and compare_pose and not far:
             self._learn_calibration(navigator, ring, arc)
 
     def _learn_calibration(self, navigator: PlaceMatcher, ring_index: int, arc: float) -> None:
@@ -489,6 +491,8 @@ class Localizer:
         fit = navigator.fit(raw, ring, free)
         near = ring.cells_near(arc - behind, self.config.places.place_radius)
         best = near[int(np.argmin(fit.cost[near]))]
+        if fit.cost[best] > self.config.odometry.max_cost_rate * path_length(raw):
+            return  # the path does not look like the boundary there: a slip, a detour, a corner cut
         change = self.calibration.update(float(fit.scale[best]), float(fit.drift[best]))
         if change is not None:  # the odometry the filter gets is corrected more now: its guesses less
             self.filter.shift_odometry_error(*change)

@@ -52,6 +52,10 @@ class OdometryConfig:
     max_step: float = 0.05
     #: The calibration stays within these bounds of nominal (a Create 2 with 20 % error is broken).
     max_error: float = 0.15
+    #: Learn only from fits that cost at most this per metre of path (rad^2 m / m): a path that fits its
+    #: place worse than an ordinary stretch of boundary (a slip, a detour around an obstacle, a corner the
+    #: follower cut) would explain its misfit with a wrong turn scale.
+    max_cost_rate: float = 0.01
 
     def __post_init__(self) -> None:
         # Ranges are checked with every other parameter's (localization.config.FIELD_RULES); this is the one

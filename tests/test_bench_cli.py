@@ -55,13 +55,15 @@ def test_the_sensor_position_changes_the_runs(bench):
     cliff = bench("--processes", "1", "--timeout", "300", "--sensor", "front-right")
     for doc in (paper, cliff):
         doc.pop("compute")
-    assert set(cliff) == FIELDS - {"compute"} | {"world", "backend"} and cliff != paper
+    assert set(cliff) == FIELDS - {"compute"} | {"world", "backend", "odometry_calibration"} and cliff != paper
 
 
 def test_a_comma_list_gives_one_object_per_method_in_order(bench):
     docs = bench("--method", "antnav,paper", "--timeout", "400")
     assert [d["method"] for d in docs] == ["antnav", "paper"]
-    assert all(set(d) == FIELDS | {"world", "backend"} for d in docs)
+    antnav, paper = docs  # antnav learns its odometry's calibration, the paper's method does not
+    assert set(antnav) == FIELDS | {"world", "backend", "odometry_calibration"}
+    assert set(paper) == FIELDS | {"world", "backend"}
 
 
 @pytest.mark.parametrize(

@@ -45,6 +45,7 @@ def test_track_alone_scores_the_time_after_localized_and_keeps_the_old_fields(be
     for doc in (plain, tracked):
         doc.pop("compute")
         doc.pop("tracking", None)
+        doc.pop("odometry_calibration")  # the calibration at the end of the run: it learns on while tracking
     assert plain == tracked  # tracking never changes what the first localization scored
 
 
@@ -83,7 +84,8 @@ def test_the_create2_world_reports_its_draws_per_run(bench):
     assert all(abs(s - 1.0) <= 0.03 for s in scales) and scales[0] != scales[1]
     assert world["drawn"]["wheel_base_scale"]["min"] == min(scales)
     assert all(r["sensor_mount_error"] <= 0.01 for r in world["per_run"])
-    assert "odometry_calibration" not in doc  # today's localizer has none
+    calibration = doc["odometry_calibration"]  # what antnav learned, against each run's drawn truth
+    assert calibration["runs"] == 2 and [r["wheel_base_scale_true"] for r in calibration["per_run"]] == scales
 
 
 def test_odometry_calibration_is_compared_with_the_drawn_truth(monkeypatch):
@@ -105,8 +107,8 @@ def test_odometry_calibration_is_compared_with_the_drawn_truth(monkeypatch):
     assert summary["per_run"][1]["wheel_base_scale_true"] == 1.02
 
 
-def test_no_calibration_attribute_no_calibration_report():
-    result = localization_run(LocalizationRun("paper-map-1", "antnav", 0.1, 0, 0, timeout=10.0))
+def test_a_localizer_that_does_not_learn_its_odometry_gives_no_calibration_report():
+    result = localization_run(LocalizationRun("paper-map-1", "paper", 0.1, 0, 0, timeout=10.0))
     assert result.odometry_calibration is None and summarize_calibration([result]) is None
     assert math.isnan(result.localized_time)
 

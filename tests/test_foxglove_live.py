@@ -249,7 +249,8 @@ def test_replay_publish_serves_the_replayed_states_live(format2_log, capsys):
     assert codes == [0]
     recorded = {s["tick"]: s for s in read_run(format2_log).topic("/antnav/state")}
     states = [client.decode("/antnav/state", payload) for _, _, payload in got["/antnav/state"]]
-    assert all(s == recorded[s["tick"]] for s in states)  # the replayed estimates, identical to the log
+    # The replayed estimates, identical to the log in every field it recorded (a newer antnav adds some).
+    assert all({key: s[key] for key in recorded[s["tick"]]} == recorded[s["tick"]] for s in states)
     capsys.readouterr()
 
 

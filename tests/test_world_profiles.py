@@ -9,39 +9,36 @@ import pytest
 
 from antnav.cli.main import main
 from antnav.driver.oi import codec
-from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
-from antnav.evaluation.bench import LocalizationRun, localization_run
+from antnav.evaluation.bench import run_seeds
 from antnav.firmware_mock.profiles import CREATE2_SETTINGS, assignments_of, world_profile
 from antnav.firmware_mock.server import build_session
 from antnav.firmware_mock.settings import SettingError
+from antnav.firmware_mock.sim_robot import SimulatedRobot
+from antnav.firmware_mock.world import build_world
 from antnav.localization.boundary_map import load_map
 
 
-def digest(values) -> str:
-    return hashlib.sha256(np.ascontiguousarray(np.asarray(values, dtype=np.float64)).tobytes()).hexdigest()[:16]
+def scripted_drive_digest(world, sensor_offset) -> str:
+    """Samples and the final pose of ``world`` driven open-loop (forward arcs, turns on the spot): the world
+    alone, whatever the localizer would have commanded."""
+    robot = SimulatedRobot(world, sensor_offset=sensor_offset, period=0.05)
+    h = hashlib.sha256()
+    for i in range(4000):
+        if i % 40 == 0:
+            k = i // 40
+            robot.drive(0.2 * (k % 3 != 2), (-1.0) ** k * 0.3 * (1 + k % 4))
+        s = robot.next_sample()
+        h.update(np.array([s.robot_time, s.left_counts, s.right_counts, s.floor], dtype=np.float64).tobytes())
+    h.update(np.asarray(world.pose, dtype=np.float64).tobytes())
+    return h.hexdigest()[:16]
 
 
-# Recorded on main (5b75a23), before world profiles existed: run 0 of seed 0 on paper-map-1, noise 0.1.
-PAPER_RUNS = {
-    (0.3, 0.0): (175.55000000000567, 0.021682792799767217, 0.008861117857208, "6138b60e9687eff4", "412b3179359eb23e"),
-    CLIFF_SENSOR_POSITIONS["front-right"]: (
-        200.7500000000114,
-        0.0657983071096973,
-        0.002648240738817975,
-        "943cb5da9dc05f36",
-        "c96c804fa81e4c33",
-    ),
-}
-
-
-@pytest.mark.parametrize("offset", list(PAPER_RUNS))
-def test_the_paper_world_gives_the_runs_it_gave_before_profiles_bit_for_bit(offset):
-    run = LocalizationRun("paper-map-1", "antnav", 0.1, 0, 0, timeout=400.0, sensor_offset=offset, keep_trajectory=True)
-    result = localization_run(run)
-    localized_time, pos_err, heading_err, truth, odom = PAPER_RUNS[offset]
-    assert (result.localized_time, result.pos_err, result.heading_err) == (localized_time, pos_err, heading_err)
-    assert (digest(result.trajectory["truth"]), digest(result.trajectory["odom"])) == (truth, odom)
-    assert result.world == {}
+def test_the_paper_world_gives_the_samples_it_gave_before_profiles_bit_for_bit():
+    # Recorded on main (5b75a23), before world profiles existed: the bench's world of run 0, seed 0, on
+    # paper-map-1 at noise 0.1 (SimulatedWorld with WorldConfig(noise_factor=0.1)), under the same drive.
+    world = build_world(world_profile("paper"), load_map("paper-map-1"), run_seeds(0, 0)[0], 0.1)
+    assert scripted_drive_digest(world, (0.3, 0.0)) == "23989b76efc8675f"
+    assert world.drawn((0.3, 0.0)) == {}
 
 
 def test_the_paper_world_behind_the_serial_mock_is_unchanged():
