@@ -93,6 +93,22 @@ def _clean(obj: Any) -> Any:
     return _json_default(obj)
 
 
+#: Where the bench's binary sensor sits: one of the Create 2's cliff sensors or the paper's.
+sensor_option = click.option(
+    "--sensor",
+    type=click.Choice(["paper", *CLIFF_SENSOR_POSITIONS]),
+    default=DEFAULT_CLIFF_SENSOR,
+    show_default=True,
+    help="Where the binary sensor sits: one of the Create 2's cliff sensors (the default is `antnav run`'s, so "
+    "the numbers are what a user gets), or the paper's, (0.3 m, 0) ahead.",
+)
+
+
+def sensor_offset(sensor: str) -> tuple[float, float]:
+    """The sensor position (m, base_link) of a --sensor choice."""
+    return PAPER_SENSOR_OFFSET if sensor == "paper" else CLIFF_SENSOR_POSITIONS[sensor]
+
+
 @click.group("bench", cls=Group)
 def command() -> None:
     """Simulated benchmarks: localization success, accuracy, time and compute; the wall follower."""
@@ -150,14 +166,7 @@ backend_options = settings_options(
     help="Time localizer steps with the thread CPU clock (wall clock by default; on a shared machine the wall "
     "clock also counts time given to other processes).",
 )
-@click.option(
-    "--sensor",
-    type=click.Choice(["paper", *CLIFF_SENSOR_POSITIONS]),
-    default=DEFAULT_CLIFF_SENSOR,
-    show_default=True,
-    help="Where the binary sensor sits: one of the Create 2's cliff sensors (the default is `antnav run`'s), or "
-    "the paper's, (0.3 m, 0) ahead.",
-)
+@sensor_option
 @world_options
 @backend_options
 @click.option(
@@ -219,7 +228,7 @@ def localization_command(
     if kidnap is not None and track is not None and track <= kidnap:
         raise click.BadParameter(f"--track {track:g} must be longer than --kidnap {kidnap:g}", param_hint="--track")
     geojson = json.dumps(boundary.to_geojson())
-    offset = PAPER_SENSOR_OFFSET if sensor == "paper" else CLIFF_SENSOR_POSITIONS[sensor]
+    offset = sensor_offset(sensor)
     specs = [
         LocalizationRun(
             geojson,
@@ -355,13 +364,7 @@ def _seconds(value: float | None) -> str:
 @click.option("--runs", type=click.IntRange(min=1), default=40, show_default=True, help="Independent runs.")
 @click.option("--noise", type=FRACTION, default=0.1, show_default=True, help="Sensor noise factor.")
 @seed_option
-@click.option(
-    "--sensor",
-    type=click.Choice(["paper", *CLIFF_SENSOR_POSITIONS]),
-    default=DEFAULT_CLIFF_SENSOR,
-    show_default=True,
-    help="Where the binary sensor sits (as for bench localization).",
-)
+@sensor_option
 @world_options
 @click.option(
     "--temperatures",
@@ -400,7 +403,7 @@ def matcher_command(
 
     _check_overrides("antnav", overrides, boundary.name)
     geojson = json.dumps(boundary.to_geojson())
-    offset = PAPER_SENSOR_OFFSET if sensor == "paper" else CLIFF_SENSOR_POSITIONS[sensor]
+    offset = sensor_offset(sensor)
     specs = [
         LocalizationRun(
             geojson,
@@ -504,6 +507,7 @@ def wall_follower_command(
 @click.option("--noise", type=click.FloatRange(0.0, 1.0), default=0.1, show_default=True, help="Sensor noise factor.")
 @seed_option
 @click.option("--method", type=click.Choice([m.value for m in Method]), default="antnav", show_default=True)
+@sensor_option
 @click.option(
     "--timeout", type=click.FloatRange(min=1.0), default=1200.0, show_default=True, help="Robot seconds per run."
 )
@@ -523,6 +527,7 @@ def family_command(
     noise: float,
     seed: int,
     method: str,
+    sensor: str,
     timeout: float,
     max_vertices: int | None,
     overrides: tuple[str, ...],
@@ -551,10 +556,11 @@ def family_command(
             progress=bar.update,
             timeout=timeout,
             overrides=overrides,
+            sensor_offset=sensor_offset(sensor),
         )
     totals = family_totals(rows)
     if as_json:
-        doc = {"method": method, "runs": runs, "noise": noise, "seed": seed, "timeout": timeout}
+        doc = {"method": method, "runs": runs, "noise": noise, "seed": seed, "timeout": timeout, "sensor": sensor}
         click.echo(json.dumps(_clean({**doc, "maps": rows, "totals": totals})))
     else:
         click.echo(family_table(rows, totals, runs))

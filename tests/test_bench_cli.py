@@ -51,8 +51,11 @@ def test_results_do_not_depend_on_the_number_of_processes(bench):
 
 
 def test_the_sensor_position_changes_the_runs(bench):
-    paper = bench("--processes", "1", "--timeout", "300")
-    cliff = bench("--processes", "1", "--timeout", "300", "--sensor", "front-right")
+    paper = bench("--processes", "1", "--timeout", "300", "--sensor", "paper")
+    cliff = bench("--processes", "1", "--timeout", "300")  # the default: run's sensor, cliff:front-right
+    assert cliff == bench("--processes", "1", "--timeout", "300", "--sensor", "front-right") | {
+        "compute": cliff["compute"]
+    }
     for doc in (paper, cliff):
         doc.pop("compute")
     assert set(cliff) == FIELDS - {"compute"} | {"world", "backend", "odometry_calibration"} and cliff != paper

@@ -28,7 +28,9 @@ def test_creep_across_the_boundary_writes_a_threshold(boundary, tmp_path, capsys
     output = tmp_path / "antnav.toml"
     output.write_text('[localizer]\nmethod = "antnav"\n', encoding="utf-8")  # kept by calibrate
     with serve_mock(boundary, transport="pty", speed=10.0, seed=5, start=NEAR_EDGE) as mock:
-        code = main(["calibrate", "--port", mock.port, "--creep", "--seconds", "6", "--output", str(output)])
+        # the right cliff sensor: the one NEAR_EDGE puts over the field, the line ahead of it
+        args = ["calibrate", "--port", mock.port, "--sensor", "cliff:right", "--creep", "--seconds", "6"]
+        code = main([*args, "--output", str(output)])
         assert code == 0
 
         def stopped_in_passive() -> bool:

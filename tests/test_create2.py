@@ -41,6 +41,7 @@ from antnav.driver.errors import (
 from antnav.driver.interface import Robot, RobotError, RobotTimeout, SafetyStop
 from antnav.driver.oi.codec import drive_direct, encode_stream_frame, start, stream
 from antnav.driver.oi.spec import HOME_BASE, INTERNAL_CHARGER, PACKETS, ChargingState, OIMode
+from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
 from antnav.driver.serial_session import RESYNC, SerialSession, _open_error
 from antnav.firmware_mock.dock import in_contact
 from antnav.firmware_mock.oi_robot import FIRMWARE_VERSION, BatteryConfig, FirmwareConfig
@@ -137,7 +138,7 @@ def test_connect_drive_and_release(boundary):
         assert _mode(mock) == OIMode.FULL
         with mock.lock:
             assert mock.oi.stream_ids == list(LOOP_PACKETS)
-        assert robot.sensor_offset == (0.07, -0.14)
+        assert robot.sensor_offset == CLIFF_SENSOR_POSITIONS["front-right"]  # the default floor sensor
         first = _next(robot)
         assert first.floor is True and len(first.raw) == 52 and first.packets[35] == OIMode.FULL
         # v = 0.2 m/s, omega = 0.5 rad/s: right = 0.2 + 0.1175 * 0.5, left = 0.2 - 0.1175 * 0.5

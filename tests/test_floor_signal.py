@@ -28,7 +28,7 @@ from antnav.driver.interface import RobotError, RobotTimeout
 # -- the spec ---------------------------------------------------------------------------------------------
 
 
-def test_default_spec_is_the_right_cliff_sensor_with_a_learned_threshold():
+def test_a_cliff_spec_names_its_sensor_and_learns_a_threshold():
     spec = parse_floor_spec("cliff:right")
     assert spec == CliffFloorSpec("right")
     signal = spec.open()
@@ -36,7 +36,7 @@ def test_default_spec_is_the_right_cliff_sensor_with_a_learned_threshold():
     assert signal.offset == (0.07, -0.14)
     assert signal.packet_ids == (31,)
     assert signal.fixed_threshold is None and signal.field == "bright"
-    assert parse_floor_spec("cliff").sensor == "right"
+    assert parse_floor_spec("cliff").sensor == "front-right"  # the default: it localizes fastest (measured)
 
 
 def test_full_cliff_spec():
@@ -45,7 +45,7 @@ def test_full_cliff_spec():
     assert (signal.fixed_threshold, signal.field, signal.hysteresis, signal.debounce) == (1400, "bright", 60, 3)
     dark = parse_floor_spec("cliff:left:field=dark").open()
     assert (dark.sensor, dark.field, dark.packet_ids, dark.offset) == ("left", "dark", (28,), (0.07, 0.14))
-    assert parse_floor_spec("cliff:threshold=900").sensor == "right"
+    assert parse_floor_spec("cliff:threshold=900").sensor == "front-right"
 
 
 @pytest.mark.parametrize(
