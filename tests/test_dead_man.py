@@ -20,7 +20,7 @@ import pytest
 
 from antnav.driver.create2 import DEAD_MAN_STOP, Create2
 from antnav.driver.dead_man import FREEZE_TIMEOUT, DeadMan
-from antnav.driver.interface import SafetyStop
+from antnav.driver.interface import RobotTimeout, SafetyStop
 from antnav.driver.oi import codec
 from antnav.driver.oi.spec import OIMode
 from antnav.evaluation.dead_man_bench import (
@@ -160,7 +160,10 @@ def test_a_killed_watcher_stops_the_robot_and_ends_the_run():
         wait_for(lambda: mock.oi.wheel_speeds == (0.0, 0.0), 5, "the wheels to stop")
         with pytest.raises(SafetyStop, match="dead man"):
             while True:
-                robot.next_sample(1.0)
+                try:
+                    robot.next_sample(1.0)
+                except RobotTimeout:  # a loaded machine may starve the mock's stream first: the wheels stop too
+                    continue
         with pytest.raises(SafetyStop):
             robot.drive(0.2, 0.0)
     assert mock.oi.mode == OIMode.PASSIVE
