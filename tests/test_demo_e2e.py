@@ -66,6 +66,28 @@ def test_demo_localizes_through_the_serial_path_and_its_log_replays_exactly(tmp_
     assert replayed["identical"] is True and replayed["ticks"] == out["ticks"]
 
 
+def test_run_against_a_create2_mock_localizes_within_the_bounds(capsys):
+    """`antnav run` on `antnav mock --world create2`: biased wheels, slip, floor patches, a survey error."""
+    from antnav.evaluation.bench import pose_errors
+    from antnav.firmware_mock.profiles import world_profile
+
+    boundary = load_map("paper-map-1")
+    world = world_profile("create2")
+    with serve_mock(boundary, transport="pty", speed=LOCALIZATION_SPEED, seed=E2E_SEED, world=world) as mock:
+        code = main(["run", "--port", mock.port, "--map", "paper-map-1", "--timeout", "1500", "--json"])
+        out = json.loads(capsys.readouterr().out)
+        assert code == 0 and out["localized"] is True, out
+        # the run ends with the wheels stopped: the truth now is the truth of the last estimate
+        wait_for_wheels_stopped = time.monotonic() + 5.0
+        while mock.oi.wheel_speeds != (0.0, 0.0) and time.monotonic() < wait_for_wheels_stopped:
+            time.sleep(0.01)
+        _, truth = mock.truth()
+    pose = out["pose"]
+    pos_err, heading_err = pose_errors(np.array([pose["x"], pose["y"], pose["theta"]]), truth)
+    assert pos_err < 0.3 and heading_err < 0.3, (out, truth)
+    assert set(out["odometry_calibration"]) >= {"wheel_base_scale", "wheel_ratio"}
+
+
 def test_faults_never_crash_and_a_stalled_stream_stops_the_wheels():
     """Dropped and flipped bytes and a 1 s stall: the run goes on or stops safely; no driving blind."""
     boundary = load_map("paper-map-1")
