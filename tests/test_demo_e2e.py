@@ -93,7 +93,11 @@ def test_faults_never_crash_and_a_stalled_stream_stops_the_wheels():
     boundary = load_map("paper-map-1")
     faults = "drop=0.0005,flip=0.0005,stall=1s@30s"
     track = TruthTrack()
-    with serve_mock(boundary, transport="pty", speed=SPEED, noise=0.1, seed=2, faults=faults) as mock:
+    # At 5x, not 20x: the loop stops the wheels 0.2 robot seconds into a silence, and at 20x the half second
+    # of robot time this test allows is 25 ms of wall time, less than a loaded 2-core machine may take to
+    # schedule the loop's thread (a clean-clone CI run next to benchmarks moved on 16 mm). At 1x, on the
+    # robot, the same half second is 500 ms.
+    with serve_mock(boundary, transport="pty", speed=LOCALIZATION_SPEED, noise=0.1, seed=2, faults=faults) as mock:
         mock.add_truth_listener(track)
         with Create2(mock.port, floor=DEMO_FLOOR_SPEC) as robot:
             options = RunOptions(boundary=boundary, seed=2, until="forever", timeout=60.0, status=False)
