@@ -150,4 +150,6 @@ def test_a_run_saves_what_it_learned(tmp_path):
     # the paper's world has no systematic odometry error: what was learned is close to none
     assert saved["wheel_base_scale"] == pytest.approx(1.0, abs=0.03)
     assert saved["wheel_ratio"] == pytest.approx(1.0, abs=0.003)
-    assert result_json(result)["odometry_calibration"]["wheel_ratio"] == pytest.approx(saved["wheel_ratio"], abs=1e-5)
+    learned = result_json(result)["odometry_calibration"]
+    assert learned["wheel_base_scale"] != 1.0  # it did learn from the boundary, not merely keep the nominal
+    assert learned["wheel_ratio"] == pytest.approx(saved["wheel_ratio"], abs=1e-5)
