@@ -35,6 +35,7 @@ import numpy as np
 
 from antnav.cli.demo import DEMO_FLOOR_SPEC, TruthTrack, errors
 from antnav.cli.run import RunOptions, execute
+from antnav.driver.interface import RobotError
 from antnav.evaluation.bench import within_bounds
 from antnav.firmware_mock.profiles import PAPER, PROFILE_NAMES, WorldProfile, assignments_of, world_profile
 from antnav.firmware_mock.settings import SettingError
@@ -179,7 +180,12 @@ def bench_once(
             Create2(port, floor=DEMO_FLOOR_SPEC) as robot,
         ):
             started = time.monotonic()
-            result = execute(robot, options, backend=f"mock-pty-{mock}", truth=track.at, live=live)
+            try:
+                result = execute(robot, options, backend=f"mock-pty-{mock}", truth=track.at, live=live)
+            except RobotError as exc:  # a safety stop ends this run (wheels stopped), not the bench
+                stopped = {"localized": False, "wall_s": round(time.monotonic() - started, 2), "safety_stop": str(exc)}
+                run = {"map": map_name, "speed": speed, "seed": seed, "mock": mock, "foxglove": foxglove}
+                return {**run, "world": world.name, **stopped}
             wall = time.monotonic() - started
         # After the mock stopped: its last truth lines are flushed and tailed.
         last = result.last
@@ -244,12 +250,13 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "runs": len(runs),
         "localized": sum(r["localized"] for r in runs),
         "false_confident": sum(r["localized"] and not within_bounds(r["pos_err"], r["heading_err"]) for r in runs),
-        "overruns_total": sum(r["overruns"] for r in runs),
+        "safety_stops": sum("safety_stop" in r for r in runs),
+        "overruns_total": sum(r.get("overruns") or 0 for r in runs),
         "overruns_median": median("overruns"),
         "wall_s_median": median("wall_s"),
         "wall_s_max": max(r["wall_s"] for r in runs),
         "jitter_ms_p99_median": median("jitter_ms_p99"),
-        "jitter_ms_p99_max": max((r["jitter_ms_p99"] or 0.0) for r in runs),
+        "jitter_ms_p99_max": max((r.get("jitter_ms_p99") or 0.0) for r in runs),
         "stream_jitter_ms_p99_median": median("stream_jitter_ms_p99"),
         "latency_ms_p99_median": median("latency_ms_p99"),
         "compute_ms_p50_median": median("compute_ms_p50"),

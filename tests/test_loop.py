@@ -460,3 +460,14 @@ def test_truth_tail_pairs_the_mock_truth_file_by_wall_time(tmp_path):
         tail.join()
     assert track.at(100.09)[0] == 0.05 and track.at(100.02)[0] == 0.0
     assert list(track.at(100.2)[1]) == [1.5, 2.0, 0.1]
+
+
+def test_loop_bench_summary_counts_a_safety_stop_as_a_run_that_did_not_localize():
+    from antnav.evaluation.loop_bench import summarize
+
+    localized = {"localized": True, "pos_err": 0.05, "heading_err": 0.01, "overruns": 3, "wall_s": 30.0}
+    localized |= {"jitter_ms_p99": 20.0}
+    stopped = {"localized": False, "wall_s": 12.0, "safety_stop": "safety stop: the robot left Full mode"}
+    summary = summarize([localized, stopped])
+    assert (summary["runs"], summary["localized"], summary["false_confident"]) == (2, 1, 0)
+    assert (summary["safety_stops"], summary["overruns_total"], summary["wall_s_max"]) == (1, 3, 30.0)
