@@ -4,31 +4,36 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 from typing import Any
 
 import click
+from click.core import ParameterSource
 
 from antnav.cli.common import (
     FRACTION,
     OUTPUT_FOLDER,
+    SETTINGS_FILE,
     Group,
     Number,
+    cluster_client,
+    cluster_option,
     family_kinds_option,
     json_option,
+    json_safe,
     map_option,
     overrides_option,
+    progress_bar,
     seed_option,
+    sensor_offset,
+    sensor_position_option,
     settings_options,
     world_options,
 )
-from antnav.driver.floor_signal import DEFAULT_CLIFF_SENSOR
-from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
 from antnav.firmware_mock.profiles import WorldProfile
 from antnav.firmware_mock.serial_like import BACKENDS, SERIAL_LIKE_SETTINGS, backend_settings
 from antnav.firmware_mock.settings import Settings
-from antnav.firmware_mock.sim_robot import PAPER_SENSOR_OFFSET
+from antnav.hil.runtime import RunSettings
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.config import ConfigError, Method, make_config
 from antnav.localization.particle_filter import MAX_PARTICLES
@@ -71,26 +76,6 @@ def _check_overrides(method: str, overrides: tuple[str, ...], map_name: str) -> 
         make_config(method, list(overrides), map_name=map_name)
     except ConfigError as exc:
         raise click.BadParameter(str(exc), param_hint="--set") from None
-
-
-def _progress(total: int, what: str) -> Any:
-    from tqdm import tqdm
-
-    # On stderr, so that --json output on stdout stays clean; off when stderr is not a terminal.
-    return tqdm(total=total, desc=what, unit="run", file=sys.stderr, disable=None, dynamic_ncols=True)
-
-
-def _json_default(value: Any) -> Any:
-    return None if isinstance(value, float) and not math.isfinite(value) else value
-
-
-def _clean(obj: Any) -> Any:
-    """NaN and inf are not JSON: they become null."""
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_clean(v) for v in obj]
-    return _json_default(obj)
 
 
 @click.group("bench", cls=Group)
@@ -151,12 +136,17 @@ backend_options = settings_options(
     "clock also counts time given to other processes).",
 )
 @click.option(
-    "--sensor",
-    type=click.Choice(["paper", *CLIFF_SENSOR_POSITIONS]),
-    default=DEFAULT_CLIFF_SENSOR,
-    show_default=True,
-    help="Where the binary sensor sits: one of the Create 2's cliff sensors (the default is `antnav run`'s), or "
-    "the paper's, (0.3 m, 0) ahead.",
+    "--config",
+    "settings",
+    type=SETTINGS_FILE,
+    default=None,
+    help="The TOML settings of `antnav run --config` (e.g. the [localizer] `antnav tune` wrote): its method and "
+    "overrides apply unless --method / --set say otherwise, its [floor] spec gives the sensor position.",
+)
+@cluster_option
+@sensor_position_option(
+    "Where the binary sensor sits: one of the Create 2's cliff sensors (the default is `antnav run`'s), or the "
+    "paper's, (0.3 m, 0) ahead (default with --config: its [floor] spec's sensor)."
 )
 @world_options
 @backend_options
@@ -188,6 +178,8 @@ def localization_command(
     overrides: tuple[str, ...],
     processes: int | None,
     cpu_time: bool,
+    settings: RunSettings | None,
+    cluster: str | None,
     sensor: str,
     world: WorldProfile,
     backend: Settings,
@@ -205,21 +197,21 @@ def localization_command(
     from antnav.evaluation.bench import (
         LocalizationRun,
         localization_run,
-        parallel_map,
         summarize_calibration,
         summarize_localization,
         summarize_work,
         summarize_world,
     )
+    from antnav.evaluation.cluster import parallel_map
     from antnav.evaluation.tracking import summarize_kidnap, summarize_tracking
 
+    method_list, overrides, offset = _with_settings(settings, method_list, overrides, sensor)
     methods = _methods(method_list)
     for method in methods:
         _check_overrides(method, overrides, boundary.name)
     if kidnap is not None and track is not None and track <= kidnap:
         raise click.BadParameter(f"--track {track:g} must be longer than --kidnap {kidnap:g}", param_hint="--track")
     geojson = json.dumps(boundary.to_geojson())
-    offset = PAPER_SENSOR_OFFSET if sensor == "paper" else CLIFF_SENSOR_POSITIONS[sensor]
     specs = [
         LocalizationRun(
             geojson,
@@ -241,8 +233,8 @@ def localization_command(
         for method in methods
         for i in range(runs)
     ]
-    with _progress(len(specs), f"bench {boundary.name}") as bar:
-        results = parallel_map(localization_run, specs, processes, bar.update)
+    with cluster_client(cluster) as client, progress_bar(len(specs), f"bench {boundary.name}") as bar:
+        results = parallel_map(localization_run, specs, processes, bar.update, client)
     summaries = []
     for k, method in enumerate(methods):
         mine = results[k * runs : (k + 1) * runs]
@@ -263,9 +255,26 @@ def localization_command(
             _plot_localization(boundary, specs[k * runs], mine, plot_dir, work > 0.0)
     if as_json:
         out = summaries[0] if len(summaries) == 1 else summaries
-        click.echo(json.dumps(_clean(out)))
+        click.echo(json.dumps(json_safe(out)))
     else:
         click.echo(_localization_table(summaries))
+
+
+def _with_settings(
+    settings: RunSettings | None, method_list: str, overrides: tuple[str, ...], sensor: str
+) -> tuple[str, tuple[str, ...], tuple[float, float]]:
+    """The methods, overrides and sensor offset of a bench with ``--config``: the file's, as `antnav run`
+    reads them, under what the command line gave (--method, --set, --sensor win)."""
+    from antnav.driver.floor_signal import parse_floor_spec
+
+    settings = settings or RunSettings()
+    context = click.get_current_context()
+    if settings.method is not None and context.get_parameter_source("method_list") == ParameterSource.DEFAULT:
+        method_list = settings.method
+    offset = sensor_offset(sensor)
+    if settings.floor_spec is not None and context.get_parameter_source("sensor") == ParameterSource.DEFAULT:
+        offset = parse_floor_spec(settings.floor_spec).offset  # checked when the file was read
+    return method_list, (*settings.overrides, *overrides), offset
 
 
 def _plot_localization(boundary: BoundaryMap, first_spec: Any, results: list[Any], directory: Path, work: bool) -> None:
@@ -355,13 +364,7 @@ def _seconds(value: float | None) -> str:
 @click.option("--runs", type=click.IntRange(min=1), default=40, show_default=True, help="Independent runs.")
 @click.option("--noise", type=FRACTION, default=0.1, show_default=True, help="Sensor noise factor.")
 @seed_option
-@click.option(
-    "--sensor",
-    type=click.Choice(["paper", *CLIFF_SENSOR_POSITIONS]),
-    default=DEFAULT_CLIFF_SENSOR,
-    show_default=True,
-    help="Where the binary sensor sits (as for bench localization).",
-)
+@sensor_position_option("Where the binary sensor sits (as for bench localization).")
 @world_options
 @click.option(
     "--temperatures",
@@ -395,12 +398,13 @@ def matcher_command(
 ) -> None:
     """Calibrate land navigation's noise model: record every comparison of simulated runs with the true place,
     then score each temperature on them (wrong declarations, boundary needed for the first one)."""
-    from antnav.evaluation.bench import LocalizationRun, parallel_map
+    from antnav.evaluation.bench import LocalizationRun
+    from antnav.evaluation.cluster import parallel_map
     from antnav.evaluation.matcher_calibration import calibrate, record_comparisons
 
     _check_overrides("antnav", overrides, boundary.name)
     geojson = json.dumps(boundary.to_geojson())
-    offset = PAPER_SENSOR_OFFSET if sensor == "paper" else CLIFF_SENSOR_POSITIONS[sensor]
+    offset = sensor_offset(sensor)
     specs = [
         LocalizationRun(
             geojson,
@@ -415,13 +419,13 @@ def matcher_command(
         )
         for i in range(runs)
     ]
-    with _progress(len(specs), f"matcher {boundary.name}") as bar:
+    with progress_bar(len(specs), f"matcher {boundary.name}") as bar:
         recorded = parallel_map(record_comparisons, specs, processes, bar.update)
     comparisons = [c for run in recorded for c in run]
     rows = calibrate(comparisons, geojson, list(temperatures), runs)
     report = {"map": boundary.name, "world": world.name, "runs": runs, "seed": seed, "temperatures": rows}
     if as_json:
-        click.echo(json.dumps(_clean(report)))
+        click.echo(json.dumps(json_safe(report)))
         return
     click.echo(f"{boundary.name}, world {world.name}, {runs} runs, {len(comparisons)} comparisons")
     for row in rows:
@@ -464,7 +468,8 @@ def wall_follower_command(
     as_json: bool,
 ) -> None:
     """MSE of the sensor's distance to the boundary and mean velocity U/T over one lap (paper, Fig. 5-7)."""
-    from antnav.evaluation.bench import WallFollowerRun, parallel_map, summarize_wall_follower, wall_follower_run
+    from antnav.evaluation.bench import WallFollowerRun, summarize_wall_follower, wall_follower_run
+    from antnav.evaluation.cluster import parallel_map
 
     geojson = json.dumps(boundary.to_geojson())
     specs = [
@@ -474,7 +479,7 @@ def wall_follower_command(
         for v in a_v
         for i in range(runs)
     ]
-    with _progress(len(specs), f"wall follower {boundary.name}") as bar:
+    with progress_bar(len(specs), f"wall follower {boundary.name}") as bar:
         laps = parallel_map(wall_follower_run, specs, processes, bar.update)
     rows = summarize_wall_follower(specs, laps)
     if plot_dir is not None:
@@ -484,7 +489,7 @@ def wall_follower_command(
             click.echo(f"wrote {path}", err=True)
     if as_json:
         doc = {"map": boundary.name, "method": method, "runs": runs, "seed": seed, "rows": rows}
-        click.echo(json.dumps(_clean(doc)))
+        click.echo(json.dumps(json_safe(doc)))
         return
     click.echo(f"map {boundary.name}, {method} wall follower, {runs} laps per cell, seed {seed}")
     click.echo(f"{'noise':>5} {'a_mu':>5} {'a_v':>5} {'laps':>5} {'MSE m^2':>9} {'v m/s':>7} {'lap s':>7}")
@@ -539,7 +544,7 @@ def family_command(
 
     members = family(kinds, per_kind)
     _check_overrides(method, overrides, members[0].name)
-    with _progress(runs * len(runnable(members, max_vertices)), "bench family") as bar:
+    with progress_bar(runs * len(runnable(members, max_vertices)), "bench family") as bar:
         rows = run_family(
             members,
             runs,
@@ -555,6 +560,6 @@ def family_command(
     totals = family_totals(rows)
     if as_json:
         doc = {"method": method, "runs": runs, "noise": noise, "seed": seed, "timeout": timeout}
-        click.echo(json.dumps(_clean({**doc, "maps": rows, "totals": totals})))
+        click.echo(json.dumps(json_safe({**doc, "maps": rows, "totals": totals})))
     else:
         click.echo(family_table(rows, totals, runs))

@@ -4,22 +4,28 @@ Every value a command is given is checked here, during parsing, so that a bad on
 error (exit status 2) before the command has opened a port or commanded a robot: maps, numbers (finite;
 click's FloatRange lets nan and inf through), output paths (writable before a run starts, not after it),
 robot ids (one Zenoh key chunk), Zenoh config files and endpoints, localizer overrides, settings files
-floor sensor specs, the Foxglove live address, and the simulated world (``--world``/``--world-set``).
+floor sensor specs, the Foxglove live address, the simulated world (``--world``/``--world-set``) and the
+Dask cluster of the benches (``--cluster``, reached before any run).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
+import sys
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from antnav.localization.boundary_map import BoundaryMap, MapError, load_map
 from antnav.localization.lonlat import CRS_CHOICES
+
+if TYPE_CHECKING:
+    from distributed import Client
 
 
 class ShowHelp(click.UsageError):
@@ -249,8 +255,9 @@ ZENOH_CONFIG_FILE = Checked("FILE", _zenoh_config_file)
 OVERRIDE = Checked("KEY=VALUE", _override)
 
 
-def _calibration_file(text: str) -> Path:
-    """Where `run --save-calibration` writes: a new file, or a settings file it adds its [odometry] to."""
+def _settings_output(text: str) -> Path:
+    """Where a command writes a settings section (`run --save-calibration`, `tune --output`): a new file, or
+    a settings file whose other sections are kept."""
     from antnav.hil.runtime import load_settings
 
     path = Path(text).expanduser()
@@ -262,11 +269,18 @@ def _calibration_file(text: str) -> Path:
     return path
 
 
+def _cluster_address(text: str) -> str:
+    from antnav.evaluation.cluster import check_address
+
+    return check_address(text)  # ClusterError is a ValueError
+
+
 SETTINGS_FILE = Checked("FILE", _settings_file)
-CALIBRATION_FILE = Checked("FILE", _calibration_file)
+SETTINGS_OUTPUT = Checked("FILE", _settings_output)
 FLOOR_SENSOR = Checked("SPEC", _floor_sensor)
 FAULTS = Checked("SPEC", _faults)
 FOXGLOVE_ADDRESS = Checked("HOST:PORT", _foxglove_address)
+CLUSTER_ADDRESS = Checked("tcp://HOST:PORT", _cluster_address)
 
 
 def _remember_map_crs(ctx: click.Context, param: click.Parameter, value: str) -> str:
@@ -502,3 +516,69 @@ def _robot_timeout(text: str) -> float | None:
 
 #: ``--timeout SECONDS|none``.
 ROBOT_TIMEOUT = Checked("SECONDS|none", _robot_timeout)
+
+
+# -- simulated runs: the sensor, the cluster, progress and JSON ----------------------------------------------
+def sensor_position_option(help: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """``--sensor``: where a simulated robot's binary sensor sits, a Create 2 cliff sensor (by default
+    `antnav run`'s) or the paper's; the command gets the name (see :func:`sensor_offset`)."""
+    from antnav.driver.floor_signal import DEFAULT_CLIFF_SENSOR
+    from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
+
+    return click.option(
+        "--sensor",
+        type=click.Choice(["paper", *CLIFF_SENSOR_POSITIONS]),
+        default=DEFAULT_CLIFF_SENSOR,
+        show_default=True,
+        help=help,
+    )
+
+
+def sensor_offset(name: str) -> tuple[float, float]:
+    """The base_link position (m) of the ``--sensor`` called ``name``."""
+    from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
+    from antnav.firmware_mock.sim_robot import PAPER_SENSOR_OFFSET
+
+    return PAPER_SENSOR_OFFSET if name == "paper" else CLIFF_SENSOR_POSITIONS[name]
+
+
+cluster_option = click.option(
+    "--cluster",
+    type=CLUSTER_ADDRESS,
+    default=None,
+    help="Run on the Dask cluster whose scheduler listens there (what `dask scheduler` prints; see the README) "
+    "[this machine's processes].",
+)
+
+
+@contextlib.contextmanager
+def cluster_client(address: str | None) -> Iterator[Client | None]:
+    """The Dask client of ``--cluster`` (None without it), reached before any run: a scheduler that does not
+    answer, has no workers or runs other versions is a usage error (exit 2)."""
+    if address is None:
+        yield None
+        return
+    from antnav.evaluation.cluster import ClusterError, connect
+
+    try:
+        client = connect(address)
+    except ClusterError as exc:
+        raise click.BadParameter(str(exc), param_hint="--cluster") from None
+    with client:
+        yield client
+
+
+def progress_bar(total: int, what: str, unit: str = "run") -> Any:
+    """A tqdm bar on stderr, so that --json output on stdout stays clean; off when stderr is not a terminal."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=what, unit=unit, file=sys.stderr, disable=None, dynamic_ncols=True)
+
+
+def json_safe(obj: Any) -> Any:
+    """NaN and inf are not JSON: they become null (in nested dicts and lists too)."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [json_safe(v) for v in obj]
+    return None if isinstance(obj, float) and not math.isfinite(obj) else obj

@@ -15,11 +15,11 @@ import click
 from click.core import ParameterSource
 
 from antnav.cli.common import (
-    CALIBRATION_FILE,
     FLOOR_SENSOR,
     OUTPUT_FILE,
     ROBOT_TIMEOUT,
     SETTINGS_FILE,
+    SETTINGS_OUTPUT,
     baud_option,
     brc_option,
     check_brc,
@@ -311,7 +311,7 @@ def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
 @overwrite_option
 @click.option(
     "--save-calibration",
-    type=CALIBRATION_FILE,
+    type=SETTINGS_OUTPUT,
     default=None,
     help="When the run ends, write the odometry calibration it learned (wheel-base scale, wheel ratio) as the "
     "[odometry] section of this settings file (other sections kept); the next run's --config starts from it.",

@@ -1,4 +1,4 @@
-"""The localization and wall-follower benches: many independent simulated runs on all cores.
+"""The localization and wall-follower benches: many independent simulated runs (executed by evaluation.cluster).
 
 This is the imperative shell around the pure localizer: it owns the processes, the progress bar and the
 clocks (wall-clock compute time of every localizer step). Each run gets its seeds from (bench seed, run
@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import multiprocessing
-import os
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
@@ -432,30 +430,7 @@ def _note_event(result: LocalizationResult, event: Event, truth: NDArray[np.floa
         result.success = within_bounds(result.pos_err, result.heading_err)
 
 
-# -- running many --------------------------------------------------------------------------------------------
-
-
-def parallel_map(
-    function: Callable[[Any], Any],
-    items: Sequence[Any],
-    processes: int | None = None,
-    progress: Callable[[], None] | None = None,
-) -> list[Any]:
-    """``function`` over ``items`` on ``processes`` worker processes (default: all cores), results in order."""
-    workers = max(1, min(processes or os.cpu_count() or 1, len(items)))
-    out: list[Any] = []
-    if workers == 1:
-        for item in items:
-            out.append(function(item))
-            if progress:
-                progress()
-        return out
-    with multiprocessing.get_context("spawn").Pool(workers) as pool:
-        for value in pool.imap(function, items, chunksize=1):
-            out.append(value)
-            if progress:
-                progress()
-    return out
+# -- summaries ----------------------------------------------------------------------------------------------
 
 
 def _mean_std(values: Iterable[float]) -> tuple[float, float]:

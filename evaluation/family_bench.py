@@ -2,7 +2,7 @@
 
 The runs are the localization bench's own (:func:`antnav.evaluation.bench.localization_run` on a map named
 ``family:NAME``, which each worker regenerates from its name), spread over the cores by its
-:func:`~antnav.evaluation.bench.parallel_map` and summarised by its
+:func:`~antnav.evaluation.cluster.parallel_map` and summarised by its
 :func:`~antnav.evaluation.bench.summarize_localization`, so a family row means exactly what a
 ``antnav bench localization`` result means. A map the localizer cannot even be built for (out of memory,
 or refused with a :class:`MapError`) becomes a row with status ``error`` instead of ending the bench.
@@ -20,9 +20,9 @@ from antnav.evaluation.bench import (
     LocalizationResult,
     LocalizationRun,
     localization_run,
-    parallel_map,
     summarize_localization,
 )
+from antnav.evaluation.cluster import parallel_map
 from antnav.localization.boundary_map import FAMILY_PREFIX, MapError
 from antnav.localization.maps.family import FamilyMember
 

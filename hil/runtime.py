@@ -111,20 +111,27 @@ def load_settings(path: str | Path | None) -> RunSettings:
 
 
 def save_calibration(path: Path, calibration: dict[str, Any], note: str) -> None:
-    """Write the learned odometry calibration as the ``[odometry]`` section of a settings file.
+    """Write the learned odometry calibration as the ``[odometry]`` section of a settings file; the next
+    `antnav run --config` starts from these values."""
+    table = {
+        "wheel_base_scale": round(float(calibration["wheel_base_scale"]), 5),
+        "wheel_ratio": round(float(calibration["wheel_ratio"]), 5),
+    }
+    write_settings_section(path, "odometry", table, note)
 
-    An existing settings file keeps its other sections (``[floor]`` from `antnav calibrate`, ``[localizer]``);
-    its ``[odometry]`` is replaced. The next `antnav run --config` starts from these values.
+
+def write_settings_section(path: Path, section: str, table: dict[str, Any], note: str) -> None:
+    """Write ``table`` as the ``[section]`` of a settings file, with ``note`` as its first comment.
+
+    An existing settings file keeps its other sections (``[floor]`` from `antnav calibrate`, ``[odometry]``
+    from `run --save-calibration`, ``[localizer]`` from `antnav tune`); ``[section]`` is replaced.
     """
     import tomli_w
 
     doc: dict[str, Any] = {}
     if path.exists():
         doc = tomllib.loads(read_text_file(path, MAX_SETTINGS_BYTES, "config file", "a TOML settings file"))
-    doc["odometry"] = {
-        "wheel_base_scale": round(float(calibration["wheel_base_scale"]), 5),
-        "wheel_ratio": round(float(calibration["wheel_ratio"]), 5),
-    }
+    doc[section] = table
     text = f"# {note}\n" + tomli_w.dumps(doc)
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text, encoding="utf-8")

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import pytest
 
-from antnav.evaluation.bench import LocalizationRun, localization_run, parallel_map, summarize_localization
+from antnav.evaluation.bench import LocalizationRun, localization_run, summarize_localization
+from antnav.evaluation.cluster import parallel_map
 
 pytestmark = pytest.mark.slow
 
