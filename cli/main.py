@@ -22,6 +22,7 @@ SUBCOMMANDS: dict[str, str] = {
     "mock": "antnav.cli.mock",
     "replay": "antnav.cli.replay",
     "bench": "antnav.cli.bench",
+    "tune": "antnav.cli.tune",
     "view": "antnav.cli.view",
     "calibrate": "antnav.cli.calibrate",
     "maps": "antnav.cli.maps",

@@ -538,13 +538,17 @@ def unknown_keys(data: Mapping[str, Any]) -> list[str]:
 
 def drop_keys(data: Mapping[str, Any], keys: Iterable[str]) -> dict[str, Any]:
     """A copy of a nested parameter mapping without the dotted ``keys``."""
-    out: dict[str, Any] = {}
     drop = set(keys)
-    for key, value in _flatten(data):
-        if key not in drop:
-            node = out
-            *sections, name = key.split(".")
-            for section in sections:
-                node = node.setdefault(section, {})
-            node[name] = value
+    return nest({key: value for key, value in _flatten(data) if key not in drop})
+
+
+def nest(flat: Mapping[str, Any]) -> dict[str, Any]:
+    """``{"places.temperature": 0.05}`` -> ``{"places": {"temperature": 0.05}}`` (a config file's tables)."""
+    out: dict[str, Any] = {}
+    for key, value in flat.items():
+        node = out
+        *sections, name = key.split(".")
+        for section in sections:
+            node = node.setdefault(section, {})
+        node[name] = value
     return out
