@@ -165,10 +165,11 @@ def _held_out(setup: Any, best: Any, runs: int, where: Any, progress: Any) -> di
 
 
 def _quiet_optuna() -> None:
-    """optuna logs every trial at INFO on stderr, through the progress bar: warnings only."""
+    """optuna logs every trial on stderr, through the progress bar, and a trial interrupted by Ctrl-C with a
+    traceback: errors only (the summary says what happened; an error in a run still raises)."""
     import optuna
 
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
 
 
 def _show_best(bar: Any) -> Any:

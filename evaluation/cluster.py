@@ -74,16 +74,21 @@ def connect(address: str) -> Client:
 
 
 def _check_versions(client: Client, address: str) -> None:
-    versions = client.get_versions(packages=list(SAME_VERSIONS))
+    problem = version_mismatch(client.get_versions(packages=list(SAME_VERSIONS)))
+    if problem is not None:
+        raise ClusterError(f"{problem} ({address}): install the same antnav, numpy and shapely on every worker")
+
+
+def version_mismatch(versions: dict[str, Any]) -> str | None:
+    """The first worker whose :data:`SAME_VERSIONS` differ from the client's, in ``Client.get_versions`` form."""
     mine = versions["client"]["packages"]
     for worker, info in sorted(versions["workers"].items()):
         theirs = info.get("packages", {}) if isinstance(info, dict) else {}
         for package in SAME_VERSIONS:
             if theirs.get(package) != mine.get(package):
-                raise ClusterError(
-                    f"worker {worker} of {address} has {package} {theirs.get(package) or 'missing'}, this machine "
-                    f"{mine.get(package)}: install the same antnav, numpy and shapely on every worker"
-                )
+                found = theirs.get(package) or "missing"
+                return f"worker {worker} has {package} {found}, this machine {mine.get(package)}"
+    return None
 
 
 class InProcess:
