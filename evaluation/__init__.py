@@ -1,5 +1,6 @@
-"""Evaluation: the localization and wall-follower benches, the loop bench and the plots of runs.
+"""Evaluation: the localization and wall-follower benches, the loop bench, the plots of runs, the tuning
+studies (``tuning``, optuna) and where the runs execute (``cluster``: local processes or a Dask cluster).
 
-Imperative shells around the pure localizer (processes, clocks, progress, figures); nothing the onboard
-loop needs on a robot.
+Imperative shells around the pure localizer (processes, clusters, databases, clocks, progress, figures);
+nothing the onboard loop needs on a robot.
 """

@@ -19,6 +19,7 @@ import contextlib
 import multiprocessing
 import os
 import re
+import signal
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -95,7 +96,6 @@ class InProcess:
     """Runs one after another in this process: no pool to spawn, a traceback stays readable."""
 
     slots = 1
-    where = "this process"
 
     def map(
         self, function: Callable[[Any], Any], items: Sequence[Any], progress: Callable[[], None] | None = None
@@ -115,7 +115,6 @@ class Pool:
     executor: cf.Executor
     #: How many runs execute at once (processes, or the cluster's worker threads when it was reached).
     slots: int
-    where: str
 
     def map(
         self, function: Callable[[Any], Any], items: Sequence[Any], progress: Callable[[], None] | None = None
@@ -146,7 +145,7 @@ def runner(client: Client | None = None, processes: int | None = None, tasks: in
         executor = client.get_executor(pure=False)
         threads = sum(client.nthreads().values())
         try:
-            yield Pool(executor, max(1, threads), f"{client.scheduler.address} ({threads} worker threads)")
+            yield Pool(executor, max(1, threads))
         finally:
             executor.shutdown(wait=False)  # cancels what is left after an error; nothing is left otherwise
         return
@@ -155,9 +154,16 @@ def runner(client: Client | None = None, processes: int | None = None, tasks: in
     if workers == 1:
         yield InProcess()
         return
-    executor = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+    # The workers ignore Ctrl-C (the terminal sends it to them too): this process stops the study or bench,
+    # cancels the runs not started and lets the running ones end, instead of each worker printing a traceback.
+    executor = cf.ProcessPoolExecutor(
+        workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=signal.signal,
+        initargs=(signal.SIGINT, signal.SIG_IGN),
+    )
     try:
-        yield Pool(executor, workers, f"{workers} local processes")
+        yield Pool(executor, workers)
     except BaseException:
         executor.shutdown(wait=False, cancel_futures=True)
         raise
