@@ -84,6 +84,11 @@ class LocalizationRun:
     #: Robot seconds to keep running and scoring after the first "localized" (None: kidnap + 600 s with a
     #: kidnap, else 0).
     track: float | None = None
+    #: The map the localizer gets when it is not the field's (a recorded map placed in the world frame), as
+    #: ``map_source`` is given; None: the field's map.
+    localizer_map: str | None = None
+    #: Start pose (x, y, theta) in the world instead of a random one; the world's draws stay the run's.
+    start: tuple[float, float, float] | None = None
 
     @property
     def track_time(self) -> float:
@@ -104,6 +109,9 @@ class LocalizationResult:
     first_time: float = math.nan
     first_pos_err: float = math.nan
     first_heading_err: float = math.nan
+    #: The estimate declared at the first "localized" and the true pose then (world frame).
+    localized_pose: tuple[float, float, float] | None = None
+    localized_truth: tuple[float, float, float] | None = None
     divergences: int = 0
     robot_time: float = 0.0
     wall_time: float = 0.0
@@ -161,23 +169,24 @@ def localization_run(
     matcher calibration records every comparison with the true place); it must not change the run.
     """
     boundary = load_boundary(run.map_source)
-    config = make_config(run.method, run_overrides(run), map_name=boundary.name)
+    given = load_boundary(run.localizer_map) if run.localizer_map is not None else boundary
+    config = make_config(run.method, run_overrides(run), map_name=given.name)
     world_rng, localizer_rng, backend_rng, kidnap_rng = run_seeds(run.seed, run.index, 4)
-    world = build_world(run.world, boundary, world_rng, run.noise)
+    world = build_world(run.world, boundary, world_rng, run.noise, start=run.start)
     result = LocalizationResult(run.index, run.method, world=world.drawn(run.sensor_offset))
     started = time.perf_counter()
     if run.backend.name == "sim":
         robot: SimulatedRobot | SerialLikeRobot = SimulatedRobot(world, run.sensor_offset, config.period)
     else:
         robot = SerialLikeRobot(world, run.sensor_offset, backend_rng, run.backend, run.noise, _field_side(run.world))
-    localizer = Localizer(boundary, config, localizer_rng, sensor_offset=robot.sensor_offset)
+    localizer = Localizer(given, config, localizer_rng, sensor_offset=robot.sensor_offset)
     if instrument is not None:
         instrument(localizer, world)
     monitor = RunMonitor(run, result, world, localizer, kidnap_rng)
     if isinstance(robot, SimulatedRobot):
         _step_in_process(robot, localizer, monitor, time.thread_time_ns if run.cpu_time else time.perf_counter_ns)
     else:
-        _drive_loop(robot, localizer, boundary, monitor, time.thread_time if run.cpu_time else time.perf_counter)
+        _drive_loop(robot, localizer, given, monitor, time.thread_time if run.cpu_time else time.perf_counter)
     result.wall_time = time.perf_counter() - started
     result.robot_time = world.time
     result.divergences = localizer.divergences
@@ -428,6 +437,8 @@ def _note_event(result: LocalizationResult, event: Event, truth: NDArray[np.floa
     if event.kind == "localized" and not result.localized:
         result.localized = True
         result.localized_time = event.time
+        result.localized_pose = event.pose
+        result.localized_truth = (float(truth[0]), float(truth[1]), float(truth[2]))
         result.pos_err, result.heading_err = pose_errors(np.array(event.pose), truth)
         result.success = within_bounds(result.pos_err, result.heading_err)
 

@@ -263,7 +263,8 @@ class LoopResult:
 @dataclass
 class LoopConfig:
     robot_id: str = "robot"
-    #: ``localized``: end once the localizer says so; ``forever``: run until timeout, stop or Ctrl-C.
+    #: ``localized``: end once the localizer says so; ``forever``: run until timeout, stop or Ctrl-C; ``done``:
+    #: end once the session says it is done (``done``: a map recording whose lap has closed).
     until: str = "localized"
     #: Robot seconds after the first sample at which the run ends (None: no limit).
     timeout: float | None = None
@@ -281,7 +282,7 @@ class Loop:
         self,
         robot: Robot,
         localizer: Localizer,
-        boundary: BoundaryMap,
+        boundary: BoundaryMap | None,
         config: LoopConfig | None = None,
         *,
         bus: Bus | None = None,
@@ -336,6 +337,9 @@ class Loop:
                 if self.config.until == "localized" and record.localized:
                     reason = "localized"
                     break
+                if self.config.until == "done" and getattr(self.localizer, "done", False):
+                    reason = "done"
+                    break
             return LoopResult(reason, self._last, self.stats)
         except BaseException as exc:
             reason = f"{type(exc).__name__}: {exc}"
@@ -348,11 +352,14 @@ class Loop:
 
     def _announce(self) -> None:
         if self.bus is not None:
-            geojson = self.boundary.to_geojson()
-            self._presence = [self.bus.declare_queryable("map", lambda: geojson), self.bus.liveliness_token()]
+            if self.boundary is not None:
+                geojson = self.boundary.to_geojson()
+                self._presence.append(self.bus.declare_queryable("map", lambda: geojson))
+            self._presence.append(self.bus.liveliness_token())
             if self.remote is not None:
                 self._presence.append(self.bus.declare_subscriber("command", self.remote.handle))
-        self._log(foxglove.LogLevel.Info, f"loop started on map {self.boundary.name!r}", 0.0)
+        where = f" on map {self.boundary.name!r}" if self.boundary is not None else " (no map: recording one)"
+        self._log(foxglove.LogLevel.Info, f"loop started{where}", 0.0)
 
     def _finish(self, reason: str) -> None:
         for entity in self._presence:  # the liveliness token means "a loop runs": withdraw it now
@@ -360,7 +367,8 @@ class Loop:
                 entity.undeclare()
         self._presence.clear()
         robot_time = self._last.robot_time if self._last is not None else 0.0
-        level = foxglove.LogLevel.Info if reason in ("localized", "timeout", "stopped") else foxglove.LogLevel.Error
+        normal = reason in ("localized", "done", "timeout", "stopped")
+        level = foxglove.LogLevel.Info if normal else foxglove.LogLevel.Error
         with contextlib.suppress(Exception):  # the wheels are already stopped; the log is best effort now
             if self.recorder is not None:
                 self.recorder.samples(self._pending)

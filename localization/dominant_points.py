@@ -152,11 +152,11 @@ class DominantPoints:
 
     def _finish_run(self) -> None:
         """Fit the line of the run that just ended and move the DP at its start onto the corner."""
-        self._lines.append(_fitted_line(np.array(self._run_points), self.config.corner_trim))
+        self._lines.append(fitted_line(np.array(self._run_points), self.config.corner_trim))
         if len(self._lines) < 2 or self._lines[-1] is None or self._lines[-2] is None:
             return
         k = len(self._lines) - 1  # the finished run starts at DP k
-        corner = _intersection(self._lines[-2], self._lines[-1], self.config.corner_min_angle)
+        corner = line_intersection(self._lines[-2], self._lines[-1], self.config.corner_min_angle)
         if corner is not None and math.dist(corner, self._dps[k]) <= self.config.corner_max_shift:
             self._published[k] = (float(corner[0]), float(corner[1]))
 
@@ -181,7 +181,7 @@ class DominantPoints:
         return excess
 
 
-def _fitted_line(points: NDArray[np.float64], trim: float) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+def fitted_line(points: NDArray[np.float64], trim: float) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
     """Centroid and unit direction of the total-least-squares line through a run, its ends trimmed."""
     if len(points) < 3:
         return None
@@ -198,7 +198,7 @@ def _fitted_line(points: NDArray[np.float64], trim: float) -> tuple[NDArray[np.f
     return centroid, direction
 
 
-def _intersection(
+def line_intersection(
     a: tuple[NDArray[np.float64], NDArray[np.float64]],
     b: tuple[NDArray[np.float64], NDArray[np.float64]],
     min_angle: float,

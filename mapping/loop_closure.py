@@ -1,0 +1,251 @@
+"""Loop closure of a traced boundary: notice that the path is back where it started, and take out the drift.
+
+The path is the sensor trace the wall follower left along the boundary, in the odometry frame, oldest point
+first. Going round the field once more, its newest part has the shape of its own beginning:
+
+* **Detection.** The path's turning function (its heading against arc length, on cells of ``cell`` metres,
+  smoothed like land navigation's, :mod:`antnav.localization.turning`) is compared over the newest
+  ``window`` metres with every window of the same length that starts within the path's first ``beginning``
+  metres. One lap back, the headings are those of the beginning plus a constant: 2 pi for a counter-clockwise
+  lap (the field's outer boundary; -2 pi round a hole, which the wall follower circles clockwise) plus
+  whatever heading the odometry gained over the lap. The fit is a least-squares one with that constant free:
+  both laps were driven by the same robot with the same wheel errors, so apart from the constant the two
+  shapes differ only by noise. A window qualifies when it fits (``max_cost_rate``), the constant is within
+  ``max_heading_error`` of a whole turn, and its end lies where odometry puts the robot now, give or take
+  the drift of a lap (``position_tolerance`` + ``position_tolerance_rate`` x lap). The newest window must
+  have a shape (``min_shape``: a corner or a bend): along a straight edge a window fits anywhere on it.
+* **Correction.** The lap is the path from the matched place to the newest point. Its closure error is the
+  rigid transform that lays the newest window onto the window it matched (a weighted Kabsch fit of
+  arc-corresponding points, place_matcher's, which averages out the wall follower's wiggle). The heading
+  error is spread linearly in arc length (a wheel-radius ratio, the Create 2's largest odometry error over
+  a lap, drifts the heading in proportion to distance): every segment of the lap is turned by its share,
+  and the lap is integrated again from its first point. What remains of the position error is spread
+  linearly in arc length too, so that the lap ends exactly where it began.
+
+Pure functions on numpy arrays; vectorised over cells and points.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from antnav.localization.geometry import rotation
+from antnav.localization.place_matcher import path_length, weighted_rigid_transform
+from antnav.localization.turning import cell_headings, gaussian_blur, points_at_arc
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class LoopClosureConfig:
+    """When the traced path counts as back where it was one lap earlier, and what a lap is."""
+
+    #: Cell length (m) of the turning functions, and the resolution of the lap length.
+    cell: float = 0.1
+    #: Gaussian smoothing (m) of the turning function, as land navigation's (corners a few cm off cost little).
+    blur: float = 0.25
+    #: The newest part of the path that must repeat the path one lap earlier is at least this long (m) ...
+    min_overlap: float = 4.0
+    #: ... and this fraction of the lap: on a field of right angles a few metres round one corner fit any
+    #: other corner; a quarter of the lap holds the sequence of edge lengths that tells the corners apart.
+    overlap_fraction: float = 0.25
+    #: The shortest boundary (m) a lap may have (shorter: a wiggle matching itself).
+    min_lap: float = 8.0
+    #: Largest mean squared heading difference (rad^2) between the newest part and the path a lap earlier:
+    #: a lap of the paper world's odometry noise makes 0.001-0.02, a wrong lap length 0.07 and more.
+    max_cost_rate: float = 0.04
+    #: The newest part's headings must spread by at least this much (rad, standard deviation): along a
+    #: straight edge any lap length fits.
+    min_shape: float = 0.2
+    #: The heading gained over the lap may differ from a whole turn by at most this much (rad), half a right
+    #: angle: more is likelier a wrong corner than drift. A lap of the paper world drifts 0.2 rad at most; a
+    #: wheel ratio 0.3 % off drifts a Create 2's odometry by 0.013 rad per metre, 0.65 rad over a 50 m lap
+    #: (a robot that drifts more needs its ``[odometry]`` calibration from ``antnav run --save-calibration``).
+    max_heading_error: float = 0.75
+    #: Odometry may put the place one lap back this far (m) plus this fraction of the lap from the newest point.
+    position_tolerance: float = 1.0
+    position_tolerance_rate: float = 0.1
+    #: A lap may hold at most this fraction of straight lines across stretches of boundary that were not
+    #: followed (the follower lost the boundary there): more, and it is no lap of the boundary.
+    max_gap_fraction: float = 0.1
+    #: Point spacing (m) of the closed lap.
+    spacing: float = 0.05
+
+
+@dataclass(frozen=True)
+class Closure:
+    """The path's newest ``overlap`` metres repeat the stretch ``lap_length`` metres before them: the lap is the
+    path from forward arc ``start_arc`` to ``start_arc + lap_length``, and the repeated part follows it."""
+
+    start_arc: float
+    lap_length: float
+    overlap: float
+    #: +1: counter-clockwise, the field's outer boundary; -1: clockwise, round a hole (an obstacle in the field).
+    winding: int
+    #: Mean squared heading difference of the repeated part and the stretch it repeats (rad^2).
+    cost_rate: float
+
+    @property
+    def end_arc(self) -> float:
+        """Forward arc of the newest point of the path when the closure was found."""
+        return self.start_arc + self.lap_length + self.overlap
+
+
+@dataclass(frozen=True)
+class ClosedLap:
+    """The lap with its drift taken out (odometry frame of the path), and the error it had before."""
+
+    #: (K, 2) points, counter-clockwise for the outer boundary, the last one not repeating the first.
+    points: NDArray[np.float64]
+    #: How far (m) odometry put the end of the lap from its start, and the heading (rad) it gained beyond
+    #: a whole turn, before the correction.
+    position_error: float
+    heading_error: float
+    length: float
+
+
+def turning_function(points: NDArray[np.float64], cell: float, blur: float) -> NDArray[np.float64]:
+    """Mean unwrapped heading of the path over forward cells of ``cell`` metres from its first point, smoothed."""
+    length = path_length(points)
+    cells = int(length // cell)
+    if cells == 0:
+        return np.zeros(0)
+    headings = cell_headings(points, np.arange(cells + 1) * cell)
+    return gaussian_blur(headings, blur / cell)
+
+
+def _compare(
+    headings: NDArray[np.float64], lags: NDArray[np.intp], lengths: NDArray[np.intp]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Mean and mean squared deviation of headings[j] - headings[j - lag] over the newest ``length`` cells j,
+    for each (lag, length) pair (vectorised: a (pairs, longest) array, cells beyond a pair's length masked)."""
+    n = len(headings)
+    back = np.arange(int(lengths.max()))
+    use = back[None, :] < lengths[:, None]
+    newest = headings[n - 1 - back]
+    earlier = headings[np.maximum(n - 1 - back[None, :] - lags[:, None], 0)]
+    difference = np.where(use, newest[None, :] - earlier, 0.0)
+    mean = difference.sum(axis=1) / lengths
+    deviation = np.where(use, difference - mean[:, None], 0.0)
+    return mean, (deviation * deviation).sum(axis=1) / lengths
+
+
+def find_closure(
+    points: NDArray[np.float64], config: LoopClosureConfig, bridged: NDArray[np.bool_] | None = None
+) -> Closure | None:
+    """The lap length with which the path's newest part repeats the path one lap earlier (None: it does not).
+
+    Every lap length is first tried on the newest ``min_overlap`` metres; the few that pass every gate are
+    tried again on their whole overlap (``overlap_fraction`` of the lap), and the best of those is the lap.
+    ``bridged`` (one per segment of the path): True where the segment is a line across a gap in the trace.
+    """
+    cfg = config
+    gap_at = _gap_function(points, bridged)
+    headings = turning_function(points, cfg.cell, cfg.blur)
+    n = len(headings)
+    short = round(cfg.min_overlap / cfg.cell)
+    lags = np.arange(math.ceil(cfg.min_lap / cfg.cell), n - short + 1)
+    lengths = np.maximum(short, np.rint(cfg.overlap_fraction * lags).astype(np.intp))
+    lags, lengths = lags[lags + lengths <= n], lengths[lags + lengths <= n]
+    if not len(lags) or float(headings[n - short :].std()) < cfg.min_shape:
+        return None
+    candidates = _passing(points, headings, lags, np.full(len(lags), short), cfg)
+    if not candidates.any():
+        return None
+    lags, lengths = lags[candidates], lengths[candidates]
+    passing = _passing(points, headings, lags, lengths, cfg)
+    lap_end = (n - lengths) * cfg.cell
+    gaps = gap_at(lap_end) - gap_at(lap_end - lags * cfg.cell)
+    passing &= gaps <= cfg.max_gap_fraction * lags * cfg.cell
+    if not passing.any():
+        return None
+    offset, cost_rate = _compare(headings, lags, lengths)
+    best = int(np.flatnonzero(passing)[np.argmin(cost_rate[passing])])
+    lag, length = int(lags[best]), int(lengths[best])
+    if float(headings[n - length :].std()) < cfg.min_shape:
+        return None
+    neighbours = np.array([lag - 1, lag, lag + 1])
+    _, around = _compare(headings, neighbours, np.full(3, length))
+    lap = (lag + _parabola_minimum(around, 1)) * cfg.cell
+    overlap = length * cfg.cell
+    return Closure(
+        start_arc=n * cfg.cell - overlap - lap,
+        lap_length=float(lap),
+        overlap=overlap,
+        winding=int(np.rint(offset[best] / TWO_PI)),
+        cost_rate=float(cost_rate[best]),
+    )
+
+
+def _gap_function(
+    points: NDArray[np.float64], bridged: NDArray[np.bool_] | None
+) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
+    """Metres of bridged segments between the path's first point and forward arc a, as a function of a."""
+    lengths = np.hypot(*np.diff(points, axis=0).T) if len(points) > 1 else np.zeros(0)
+    arcs = np.concatenate([[0.0], np.cumsum(lengths)])
+    gaps = np.concatenate([[0.0], np.cumsum(lengths * bridged)]) if bridged is not None else np.zeros(len(arcs))
+    return lambda arc: np.interp(arc, arcs, gaps)
+
+
+def _passing(
+    points: NDArray[np.float64],
+    headings: NDArray[np.float64],
+    lags: NDArray[np.intp],
+    lengths: NDArray[np.intp],
+    cfg: LoopClosureConfig,
+) -> NDArray[np.bool_]:
+    """Which (lag, length) pairs fit, turn by about a whole turn and end where odometry puts the robot."""
+    offset, cost_rate = _compare(headings, lags, lengths)
+    winding = np.rint(offset / TWO_PI)
+    end = len(headings) * cfg.cell
+    laps = lags * cfg.cell
+    gap = np.hypot(*(points_at_arc(points, end - laps) - points_at_arc(points, [end])).T)
+    return (
+        (np.abs(winding) == 1)
+        & (np.abs(offset - TWO_PI * winding) <= cfg.max_heading_error)
+        & (cost_rate <= cfg.max_cost_rate)
+        & (gap <= cfg.position_tolerance + cfg.position_tolerance_rate * laps)
+    )
+
+
+def _parabola_minimum(values: NDArray[np.float64], i: int) -> float:
+    """Sub-cell offset (-0.5..0.5) of the minimum of a parabola through values[i - 1 .. i + 1]."""
+    left, mid, right = values[i - 1], values[i], values[i + 1]
+    curvature = left - 2.0 * mid + right
+    return float(np.clip(0.5 * (left - right) / curvature, -0.5, 0.5)) if curvature > 1e-15 else 0.0
+
+
+def closure_transform(
+    points: NDArray[np.float64], closure: Closure, config: LoopClosureConfig
+) -> tuple[float, NDArray[np.float64]]:
+    """Rotation angle and translation laying the repeated part of the path onto the stretch it repeats."""
+    arcs = closure.start_arc + np.arange(0.0, closure.overlap + 1e-9, config.cell)
+    repeated = points_at_arc(points, closure.lap_length + arcs)
+    earlier = points_at_arc(points, arcs)
+    return weighted_rigid_transform(repeated, earlier, np.ones(len(arcs)))
+
+
+def close_loop(points: NDArray[np.float64], closure: Closure, config: LoopClosureConfig) -> ClosedLap:
+    """The lap with its drift spread along it in proportion to arc length (see the module docstring)."""
+    angle, translation = closure_transform(points, closure, config)
+    steps = max(3, math.ceil(closure.lap_length / config.spacing))
+    lap = points_at_arc(points, np.linspace(closure.start_arc, closure.start_arc + closure.lap_length, steps + 1))
+    end = lap[-1]
+    position_error = float(np.hypot(*(end - (rotation(angle) @ end + translation))))
+    segments = np.diff(lap, axis=0)
+    lengths = np.hypot(segments[:, 0], segments[:, 1])
+    along = np.cumsum(lengths)
+    total = float(along[-1])
+    # Segment i turns by its share of the lap's heading error (angle: what lays the end onto the start).
+    turn = angle * (along - 0.5 * lengths) / total
+    c, s = np.cos(turn), np.sin(turn)
+    turned = np.stack([c * segments[:, 0] - s * segments[:, 1], s * segments[:, 0] + c * segments[:, 1]], axis=1)
+    rebuilt = lap[0] + np.vstack([[0.0, 0.0], np.cumsum(turned, axis=0)])
+    fraction = np.concatenate([[0.0], along / total])
+    closed = rebuilt + (lap[0] - rebuilt[-1]) * fraction[:, None]
+    return ClosedLap(closed[:-1], position_error, float(-angle), total)

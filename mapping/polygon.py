@@ -1,0 +1,93 @@
+"""A closed lap of traced boundary made into the map: a simple polygon of few vertices, as GeoJSON.
+
+The lap holds a point every 5 cm, wiggling a few centimetres about the boundary as the wall follower sweeps
+its sensor across it. Douglas-Peucker (shapely's ``simplify``) with ``tolerance`` finds the points the lap
+bends at and drops the wiggle. Its vertices are points of the lap, the extremes of the wiggle; so each edge
+is then fitted again, a total-least-squares line through the lap's points between its two vertices (less
+``corner_trim`` at either end, where the follower turns), and each vertex moved to where the lines of its two
+edges meet, as the dominant points refine their corners (:mod:`antnav.localization.dominant_points`): a
+vertex whose edges meet at less than ``corner_min_angle``, or would move more than ``corner_max_shift``,
+stays. Where the lap touches or crosses itself (a few centimetres of wiggle where its start meets its end,
+a gap bridged across a corner), the valid polygon of largest area is kept. The result goes through
+:func:`antnav.localization.boundary_map.map_from_geojson`, the same validation every ``--map`` gets, so
+what is written is what ``--map`` accepts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from shapely.geometry import Polygon
+
+from antnav.localization.boundary_map import BoundaryMap, MapError, map_from_geojson
+from antnav.localization.dominant_points import fitted_line, line_intersection
+
+
+@dataclass(frozen=True)
+class PolygonConfig:
+    """How a lap becomes a polygon."""
+
+    #: Douglas-Peucker tolerance (m): no point of the lap lies farther than this from the polygon's edges. The
+    #: wall follower overshoots a convex corner and cuts a concave one by 0.2-0.5 m: a tolerance of about half
+    #: that keeps the field's corners without making a vertex of each excursion.
+    tolerance: float = 0.25
+    #: Refit each edge as a line, leaving out this much (m) of the lap at either end (the follower's turns).
+    corner_trim: float = 0.5
+    #: Move a vertex to where its edges' lines meet only if they meet at this angle at least (rad) ...
+    corner_min_angle: float = 0.3
+    #: ... and the vertex moves by at most this much (m).
+    corner_max_shift: float = 0.5
+
+
+def simplify_lap(points: NDArray[np.float64], config: PolygonConfig) -> NDArray[np.float64]:
+    """The polygon's vertices (no closing vertex) for a closed lap of points (the last not repeating the first)."""
+    polygon = Polygon(points)
+    if not polygon.is_valid:
+        repaired = shapely.make_valid(polygon)
+        parts = [g for g in getattr(repaired, "geoms", [repaired]) if isinstance(g, Polygon)]
+        if not parts:
+            raise MapError("the traced lap encloses no area; record it again")
+        polygon = max(parts, key=lambda g: g.area)
+    ring = np.asarray(polygon.exterior.coords, dtype=float)[:-1]
+    simple = np.asarray(polygon.simplify(config.tolerance, preserve_topology=True).exterior.coords, dtype=float)[:-1]
+    refined = refit_edges(ring, simple, config)
+    return refined if Polygon(refined).is_valid else simple
+
+
+def refit_edges(ring: NDArray[np.float64], vertices: NDArray[np.float64], config: PolygonConfig) -> NDArray[np.float64]:
+    """Each vertex (a point of ``ring``) moved to where the lines fitted to its two edges' stretches of ring meet."""
+    # Douglas-Peucker keeps points of the ring: find each one's index, in ring order.
+    d2 = ((vertices[:, None, :] - ring[None, :, :]) ** 2).sum(axis=2)
+    index = np.sort(np.argmin(d2, axis=1))
+    n = len(ring)
+    lines = []
+    for start, stop in zip(index, np.roll(index, -1), strict=True):
+        stretch = ring[np.arange(start, stop + (n if stop <= start else 0) + 1) % n]
+        lines.append(fitted_line(stretch, config.corner_trim))
+    out = ring[index].copy()
+    for k in range(len(index)):
+        before, after = lines[k - 1], lines[k]
+        if before is None or after is None:
+            continue
+        corner = line_intersection(before, after, config.corner_min_angle)
+        if corner is not None and float(np.hypot(*(corner - out[k]))) <= config.corner_max_shift:
+            out[k] = corner
+    return out
+
+
+def recorded_map(
+    points: NDArray[np.float64], config: PolygonConfig, name: str, properties: dict[str, Any] | None = None
+) -> BoundaryMap:
+    """The map of a closed lap, validated like any ``--map`` (MapError when the lap is no simple polygon)."""
+    vertices = simplify_lap(points, config)
+    ring = [[float(x), float(y)] for x, y in np.vstack([vertices, vertices[:1]])]
+    props = {"name": name, "units": "m", "frame": "map", **(properties or {})}
+    doc = {
+        "type": "FeatureCollection",
+        "features": [{"type": "Feature", "properties": props, "geometry": {"type": "Polygon", "coordinates": [ring]}}],
+    }
+    return map_from_geojson(doc, name=name, crs="metres")
