@@ -558,3 +558,107 @@ def family_command(
         click.echo(json.dumps(_clean({**doc, "maps": rows, "totals": totals})))
     else:
         click.echo(family_table(rows, totals, runs))
+
+
+@command.command("map-record")
+@map_option
+@click.option("--runs", type=click.IntRange(min=1), default=10, show_default=True, help="Independent recordings.")
+@click.option("--noise", type=FRACTION, default=0.1, show_default=True, help="Sensor noise factor.")
+@seed_option
+@click.option(
+    "--sensor",
+    type=click.Choice(["paper", *CLIFF_SENSOR_POSITIONS]),
+    default=DEFAULT_CLIFF_SENSOR,
+    show_default=True,
+    help="Where the binary sensor sits (as for bench localization).",
+)
+@world_options
+@click.option("--timeout", type=Number(min=1.0), default=2400.0, show_default=True, help="Robot seconds per recording.")
+@click.option(
+    "--localize-timeout",
+    type=Number(min=1.0),
+    default=1200.0,
+    show_default=True,
+    help="Robot seconds for the localization on the recorded map.",
+)
+@click.option("--no-localize", is_flag=True, help="Only record and compare; do not localize on the recorded map.")
+@click.option(
+    "--tolerance",
+    type=Number(min=0.0, min_open=True, max=2.0),
+    default=None,
+    help="Douglas-Peucker tolerance of the polygon (m) [antnav map record's].",
+)
+@overrides_option
+@click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
+@json_option
+def map_record_command(
+    boundary: BoundaryMap,
+    runs: int,
+    noise: float,
+    seed: int,
+    sensor: str,
+    world: WorldProfile,
+    timeout: float,
+    localize_timeout: float,
+    no_localize: bool,
+    tolerance: float | None,
+    overrides: tuple[str, ...],
+    processes: int | None,
+    as_json: bool,
+) -> None:
+    """Record the simulated field by driving (as `antnav map record` does), compare each map with the true
+    boundary (Hausdorff distance after a rigid fit and as placed by the start pose, area error), then carry the
+    robot to a random pose and localize it on the recorded map. Run i's seeds derive from (--seed, i) alone."""
+    from antnav.evaluation.bench import parallel_map
+    from antnav.evaluation.map_record_bench import MapRecordRun, map_record_run, summarize_map_record
+    from antnav.mapping.polygon import PolygonConfig
+
+    _check_overrides("antnav", overrides, boundary.name)
+    geojson = json.dumps(boundary.to_geojson())
+    offset = PAPER_SENSOR_OFFSET if sensor == "paper" else CLIFF_SENSOR_POSITIONS[sensor]
+    specs = [
+        MapRecordRun(
+            geojson,
+            seed,
+            i,
+            world=world,
+            noise=noise,
+            sensor_offset=offset,
+            timeout=timeout,
+            localize_timeout=localize_timeout,
+            localize=not no_localize,
+            tolerance=tolerance if tolerance is not None else PolygonConfig().tolerance,
+            overrides=tuple(overrides),
+        )
+        for i in range(runs)
+    ]
+    with _progress(len(specs), f"map-record {boundary.name}") as bar:
+        results = parallel_map(map_record_run, specs, processes, bar.update)
+    summary = summarize_map_record(results, map_name=boundary.name, world=world, seed=seed)
+    if as_json:
+        click.echo(json.dumps(_clean(summary)))
+        return
+    click.echo(_map_record_table(summary))
+
+
+def _map_record_table(s: dict[str, Any]) -> str:
+    def spread(d: dict[str, Any], unit: str = "", scale: float = 1.0) -> str:
+        if d["median"] is None:
+            return "-"
+        return f"{d['median'] * scale:.3g}{unit} (p90 {d['p90'] * scale:.3g}, max {d['max'] * scale:.3g})"
+
+    loc = s["localization"]
+    lines = [
+        f"map {s['map']}, world {s['world']['name']}, {s['runs']} runs, seed {s['seed']}",
+        f"closed {_fraction(s['closed_rate'])}, within targets (Hausdorff <= {s['targets']['hausdorff_m']} m, "
+        f"area <= {s['targets']['area_error']:.0%}) {_fraction(s['within_targets_rate'])}",
+        f"Hausdorff (rigid fit)   {spread(s['hausdorff_m'], ' m')}",
+        f"Hausdorff (start pose)  {spread(s['hausdorff_start_pose_m'], ' m')}",
+        f"area error              {spread(s['area_error_abs'], ' %', 100.0)}",
+        f"frame error             {spread(s['frame_error_m'], ' m')}",
+        f"closure error           {spread(s['closure_error_m'], ' m')}",
+        f"lap time                {spread(s['lap_time_s'], ' s')}",
+        f"localization on the map: {loc['runs']} runs, success {_fraction(loc['success_rate'])} (start-pose frame), "
+        f"{_fraction(loc['success_rate_fitted'])} (fitted frame); error {spread(loc['pos_err_m'], ' m')}",
+    ]
+    return "\n".join(lines)

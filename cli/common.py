@@ -502,3 +502,13 @@ def _robot_timeout(text: str) -> float | None:
 
 #: ``--timeout SECONDS|none``.
 ROBOT_TIMEOUT = Checked("SECONDS|none", _robot_timeout)
+
+
+def robot_port_problem(port: str) -> str | None:
+    """Why ``port`` names no serial port the driver could open (None: it may): a device path that does not
+    exist. URLs (socket://, rfc2217://) are tried when opened."""
+    from antnav.driver.errors import port_not_found
+
+    if "://" in port or Path(port).exists():
+        return None
+    return str(port_not_found(port))

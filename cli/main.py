@@ -25,6 +25,7 @@ SUBCOMMANDS: dict[str, str] = {
     "view": "antnav.cli.view",
     "calibrate": "antnav.cli.calibrate",
     "maps": "antnav.cli.maps",
+    "map": "antnav.cli.map",
     "status": "antnav.cli.status",
     "drive": "antnav.cli.drive",
 }

@@ -62,25 +62,32 @@ STATUS_PERIOD = 0.1
 DEFAULT_TIMEOUT = 1800.0
 
 
-class StatusLine:
-    """The live one-line status: redrawn in place on a terminal, a line per phase change otherwise."""
+def _localizer_status(record: TickRecord) -> str:
+    from antnav.cli.view import status_text
 
-    def __init__(self, stream: TextIO | None = None) -> None:
+    return status_text(record.state_message(""))
+
+
+class StatusLine:
+    """The live one-line status: redrawn in place on a terminal, a line per phase change otherwise.
+
+    ``describe`` makes the line from a tick's record (default: the localizer's phase, pose and frames)."""
+
+    def __init__(self, stream: TextIO | None = None, describe: Callable[[TickRecord], str] | None = None) -> None:
         self.stream = stream or sys.stderr  # looked up now: sys.stderr may have been replaced since import
         self.tty = self.stream.isatty()
+        self.describe = describe or _localizer_status
         self._last_draw = 0.0
         self._phase = ""
 
     def __call__(self, record: TickRecord) -> None:
-        from antnav.cli.view import status_text
-
         now = time.monotonic()
         if self.tty and now - self._last_draw >= STATUS_PERIOD:
             self._last_draw = now
-            self.stream.write("\r\x1b[2K" + status_text(record.state_message("")))
+            self.stream.write("\r\x1b[2K" + self.describe(record))
             self.stream.flush()
         elif not self.tty and record.phase != self._phase:
-            self.stream.write(status_text(record.state_message("")) + "\n")
+            self.stream.write(self.describe(record) + "\n")
             self.stream.flush()
         self._phase = record.phase
 

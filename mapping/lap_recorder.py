@@ -179,6 +179,11 @@ class LapRecorder:
     def losses(self) -> int:
         return self._losses
 
+    @property
+    def traced(self) -> float:
+        """Metres of boundary traced so far (gaps bridged)."""
+        return self._arc
+
     def result(self) -> MapRecording:
         """The map of the closed lap; :class:`RecordingError` when the lap was not the field's boundary, and
         RuntimeError before the lap has closed."""
