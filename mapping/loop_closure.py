@@ -1,28 +1,32 @@
-"""Loop closure of a traced boundary: notice that the path is back where it started, and take out the drift.
+"""Loop closure of a traced boundary: notice that the path is back where it was a lap ago, take out the drift.
 
 The path is the sensor trace the wall follower left along the boundary, in the odometry frame, oldest point
-first. Going round the field once more, its newest part has the shape of its own beginning:
+first. Going round the field once more, the newest part of the path has the shape the path had one lap earlier:
 
 * **Detection.** The path's turning function (its heading against arc length, on cells of ``cell`` metres,
-  smoothed like land navigation's, :mod:`antnav.localization.turning`) is compared over the newest
-  ``window`` metres with every window of the same length that starts within the path's first ``beginning``
-  metres. One lap back, the headings are those of the beginning plus a constant: 2 pi for a counter-clockwise
-  lap (the field's outer boundary; -2 pi round a hole, which the wall follower circles clockwise) plus
-  whatever heading the odometry gained over the lap. The fit is a least-squares one with that constant free:
-  both laps were driven by the same robot with the same wheel errors, so apart from the constant the two
-  shapes differ only by noise. A window qualifies when it fits (``max_cost_rate``), the constant is within
-  ``max_heading_error`` of a whole turn, and its end lies where odometry puts the robot now, give or take
-  the drift of a lap (``position_tolerance`` + ``position_tolerance_rate`` x lap). The newest window must
-  have a shape (``min_shape``: a corner or a bend): along a straight edge a window fits anywhere on it.
-* **Correction.** The lap is the path from the matched place to the newest point. Its closure error is the
-  rigid transform that lays the newest window onto the window it matched (a weighted Kabsch fit of
-  arc-corresponding points, place_matcher's, which averages out the wall follower's wiggle). The heading
-  error is spread linearly in arc length (a wheel-radius ratio, the Create 2's largest odometry error over
-  a lap, drifts the heading in proportion to distance): every segment of the lap is turned by its share,
-  and the lap is integrated again from its first point. What remains of the position error is spread
-  linearly in arc length too, so that the lap ends exactly where it began.
+  smoothed like land navigation's, :mod:`antnav.localization.turning`) over its newest part is compared
+  with the same length of path one lap earlier, for every lap length at once. One lap back, the headings
+  are those of the newest part less a constant: 2 pi for a counter-clockwise lap (the field's outer
+  boundary; -2 pi round a hole, which the wall follower circles clockwise) plus whatever heading the
+  odometry gained over the lap. The fit is a least-squares one with that constant free: both laps were
+  driven by the same robot with the same wheel errors, so apart from the constant the two shapes differ
+  only by noise. A lap length qualifies when the newest ``min_overlap`` metres fit (``max_cost_rate``),
+  then when the newest ``overlap_fraction`` of the lap fits too (round a field of right angles a few
+  metres round one corner fit any other corner), when the constant is within ``max_heading_error`` +
+  ``max_heading_drift`` x lap of a whole turn, when the lap, its heading error spread along it, ends where
+  it began give or take the rest of a lap's odometry error (``position_tolerance`` +
+  ``position_tolerance_rate`` x lap), and when at most ``max_gap_fraction`` of it was bridged across
+  stretches the follower did not follow. The newest part must have a shape (``min_shape``: a corner or a
+  bend): along a straight edge any lap length fits. The best fit of those is the lap; the lap is the
+  earliest one, ending where the repeated part begins (its frame is the odometry's before a lap of drift).
+* **Correction.** The closure error is the rigid transform that lays the repeated part onto the stretch
+  it repeats (a weighted Kabsch fit of arc-corresponding points, place_matcher's, which averages out the
+  wall follower's wiggle). The heading error is spread linearly in arc length (a wheel-radius ratio, the
+  Create 2's largest odometry error over a lap, drifts the heading in proportion to distance): every
+  segment of the lap is turned by its share, and the lap is integrated again from its first point. What
+  remains of the position error is spread linearly in arc length too, so that the lap ends where it began.
 
-Pure functions on numpy arrays; vectorised over cells and points.
+Pure functions on numpy arrays; vectorised over cells, lap lengths and points.
 """
 
 from __future__ import annotations
@@ -62,14 +66,18 @@ class LoopClosureConfig:
     #: The newest part's headings must spread by at least this much (rad, standard deviation): along a
     #: straight edge any lap length fits.
     min_shape: float = 0.2
-    #: The heading gained over the lap may differ from a whole turn by at most this much (rad), half a right
-    #: angle: more is likelier a wrong corner than drift. A lap of the paper world drifts 0.2 rad at most; a
-    #: wheel ratio 0.3 % off drifts a Create 2's odometry by 0.013 rad per metre, 0.65 rad over a 50 m lap
-    #: (a robot that drifts more needs its ``[odometry]`` calibration from ``antnav run --save-calibration``).
-    max_heading_error: float = 0.75
-    #: Odometry may put the place one lap back this far (m) plus this fraction of the lap from the newest point.
-    position_tolerance: float = 1.0
-    position_tolerance_rate: float = 0.1
+    #: The heading gained over the lap may differ from a whole turn by at most this much (rad) plus this much
+    #: per metre of lap: a lap of the paper world's noise drifts by up to 0.25 rad, a wheel ratio 0.25 % off
+    #: by 0.01 rad per metre. A robot that drifts more needs its ``[odometry]`` calibration (``antnav run
+    #: --save-calibration``): more room would let a lap of the wrong length through, whose heading error
+    #: and drift-corrected end look like those of a drifting robot on the right one.
+    max_heading_error: float = 0.25
+    max_heading_drift: float = 0.01
+    #: With its heading error spread along it, the lap must end within this distance (m) plus this fraction
+    #: of the lap from where it began: the rest of a lap's odometry error (the paper world leaves 0.1-1 m
+    #: over 40-56 m). A lap length that fits the shape but not the place (another corner) ends metres away.
+    position_tolerance: float = 0.5
+    position_tolerance_rate: float = 0.05
     #: A lap may hold at most this fraction of straight lines across stretches of boundary that were not
     #: followed (the follower lost the boundary there): more, and it is no lap of the boundary.
     max_gap_fraction: float = 0.1
@@ -158,7 +166,7 @@ def find_closure(
     if not candidates.any():
         return None
     lags, lengths = lags[candidates], lengths[candidates]
-    passing = _passing(points, headings, lags, lengths, cfg)
+    passing = _passing(points, headings, lags, lengths, cfg, closes=True)
     lap_end = (n - lengths) * cfg.cell
     gaps = gap_at(lap_end) - gap_at(lap_end - lags * cfg.cell)
     passing &= gaps <= cfg.max_gap_fraction * lags * cfg.cell
@@ -198,19 +206,46 @@ def _passing(
     lags: NDArray[np.intp],
     lengths: NDArray[np.intp],
     cfg: LoopClosureConfig,
+    closes: bool = False,
 ) -> NDArray[np.bool_]:
-    """Which (lag, length) pairs fit, turn by about a whole turn and end where odometry puts the robot."""
+    """Which (lag, length) pairs fit and turn by about a whole turn; with ``closes``, also which laps end where
+    they began once their heading error is spread along them (the lap's end is the newest part's start)."""
     offset, cost_rate = _compare(headings, lags, lengths)
     winding = np.rint(offset / TWO_PI)
-    end = len(headings) * cfg.cell
     laps = lags * cfg.cell
-    gap = np.hypot(*(points_at_arc(points, end - laps) - points_at_arc(points, [end])).T)
-    return (
+    ok = (
         (np.abs(winding) == 1)
-        & (np.abs(offset - TWO_PI * winding) <= cfg.max_heading_error)
+        & (np.abs(offset - TWO_PI * winding) <= cfg.max_heading_error + cfg.max_heading_drift * laps)
         & (cost_rate <= cfg.max_cost_rate)
-        & (gap <= cfg.position_tolerance + cfg.position_tolerance_rate * laps)
     )
+    if closes and ok.any():
+        n = len(headings)
+        ends = n - lengths
+        residual = _closing_residual(points, cfg.cell, ends - lags, lags, offset - TWO_PI * winding)
+        ok &= residual <= cfg.position_tolerance + cfg.position_tolerance_rate * laps
+    return ok
+
+
+def _closing_residual(
+    points: NDArray[np.float64],
+    cell: float,
+    starts: NDArray[np.intp],
+    lags: NDArray[np.intp],
+    heading_error: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """For laps of ``lags`` cells from cell ``starts``: how far (m) the lap's end lies from its start once its
+    segments (one per cell) are turned back by their share of ``heading_error``, linearly in arc length."""
+    cells = points_at_arc(points, np.arange(int((starts + lags).max()) + 1) * cell)
+    segments = np.diff(cells, axis=0)
+    k = np.arange(int(lags.max()))
+    inside = k[None, :] < lags[:, None]
+    index = np.where(inside, starts[:, None] + k[None, :], 0)
+    turn = -heading_error[:, None] * (k[None, :] + 0.5) / lags[:, None]
+    c, s = np.cos(turn), np.sin(turn)
+    dx, dy = segments[index, 0], segments[index, 1]
+    x = np.where(inside, c * dx - s * dy, 0.0).sum(axis=1)
+    y = np.where(inside, s * dx + c * dy, 0.0).sum(axis=1)
+    return np.hypot(x, y)
 
 
 def _parabola_minimum(values: NDArray[np.float64], i: int) -> float:

@@ -53,7 +53,13 @@ def simplify_lap(points: NDArray[np.float64], config: PolygonConfig) -> NDArray[
             raise MapError("the traced lap encloses no area; record it again")
         polygon = max(parts, key=lambda g: g.area)
     ring = np.asarray(polygon.exterior.coords, dtype=float)[:-1]
-    simple = np.asarray(polygon.simplify(config.tolerance, preserve_topology=True).exterior.coords, dtype=float)[:-1]
+    # Douglas-Peucker keeps a line's ends: start the ring at its point farthest from the centroid, a corner.
+    first = int(np.argmax(((ring - ring.mean(axis=0)) ** 2).sum(axis=1)))
+    ring = np.roll(ring, -first, axis=0)
+    line = shapely.LineString(np.vstack([ring, ring[:1]]))
+    simple = np.asarray(line.simplify(config.tolerance, preserve_topology=True).coords, dtype=float)[:-1]
+    if len(simple) < 3 or not Polygon(simple).is_valid:  # the closed line crossed itself: the polygon's own way
+        simple = np.asarray(polygon.simplify(config.tolerance).exterior.coords, dtype=float)[:-1]
     refined = refit_edges(ring, simple, config)
     return refined if Polygon(refined).is_valid else simple
 

@@ -1,0 +1,153 @@
+"""Loop closure and the map made of a closed lap, on synthetic traced paths (no simulator).
+
+A traced path here is a polygon's boundary walked counter-clockwise, sampled every 5 cm, with the wall
+follower's wiggle (a sine across the boundary) and an odometry heading drift (a wheel-radius ratio: the
+heading gains a constant amount per metre), as the recorder's trace would be.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from antnav.evaluation.map_record_bench import boundary_hausdorff
+from antnav.localization.boundary_map import load_map, map_from_geojson
+from antnav.localization.geometry import rotation
+from antnav.localization.place_matcher import closest_point_fit
+from antnav.localization.turning import points_at_arc
+from antnav.mapping.loop_closure import LoopClosureConfig, close_loop, find_closure
+from antnav.mapping.polygon import PolygonConfig, recorded_map, simplify_lap
+
+L_SHAPE = load_map("paper-map-1").vertices  # 40 m, corners of right angles only: every corner looks alike
+CONFIG = LoopClosureConfig()
+
+
+def traced(
+    vertices: np.ndarray,
+    laps: float,
+    drift: float = 0.0,
+    wiggle: float = 0.02,
+    start: float = 3.0,
+    seed: int = 0,
+) -> np.ndarray:
+    """``laps`` laps of the ring from forward arc ``start``, every 5 cm, wiggling across it by ``wiggle`` m,
+    integrated by an odometry whose heading gains ``drift`` rad per metre."""
+    ring = np.vstack([vertices, vertices[:1]])
+    circumference = float(np.hypot(*np.diff(ring, axis=0).T).sum())
+    arcs = start + np.arange(0.0, laps * circumference, 0.05)
+    true = points_at_arc(ring, np.mod(arcs, circumference))
+    rng = np.random.default_rng(seed)
+    steps = np.diff(true, axis=0)
+    normals = np.stack([-steps[:, 1], steps[:, 0]], axis=1) / np.hypot(*steps.T)[:, None]
+    phase = rng.uniform(0, 2 * math.pi)
+    sway = wiggle * np.sin(2 * math.pi * (arcs[1:] - arcs[0]) / 1.1 + phase)
+    true[1:] += normals * sway[:, None]
+    steps = np.diff(true, axis=0)
+    turn = drift * np.cumsum(np.hypot(*steps.T))
+    c, s = np.cos(turn), np.sin(turn)
+    bent = np.stack([c * steps[:, 0] - s * steps[:, 1], s * steps[:, 0] + c * steps[:, 1]], axis=1)
+    return np.vstack([true[:1], true[:1] + np.cumsum(bent, axis=0)])
+
+
+def first_closure(path: np.ndarray, every: float = 0.5):
+    """Check the growing path every ``every`` metres, as the recorder does: (metres traced, first closure)."""
+    arcs = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
+    for end in np.arange(every, arcs[-1], every):
+        closure = find_closure(path[: int(np.searchsorted(arcs, end)) + 1], CONFIG)
+        if closure is not None:
+            return float(end), closure
+    return float(arcs[-1]), None
+
+
+# -- detection --------------------------------------------------------------------------------------------------
+def test_a_path_back_at_its_beginning_closes_with_the_lap_length_of_the_boundary():
+    traced_m, closure = first_closure(traced(L_SHAPE, 1.4))
+    assert closure is not None and closure.winding == 1
+    assert closure.lap_length == pytest.approx(40.0, abs=0.3)  # the wiggle lengthens the path a little
+    assert closure.start_arc == pytest.approx(0.0, abs=0.3)  # the first lap: the frame the path began in
+    # Found once the path repeated a quarter of the lap, not before (a corner alone fits any other corner).
+    assert closure.overlap >= CONFIG.overlap_fraction * closure.lap_length - CONFIG.cell
+    assert traced_m == pytest.approx(1.25 * 40.0, abs=0.6)
+
+
+def test_no_closure_short_of_a_lap_however_alike_the_corners():
+    # Round a field of right angles, a few metres round one corner look like any other corner.
+    assert first_closure(traced(L_SHAPE, 1.2))[1] is None
+
+
+def test_a_drifting_odometry_still_closes_and_a_wrong_turn_does_not():
+    # A wheel ratio 0.3 % off (0.013 rad/m, half a radian over the lap): the same lap length.
+    _, closure = first_closure(traced(L_SHAPE, 1.4, drift=0.013))
+    assert closure is not None and closure.lap_length == pytest.approx(40.0, abs=0.3)
+    # Drift that turns the lap by more than half a right angle (a wrong corner is likelier) is no closure.
+    assert first_closure(traced(L_SHAPE, 1.4, drift=0.03))[1] is None
+
+
+def test_a_path_round_a_hole_closes_clockwise():
+    bed = np.array([[0.0, 0.0], [0.0, 3.0], [4.0, 3.0], [5.0, 0.0]])  # clockwise: how the follower circles a hole
+    _, closure = first_closure(traced(bed, 1.6, start=1.0))
+    assert closure is not None and closure.winding == -1
+    assert closure.lap_length == pytest.approx(3.0 + 4.0 + math.hypot(1.0, 3.0) + 5.0, abs=0.3)
+
+
+def test_a_lap_that_is_mostly_a_bridged_gap_is_no_lap():
+    path = traced(L_SHAPE, 1.26)
+    bridged = np.zeros(len(path) - 1, dtype=bool)
+    assert find_closure(path, CONFIG, bridged) is not None
+    arcs = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
+    bridged[(arcs[1:] > 10.0) & (arcs[1:] < 15.0)] = True  # 5 m of a 40 m lap were not followed
+    assert find_closure(path, CONFIG, bridged) is None
+
+
+# -- correction -------------------------------------------------------------------------------------------------
+def _hausdorff_to(vertices: np.ndarray, points: np.ndarray) -> float:
+    """Hausdorff distance of a lap to the ring after the best rigid fit (the lap's frame is the odometry's where
+    the lap began, already a little drifted)."""
+    ring = np.vstack([vertices, vertices[:1]])
+    angle, translation, _ = closest_point_fit(ring, points, np.ones(len(points)), 0.0, np.zeros(2), 50)
+    return boundary_hausdorff(vertices, points @ rotation(angle).T + translation)
+
+
+def test_closing_the_loop_removes_a_linear_heading_drift():
+    drift = 0.012  # rad per metre
+    path = traced(L_SHAPE, 1.4, drift=drift, wiggle=0.0, start=0.0)
+    _, closure = first_closure(path)
+    assert closure is not None
+    lap = close_loop(path, closure, CONFIG)
+    assert lap.heading_error == pytest.approx(drift * 40.0, rel=0.05)
+    assert lap.position_error > 2.0  # the raw lap ends metres from where it started
+    raw = points_at_arc(path, np.arange(closure.start_arc, closure.start_arc + closure.lap_length, 0.05))
+    assert _hausdorff_to(L_SHAPE, raw) > 1.0
+    assert _hausdorff_to(L_SHAPE, lap.points) < 0.03
+
+
+def test_closing_the_loop_removes_a_linear_position_drift():
+    # Every metre of odometry a little too far to the left (a constant translation error per metre).
+    path = traced(L_SHAPE, 1.4, wiggle=0.0, start=0.0)
+    arcs = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
+    drifted = path + np.outer(arcs, [0.0, 0.01])
+    _, closure = first_closure(drifted)
+    assert closure is not None
+    lap = close_loop(drifted, closure, CONFIG)
+    assert lap.position_error == pytest.approx(0.4, abs=0.05) and abs(lap.heading_error) < 0.01
+    assert _hausdorff_to(L_SHAPE, lap.points) < 0.03
+
+
+# -- the polygon ------------------------------------------------------------------------------------------------
+def test_a_wiggling_lap_becomes_the_polygon_of_its_corners():
+    path = traced(L_SHAPE, 1.0, wiggle=0.04, start=1.0)[:-1]
+    vertices = simplify_lap(path, PolygonConfig())
+    assert len(vertices) == len(L_SHAPE)
+    # The edges are fitted through the wiggle: the corners come out within a centimetre or two.
+    nearest = np.min(np.hypot(*(vertices[:, None, :] - L_SHAPE[None, :, :]).transpose(2, 0, 1)), axis=0)
+    assert nearest.max() < 0.03
+
+
+def test_the_recorded_map_validates_as_any_map_does():
+    path = traced(L_SHAPE, 1.0, wiggle=0.04, start=1.0)[:-1]
+    boundary = recorded_map(path, PolygonConfig(), "garden")
+    again = map_from_geojson(boundary.to_geojson())
+    assert again.name == "garden" and np.allclose(again.vertices, boundary.vertices)
+    assert again.area == pytest.approx(76.0, rel=0.01)
