@@ -54,6 +54,7 @@ def _files(root: Path) -> dict[str, str]:
     os.mkfifo(root / "fifo.geojson")
     paths["fifo.geojson"] = str(root / "fifo.geojson")
     paths["missing/run.mcap"] = str(root / "missing" / "run.mcap")
+    paths["new.geojson"] = str(root / "new.geojson")  # never created: a fine --output
     paths["missing/plot.png"] = str(root / "missing" / "plot.png")
     paths["missing/zenoh.json5"] = str(root / "missing" / "zenoh.json5")
     paths["good.mcap"] = _log(root / "good.mcap")
@@ -183,6 +184,23 @@ CASES: list[tuple[list[str], str]] = [
     (["mock", "--truth-file", "@missing/run.mcap"], "does not exist"),
     (["mock", "--zenoh", "--robot-id", "a/b"], "robot id 'a/b' is invalid"),
     (["mock", "--map", "@fifo.geojson"], "not a regular file"),
+    # map record: the output, the port, the simulated robot's options
+    (["map", "record", "--port", "PTY", "--output", "@lonlat.geojson"], "exists: pass --overwrite to replace it"),
+    (["map", "record", "--port", "PTY", "--output", "@missing/run.mcap"], "does not exist; create it first"),
+    (["map", "record", "--port", "PTY", "--output", "/dev/full"], "is not a regular file"),
+    (["map", "record", "--port", "/dev/ttyUSB97", "--output", "@new.geojson"], "serial port /dev/ttyUSB97 does not"),
+    (["map", "record", "--port", "PTY", "--output", "@new.geojson", "--world", "create2"], "use with --port mock"),
+    (["map", "record", "--port", "PTY", "--output", "@new.geojson", "--map", "paper-map-2"], "--map: only for a"),
+    (["map", "record", "--port", "PTY", "--output", "@new.geojson", "--brc", "rts"], "which has no RTS line"),
+    (["map", "record", "--port", "PTY", "--output", "@new.geojson", "--tolerance", "0"], "--tolerance"),
+    (["map", "record", "--port", "PTY", "--output", "@new.geojson", "--timeout", "nan"], "not a finite number"),
+    (["map", "record", "--port", "PTY", "--output", "@new.geojson", "--set", "period=0"], "out of range"),
+    (["map", "record", "--port", "PTY", "--output", "@new.geojson", "--config", "@broken.toml"], "not valid TOML"),
+    (["map", "record", "--port", "mock", "--output", "@new.geojson", "--map", "@fifo.geojson"], "not a regular file"),
+    (["map", "record", "--port", "mock", "--output", "@new.geojson", "--speed", "0"], "--speed"),
+    (["map", "record", "--port", "mock", "--output", "@new.geojson", "--world-set", "slip=9"], "slip"),
+    (["bench", "map-record", "--tolerance", "0"], "--tolerance"),
+    (["bench", "map-record", "--world-set", "bogus=1"], "bogus"),
     # replay, view, bench
     (["replay", "@good.mcap", "--plot", "@missing/plot.png"], "does not exist; create it first"),
     (["replay", "@bad-json-metadata.mcap"], "its antnav metadata is damaged"),
