@@ -93,6 +93,27 @@ def _clean(obj: Any) -> Any:
     return _json_default(obj)
 
 
+processes_option = click.option(
+    "--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores]."
+)
+noise_option = click.option("--noise", type=FRACTION, default=0.1, show_default=True, help="Sensor noise factor.")
+
+
+def sensor_option(help: str = "Where the binary sensor sits (as for bench localization).") -> Any:
+    """``--sensor paper|CLIFF``: the command gets its name; :func:`sensor_offset` makes it a base_link position."""
+    return click.option(
+        "--sensor",
+        type=click.Choice(["paper", *CLIFF_SENSOR_POSITIONS]),
+        default=DEFAULT_CLIFF_SENSOR,
+        show_default=True,
+        help=help,
+    )
+
+
+def sensor_offset(sensor: str) -> tuple[float, float]:
+    return PAPER_SENSOR_OFFSET if sensor == "paper" else CLIFF_SENSOR_POSITIONS[sensor]
+
+
 @click.group("bench", cls=Group)
 def command() -> None:
     """Simulated benchmarks: localization success, accuracy, time and compute; the wall follower."""
@@ -113,7 +134,7 @@ backend_options = settings_options(
 @command.command("localization")
 @map_option
 @click.option("--runs", type=click.IntRange(min=1), default=100, show_default=True, help="Independent runs.")
-@click.option("--noise", type=FRACTION, default=0.1, show_default=True, help="Sensor noise factor.")
+@noise_option
 @seed_option
 @click.option(
     "--method",
@@ -143,20 +164,16 @@ backend_options = settings_options(
     help="Write PNGs there: error histograms and an example run per method (and the work errors).",
 )
 @overrides_option
-@click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
+@processes_option
 @click.option(
     "--cpu-time",
     is_flag=True,
     help="Time localizer steps with the thread CPU clock (wall clock by default; on a shared machine the wall "
     "clock also counts time given to other processes).",
 )
-@click.option(
-    "--sensor",
-    type=click.Choice(["paper", *CLIFF_SENSOR_POSITIONS]),
-    default=DEFAULT_CLIFF_SENSOR,
-    show_default=True,
-    help="Where the binary sensor sits: one of the Create 2's cliff sensors (the default is `antnav run`'s), or "
-    "the paper's, (0.3 m, 0) ahead.",
+@sensor_option(
+    "Where the binary sensor sits: one of the Create 2's cliff sensors (the default is `antnav run`'s), or the "
+    "paper's, (0.3 m, 0) ahead."
 )
 @world_options
 @backend_options
@@ -219,7 +236,7 @@ def localization_command(
     if kidnap is not None and track is not None and track <= kidnap:
         raise click.BadParameter(f"--track {track:g} must be longer than --kidnap {kidnap:g}", param_hint="--track")
     geojson = json.dumps(boundary.to_geojson())
-    offset = PAPER_SENSOR_OFFSET if sensor == "paper" else CLIFF_SENSOR_POSITIONS[sensor]
+    offset = sensor_offset(sensor)
     specs = [
         LocalizationRun(
             geojson,
@@ -353,15 +370,9 @@ def _seconds(value: float | None) -> str:
 @command.command("matcher")
 @map_option
 @click.option("--runs", type=click.IntRange(min=1), default=40, show_default=True, help="Independent runs.")
-@click.option("--noise", type=FRACTION, default=0.1, show_default=True, help="Sensor noise factor.")
+@noise_option
 @seed_option
-@click.option(
-    "--sensor",
-    type=click.Choice(["paper", *CLIFF_SENSOR_POSITIONS]),
-    default=DEFAULT_CLIFF_SENSOR,
-    show_default=True,
-    help="Where the binary sensor sits (as for bench localization).",
-)
+@sensor_option()
 @world_options
 @click.option(
     "--temperatures",
@@ -378,7 +389,7 @@ def _seconds(value: float | None) -> str:
     help="Robot seconds each run goes on after it localized (more comparisons, while localized).",
 )
 @overrides_option
-@click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
+@processes_option
 @json_option
 def matcher_command(
     boundary: BoundaryMap,
@@ -400,7 +411,7 @@ def matcher_command(
 
     _check_overrides("antnav", overrides, boundary.name)
     geojson = json.dumps(boundary.to_geojson())
-    offset = PAPER_SENSOR_OFFSET if sensor == "paper" else CLIFF_SENSOR_POSITIONS[sensor]
+    offset = sensor_offset(sensor)
     specs = [
         LocalizationRun(
             geojson,
@@ -448,7 +459,7 @@ def matcher_command(
 )
 @click.option("--timeout", type=Number(min=1.0), default=2400.0, show_default=True, help="Robot seconds per lap.")
 @click.option("--plot", "plot_dir", type=OUTPUT_FOLDER, default=None, help="Write the figures' PNGs there.")
-@click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
+@processes_option
 @json_option
 def wall_follower_command(
     boundary: BoundaryMap,
@@ -514,7 +525,7 @@ def wall_follower_command(
     help="Skip members whose outer ring has more vertices (reported as skipped) [run all].",
 )
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Localizer parameter override.")
-@click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
+@processes_option
 @json_option
 def family_command(
     kinds: list[str],
@@ -563,15 +574,9 @@ def family_command(
 @command.command("map-record")
 @map_option
 @click.option("--runs", type=click.IntRange(min=1), default=10, show_default=True, help="Independent recordings.")
-@click.option("--noise", type=FRACTION, default=0.1, show_default=True, help="Sensor noise factor.")
+@noise_option
 @seed_option
-@click.option(
-    "--sensor",
-    type=click.Choice(["paper", *CLIFF_SENSOR_POSITIONS]),
-    default=DEFAULT_CLIFF_SENSOR,
-    show_default=True,
-    help="Where the binary sensor sits (as for bench localization).",
-)
+@sensor_option()
 @world_options
 @click.option("--timeout", type=Number(min=1.0), default=2400.0, show_default=True, help="Robot seconds per recording.")
 @click.option(
@@ -589,7 +594,7 @@ def family_command(
     help="Douglas-Peucker tolerance of the polygon (m) [antnav map record's].",
 )
 @overrides_option
-@click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
+@processes_option
 @json_option
 def map_record_command(
     boundary: BoundaryMap,
@@ -615,7 +620,7 @@ def map_record_command(
 
     _check_overrides("antnav", overrides, boundary.name)
     geojson = json.dumps(boundary.to_geojson())
-    offset = PAPER_SENSOR_OFFSET if sensor == "paper" else CLIFF_SENSOR_POSITIONS[sensor]
+    offset = sensor_offset(sensor)
     specs = [
         MapRecordRun(
             geojson,

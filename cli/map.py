@@ -25,7 +25,6 @@ from antnav.cli.common import (
     POSITIVE,
     ROBOT_TIMEOUT,
     SEED,
-    SETTINGS_FILE,
     Group,
     Number,
     baud_option,
@@ -39,7 +38,7 @@ from antnav.cli.common import (
     world_options,
 )
 from antnav.cli.mock import StartPose
-from antnav.cli.run import StatusLine, run_guarded, sensor_option
+from antnav.cli.run import StatusLine, config_option, run_guarded, sensor_option
 from antnav.driver.floor_signal import FloorSpec, parse_floor_spec
 from antnav.firmware_mock.profiles import WorldProfile
 from antnav.hil.loop import Loop, LoopConfig, raise_on_termination
@@ -85,13 +84,9 @@ def command() -> None:
 )
 @click.option("--overwrite", is_flag=True, help="Replace --output if it exists.")
 @sensor_option
-@click.option(
-    "--config",
-    "settings",
-    type=SETTINGS_FILE,
-    default=None,
-    help="TOML settings: [floor] spec (from `antnav calibrate`), [odometry] (from `antnav run --save-calibration`: "
-    "a calibrated robot drifts less, so the lap closes more surely) and [localizer] overrides.",
+@config_option(
+    "TOML settings: [floor] spec (from `antnav calibrate`), [odometry] (from `antnav run --save-calibration`: a "
+    "calibrated robot drifts less, so the lap closes more surely) and [localizer] overrides."
 )
 @overrides_option
 @click.option(

@@ -300,19 +300,21 @@ def sensor_option(fn: Callable[..., Any]) -> Callable[..., Any]:
     )(fn)
 
 
+def config_option(help: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """``--config FILE``: a run settings file (TOML), read and checked while click parses; the command gets
+    ``settings``, a RunSettings or None."""
+    return click.option("--config", "settings", type=SETTINGS_FILE, default=None, help=help)
+
+
 @click.command("run")
 @click.option(
     "--port", required=True, help="Serial port of the Create 2 (/dev/ttyUSB0, a pty path, socket://host:port)."
 )
 @map_option
 @sensor_option
-@click.option(
-    "--config",
-    "settings",
-    type=SETTINGS_FILE,
-    default=None,
-    help="TOML settings: [floor] spec = ... (from `antnav calibrate`), [odometry] (from --save-calibration), "
-    "[localizer] overrides.",
+@config_option(
+    "TOML settings: [floor] spec = ... (from `antnav calibrate`), [odometry] (from --save-calibration), "
+    "[localizer] overrides."
 )
 @click.option("--record", type=OUTPUT_FILE, default=None, help="Write an MCAP log (its folder must exist).")
 @overwrite_option
