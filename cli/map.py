@@ -183,8 +183,9 @@ def record_command(
             finally:
                 status.close()
         if result.reason != "done":
+            seconds = timeout if timeout is not None else recorder.time
             raise click.ClickException(
-                f"no lap closed in {timeout:g} robot seconds ({recorder.traced:.1f} m of boundary traced, "
+                f"no lap closed in {seconds:g} robot seconds ({recorder.traced:.1f} m of boundary traced, "
                 f"{_losses(recorder.losses)}); give the robot more time (--timeout) or look at the floor signal "
                 "(antnav calibrate)"
             )
