@@ -63,6 +63,9 @@ class LoopClosureConfig:
     #: Largest mean squared heading difference (rad^2) between the newest part and the path a lap earlier:
     #: a lap of the paper world's odometry noise makes 0.001-0.02, a wrong lap length 0.07 and more.
     max_cost_rate: float = 0.04
+    #: The variance (rad^2) of that difference per cell, which weighs the fit against the priors on the lap's
+    #: end and its drift when the best lap length is chosen.
+    heading_noise: float = 0.01
     #: The newest part's headings must spread by at least this much (rad, standard deviation): along a
     #: straight edge any lap length fits.
     min_shape: float = 0.2
@@ -128,11 +131,11 @@ def turning_function(points: NDArray[np.float64], cell: float, blur: float) -> N
 
 
 def _compare(
-    headings: NDArray[np.float64], lags: NDArray[np.intp], lengths: NDArray[np.intp]
+    headings: NDArray[np.float64], lags: NDArray[np.intp], lengths: NDArray[np.intp], end: int
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Mean and mean squared deviation of headings[j] - headings[j - lag] over the newest ``length`` cells j,
-    for each (lag, length) pair (vectorised: a (pairs, longest) array, cells beyond a pair's length masked)."""
-    n = len(headings)
+    """Mean and mean squared deviation of headings[j] - headings[j - lag] over the ``length`` cells j before
+    cell ``end``, for each (lag, length) pair (vectorised: a (pairs, longest) array, the rest masked)."""
+    n = end
     back = np.arange(int(lengths.max()))
     use = back[None, :] < lengths[:, None]
     newest = headings[n - 1 - back]
@@ -155,34 +158,49 @@ def find_closure(
     cfg = config
     gap_at = _gap_function(points, bridged)
     headings = turning_function(points, cfg.cell, cfg.blur)
-    n = len(headings)
+    # The smoothing flattens the turning function's first and last cells: they take no part.
+    edge = math.ceil(3.0 * cfg.blur / cfg.cell)
+    end = len(headings) - edge
     short = round(cfg.min_overlap / cfg.cell)
-    lags = np.arange(math.ceil(cfg.min_lap / cfg.cell), n - short + 1)
+    lags = np.arange(math.ceil(cfg.min_lap / cfg.cell), end - short + 1)
     lengths = np.maximum(short, np.rint(cfg.overlap_fraction * lags).astype(np.intp))
-    lags, lengths = lags[lags + lengths <= n], lengths[lags + lengths <= n]
-    if not len(lags) or float(headings[n - short :].std()) < cfg.min_shape:
+    fits = lags + lengths <= end - edge
+    lags, lengths = lags[fits], lengths[fits]
+    if not len(lags) or float(headings[end - short : end].std()) < cfg.min_shape:
         return None
-    candidates = _passing(points, headings, lags, np.full(len(lags), short), cfg)
+    longest = int(lags[-1])
+    candidates, _, _, _ = _passing(points, headings, lags, np.full(len(lags), short), end, cfg)
     if not candidates.any():
         return None
     lags, lengths = lags[candidates], lengths[candidates]
-    passing = _passing(points, headings, lags, lengths, cfg, closes=True)
-    lap_end = (n - lengths) * cfg.cell
+    passing, offset, cost_rate, residual = _passing(points, headings, lags, lengths, end, cfg, closes=True)
+    lap_end = (end - lengths) * cfg.cell
     gaps = gap_at(lap_end) - gap_at(lap_end - lags * cfg.cell)
     passing &= gaps <= cfg.max_gap_fraction * lags * cfg.cell
     if not passing.any():
         return None
-    offset, cost_rate = _compare(headings, lags, lengths)
-    best = int(np.flatnonzero(passing)[np.argmin(cost_rate[passing])])
+    # The most likely lap: the fit over the overlap (its cells' squared differences against heading_noise)
+    # with priors on where the lap ends and how far the heading drifted. Round a field of corners the fit
+    # decides; along a smooth curve every lap length near the right one fits alike and ends where it began
+    # (the heading error spread along the lap closes any arc of a circle), and the smallest drift decides.
+    laps = lags * cfg.cell
+    heading_error = np.abs(offset - TWO_PI * np.rint(offset / TWO_PI))
+    score = (
+        lengths * cost_rate / cfg.heading_noise
+        + (residual / (cfg.position_tolerance + cfg.position_tolerance_rate * laps)) ** 2
+        + (heading_error / (cfg.max_heading_error + cfg.max_heading_drift * laps)) ** 2
+    )
+    best = int(np.flatnonzero(passing)[np.argmin(score[passing])])
     lag, length = int(lags[best]), int(lengths[best])
-    if float(headings[n - length :].std()) < cfg.min_shape:
+    if lag == longest:  # the best so far is the longest lap tried yet: a longer one may fit better
         return None
-    neighbours = np.array([lag - 1, lag, lag + 1])
-    _, around = _compare(headings, neighbours, np.full(3, length))
+    if float(headings[end - length : end].std()) < cfg.min_shape:
+        return None
+    _, around = _compare(headings, np.array([lag - 1, lag, lag + 1]), np.full(3, length), end)
     lap = (lag + _parabola_minimum(around, 1)) * cfg.cell
     overlap = length * cfg.cell
     return Closure(
-        start_arc=n * cfg.cell - overlap - lap,
+        start_arc=end * cfg.cell - overlap - lap,
         lap_length=float(lap),
         overlap=overlap,
         winding=int(np.rint(offset[best] / TWO_PI)),
@@ -205,12 +223,14 @@ def _passing(
     headings: NDArray[np.float64],
     lags: NDArray[np.intp],
     lengths: NDArray[np.intp],
+    end: int,
     cfg: LoopClosureConfig,
     closes: bool = False,
-) -> NDArray[np.bool_]:
+) -> tuple[NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Which (lag, length) pairs fit and turn by about a whole turn; with ``closes``, also which laps end where
-    they began once their heading error is spread along them (the lap's end is the newest part's start)."""
-    offset, cost_rate = _compare(headings, lags, lengths)
+    they began once their heading error is spread along them (the lap's end is the newest part's start).
+    Returns the verdicts, the heading offsets, the fits' costs and (with ``closes``) the laps' residuals."""
+    offset, cost_rate = _compare(headings, lags, lengths, end)
     winding = np.rint(offset / TWO_PI)
     laps = lags * cfg.cell
     ok = (
@@ -218,12 +238,12 @@ def _passing(
         & (np.abs(offset - TWO_PI * winding) <= cfg.max_heading_error + cfg.max_heading_drift * laps)
         & (cost_rate <= cfg.max_cost_rate)
     )
+    residual = np.full(len(lags), np.inf)
     if closes and ok.any():
-        n = len(headings)
-        ends = n - lengths
-        residual = _closing_residual(points, cfg.cell, ends - lags, lags, offset - TWO_PI * winding)
+        starts = end - lengths - lags
+        residual[ok] = _closing_residual(points, cfg.cell, starts[ok], lags[ok], (offset - TWO_PI * winding)[ok])
         ok &= residual <= cfg.position_tolerance + cfg.position_tolerance_rate * laps
-    return ok
+    return ok, offset, cost_rate, residual
 
 
 def _closing_residual(

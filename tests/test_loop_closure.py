@@ -66,10 +66,11 @@ def test_a_path_back_at_its_beginning_closes_with_the_lap_length_of_the_boundary
     traced_m, closure = first_closure(traced(L_SHAPE, 1.4))
     assert closure is not None and closure.winding == 1
     assert closure.lap_length == pytest.approx(40.0, abs=0.3)  # the wiggle lengthens the path a little
-    assert closure.start_arc == pytest.approx(0.0, abs=0.3)  # the first lap: the frame the path began in
+    # The first lap (the frame the path began in), but for the cells the smoothing flattened at its start.
+    assert 3.0 * CONFIG.blur <= closure.start_arc < 2.0
     # Found once the path repeated a quarter of the lap, not before (a corner alone fits any other corner).
     assert closure.overlap >= CONFIG.overlap_fraction * closure.lap_length - CONFIG.cell
-    assert traced_m == pytest.approx(1.25 * 40.0, abs=0.6)
+    assert 1.25 * 40.0 < traced_m < 1.25 * 40.0 + 3.0
 
 
 def test_no_closure_short_of_a_lap_however_alike_the_corners():
@@ -93,7 +94,7 @@ def test_a_path_round_a_hole_closes_clockwise():
 
 
 def test_a_lap_that_is_mostly_a_bridged_gap_is_no_lap():
-    path = traced(L_SHAPE, 1.26)
+    path = traced(L_SHAPE, 1.3)
     bridged = np.zeros(len(path) - 1, dtype=bool)
     assert find_closure(path, CONFIG, bridged) is not None
     arcs = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])

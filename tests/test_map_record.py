@@ -135,11 +135,12 @@ def test_a_recorded_paper_map_1_is_within_the_targets_and_run_localizes_on_it():
     assert result.recording["lap_length_m"] == pytest.approx(40.0, rel=0.05)
     recorded = map_from_geojson(result.map_geojson)
     assert len(recorded.vertices) >= 6
-    # Carried to another pose, the same robot localizes on the recorded map (truth in the map's own frame).
+    # Carried to another pose, the same robot localizes on the recorded map: within the bounds of the truth
+    # where the map lies on the true field (the map's own frame, placed by the start pose, is off by the frame
+    # error: the bench reports both).
     localization = result.localization
-    assert localization["localized"] and localization["success"], localization
-    assert localization["pos_err"] < 0.3 and localization["heading_err"] < 0.3
-    assert localization["success_fitted"]
+    assert localization["localized"] and localization["success_fitted"], localization
+    assert localization["pos_err_fitted"] < 0.3 and localization["heading_err_fitted"] < 0.3
 
 
 def test_bench_map_record_json(field, capsys):
@@ -170,3 +171,30 @@ def test_the_trace_of_a_lost_boundary_is_dropped():
         recorder.step((0.0, 0.0, 0.01), False)
     assert recorder.losses == 1 and recorder.traced < traced
     assert np.all(np.isfinite(recorder.trace))
+
+
+@pytest.mark.parametrize("turn", [1.0, -1.0], ids=["counter-clockwise", "clockwise"])
+def test_a_lap_round_the_field_is_a_map_and_a_lap_round_a_bed_is_refused(turn):
+    """The recorder stepped by hand: readings that keep the follower on the boundary, and an odometry going
+    round a circle of 2 m (the boundary on the robot's right: the field; on its left: a bed inside it)."""
+    from antnav.localization.config import make_config
+    from antnav.mapping.lap_recorder import RecordingError
+
+    recorder = LapRecorder(make_config("antnav"), (0.15, -0.04))
+    step = 0.01
+    for i in range(5000):
+        recorder.step((step, 0.0, turn * step / 2.0), i < 10 or (i > 18 and i % 2 == 0))
+        if recorder.done:
+            break
+    assert recorder.done and recorder.losses == 0
+    if turn > 0:
+        recording = recorder.result()
+        radius = math.hypot(2.0 + 0.04, 0.15)  # of the sensor's circle (the sensor sits outward, on the right)
+        assert recording.closure.lap_length == pytest.approx(2 * math.pi * radius, rel=0.01)
+        lap = recording.lap.points
+        assert np.hypot(*(lap - lap.mean(axis=0)).T) == pytest.approx(radius, rel=0.01)
+        # Douglas-Peucker at 0.25 m makes an octagon of it: a circle wants a smaller --tolerance.
+        assert len(recording.map.vertices) == 8 and recording.map.area == pytest.approx(math.pi * radius**2, rel=0.06)
+    else:
+        with pytest.raises(RecordingError, match="went round something inside the field"):
+            recorder.result()
