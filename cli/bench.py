@@ -78,6 +78,12 @@ def _check_overrides(method: str, overrides: tuple[str, ...], map_name: str) -> 
         raise click.BadParameter(str(exc), param_hint="--set") from None
 
 
+processes_option = click.option(
+    "--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores]."
+)
+noise_option = click.option("--noise", type=FRACTION, default=0.1, show_default=True, help="Sensor noise factor.")
+
+
 @click.group("bench", cls=Group)
 def command() -> None:
     """Simulated benchmarks: localization success, accuracy, time and compute; the wall follower."""
@@ -98,7 +104,7 @@ backend_options = settings_options(
 @command.command("localization")
 @map_option
 @click.option("--runs", type=click.IntRange(min=1), default=100, show_default=True, help="Independent runs.")
-@click.option("--noise", type=FRACTION, default=0.1, show_default=True, help="Sensor noise factor.")
+@noise_option
 @seed_option
 @click.option(
     "--method",
@@ -128,7 +134,7 @@ backend_options = settings_options(
     help="Write PNGs there: error histograms and an example run per method (and the work errors).",
 )
 @overrides_option
-@click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
+@processes_option
 @click.option(
     "--cpu-time",
     is_flag=True,
@@ -362,7 +368,7 @@ def _seconds(value: float | None) -> str:
 @command.command("matcher")
 @map_option
 @click.option("--runs", type=click.IntRange(min=1), default=40, show_default=True, help="Independent runs.")
-@click.option("--noise", type=FRACTION, default=0.1, show_default=True, help="Sensor noise factor.")
+@noise_option
 @seed_option
 @sensor_position_option("Where the binary sensor sits (as for bench localization).")
 @world_options
@@ -381,7 +387,7 @@ def _seconds(value: float | None) -> str:
     help="Robot seconds each run goes on after it localized (more comparisons, while localized).",
 )
 @overrides_option
-@click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
+@processes_option
 @json_option
 def matcher_command(
     boundary: BoundaryMap,
@@ -452,7 +458,7 @@ def matcher_command(
 )
 @click.option("--timeout", type=Number(min=1.0), default=2400.0, show_default=True, help="Robot seconds per lap.")
 @click.option("--plot", "plot_dir", type=OUTPUT_FOLDER, default=None, help="Write the figures' PNGs there.")
-@click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
+@processes_option
 @json_option
 def wall_follower_command(
     boundary: BoundaryMap,
@@ -520,7 +526,7 @@ def wall_follower_command(
     help="Skip members whose outer ring has more vertices (reported as skipped) [run all].",
 )
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Localizer parameter override.")
-@click.option("--processes", type=click.IntRange(min=1), default=None, help="Worker processes [all cores].")
+@processes_option
 @json_option
 def family_command(
     kinds: list[str],
@@ -566,3 +572,101 @@ def family_command(
         click.echo(json.dumps(json_safe({**doc, "maps": rows, "totals": totals})))
     else:
         click.echo(family_table(rows, totals, runs))
+
+
+@command.command("map-record")
+@map_option
+@click.option("--runs", type=click.IntRange(min=1), default=10, show_default=True, help="Independent recordings.")
+@noise_option
+@seed_option
+@sensor_position_option("Where the binary sensor sits (as for bench localization).")
+@world_options
+@click.option("--timeout", type=Number(min=1.0), default=2400.0, show_default=True, help="Robot seconds per recording.")
+@click.option(
+    "--localize-timeout",
+    type=Number(min=1.0),
+    default=1200.0,
+    show_default=True,
+    help="Robot seconds for the localization on the recorded map.",
+)
+@click.option("--no-localize", is_flag=True, help="Only record and compare; do not localize on the recorded map.")
+@click.option(
+    "--tolerance",
+    type=Number(min=0.0, min_open=True, max=2.0),
+    default=None,
+    help="Douglas-Peucker tolerance of the polygon (m) [antnav map record's].",
+)
+@overrides_option
+@processes_option
+@json_option
+def map_record_command(
+    boundary: BoundaryMap,
+    runs: int,
+    noise: float,
+    seed: int,
+    sensor: str,
+    world: WorldProfile,
+    timeout: float,
+    localize_timeout: float,
+    no_localize: bool,
+    tolerance: float | None,
+    overrides: tuple[str, ...],
+    processes: int | None,
+    as_json: bool,
+) -> None:
+    """Record the simulated field by driving (as `antnav map record` does), compare each map with the true
+    boundary (Hausdorff distance after a rigid fit and as placed by the start pose, area error), then carry the
+    robot to a random pose and localize it on the recorded map. Run i's seeds derive from (--seed, i) alone."""
+    from antnav.evaluation.bench import parallel_map
+    from antnav.evaluation.map_record_bench import MapRecordRun, map_record_run, summarize_map_record
+    from antnav.mapping.polygon import PolygonConfig
+
+    _check_overrides("antnav", overrides, boundary.name)
+    geojson = json.dumps(boundary.to_geojson())
+    offset = sensor_offset(sensor)
+    specs = [
+        MapRecordRun(
+            geojson,
+            seed,
+            i,
+            world=world,
+            noise=noise,
+            sensor_offset=offset,
+            timeout=timeout,
+            localize_timeout=localize_timeout,
+            localize=not no_localize,
+            tolerance=tolerance if tolerance is not None else PolygonConfig().tolerance,
+            overrides=tuple(overrides),
+        )
+        for i in range(runs)
+    ]
+    with progress_bar(len(specs), f"map-record {boundary.name}") as bar:
+        results = parallel_map(map_record_run, specs, processes, bar.update)
+    summary = summarize_map_record(results, map_name=boundary.name, world=world, seed=seed)
+    if as_json:
+        click.echo(json.dumps(json_safe(summary)))
+        return
+    click.echo(_map_record_table(summary))
+
+
+def _map_record_table(s: dict[str, Any]) -> str:
+    def spread(d: dict[str, Any], unit: str = "", scale: float = 1.0) -> str:
+        if d["median"] is None:
+            return "-"
+        return f"{d['median'] * scale:.3g}{unit} (p90 {d['p90'] * scale:.3g}, max {d['max'] * scale:.3g})"
+
+    loc = s["localization"]
+    lines = [
+        f"map {s['map']}, world {s['world']['name']}, {s['runs']} runs, seed {s['seed']}",
+        f"closed {_fraction(s['closed_rate'])}, within targets (Hausdorff <= {s['targets']['hausdorff_m']} m, "
+        f"area <= {s['targets']['area_error']:.0%}) {_fraction(s['within_targets_rate'])}",
+        f"Hausdorff (rigid fit)   {spread(s['hausdorff_m'], ' m')}",
+        f"Hausdorff (start pose)  {spread(s['hausdorff_start_pose_m'], ' m')}",
+        f"area error              {spread(s['area_error_abs'], ' %', 100.0)}",
+        f"frame error             {spread(s['frame_error_m'], ' m')}",
+        f"closure error           {spread(s['closure_error_m'], ' m')}",
+        f"lap time                {spread(s['lap_time_s'], ' s')}",
+        f"localization on the map: {loc['runs']} runs, success {_fraction(loc['success_rate'])} (start-pose frame), "
+        f"{_fraction(loc['success_rate_fitted'])} (fitted frame); error {spread(loc['pos_err_m'], ' m')}",
+    ]
+    return "\n".join(lines)

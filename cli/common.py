@@ -582,3 +582,13 @@ def json_safe(obj: Any) -> Any:
     if isinstance(obj, list):
         return [json_safe(v) for v in obj]
     return None if isinstance(obj, float) and not math.isfinite(obj) else obj
+
+
+def robot_port_problem(port: str) -> str | None:
+    """Why ``port`` names no serial port the driver could open (None: it may): a device path that does not
+    exist. URLs (socket://, rfc2217://) are tried when opened."""
+    from antnav.driver.errors import port_not_found
+
+    if "://" in port or Path(port).exists():
+        return None
+    return str(port_not_found(port))
