@@ -617,7 +617,7 @@ def map_record_command(
     """Record the simulated field by driving (as `antnav map record` does), compare each map with the true
     boundary (Hausdorff distance after a rigid fit and as placed by the start pose, area error), then carry the
     robot to a random pose and localize it on the recorded map. Run i's seeds derive from (--seed, i) alone."""
-    from antnav.evaluation.bench import parallel_map
+    from antnav.evaluation.cluster import parallel_map
     from antnav.evaluation.map_record_bench import MapRecordRun, map_record_run, summarize_map_record
     from antnav.mapping.polygon import PolygonConfig
 
