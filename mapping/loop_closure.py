@@ -17,8 +17,12 @@ first. Going round the field once more, the newest part of the path has the shap
   it began give or take the rest of a lap's odometry error (``position_tolerance`` +
   ``position_tolerance_rate`` x lap), and when at most ``max_gap_fraction`` of it was bridged across
   stretches the follower did not follow. The newest part must have a shape (``min_shape``: a corner or a
-  bend): along a straight edge any lap length fits. The best fit of those is the lap; the lap is the
-  earliest one, ending where the repeated part begins (its frame is the odometry's before a lap of drift).
+  bend): along a straight edge any lap length fits. The smoothing flattens the first and last cells of the
+  turning function: they take no part. Of the qualifying lengths the most likely is the lap (the fit, its
+  cells' squared differences against ``heading_noise``, with the lap's end and its heading error as
+  priors: round a circle every length fits alike and the least drift decides); it is declared only once a
+  longer length has been tried. The lap is the earliest one, ending where the repeated part begins (its
+  frame is the odometry's before a lap of drift).
 * **Correction.** The closure error is the rigid transform that lays the repeated part onto the stretch
   it repeats (a weighted Kabsch fit of arc-corresponding points, place_matcher's, which averages out the
   wall follower's wiggle). The heading error is spread linearly in arc length (a wheel-radius ratio, the
@@ -152,7 +156,8 @@ def find_closure(
     """The lap length with which the path's newest part repeats the path one lap earlier (None: it does not).
 
     Every lap length is first tried on the newest ``min_overlap`` metres; the few that pass every gate are
-    tried again on their whole overlap (``overlap_fraction`` of the lap), and the best of those is the lap.
+    tried again on their whole overlap (``overlap_fraction`` of the lap), and the most likely of those is the
+    lap, unless it is the longest tried yet.
     ``bridged`` (one per segment of the path): True where the segment is a line across a gap in the trace.
     """
     cfg = config
