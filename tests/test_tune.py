@@ -247,7 +247,10 @@ def states(folder: Path, lock_timeout: float = 5.0) -> list[optuna.trial.TrialSt
     if not (folder / "study.db").exists():
         return []
     connect = {"connect_args": {"timeout": lock_timeout}}
-    with contextlib.suppress(KeyError, sqlalchemy.exc.OperationalError):  # no study / no tables yet
+    # No study / no tables yet, or a writer holds the lock (optuna wraps some lock errors in a commit's
+    # StorageInternalError, e.g. when the writer was stopped between its writes).
+    errors = (KeyError, sqlalchemy.exc.OperationalError, optuna.exceptions.StorageInternalError)
+    with contextlib.suppress(*errors):
         storage = optuna.storages.RDBStorage(storage_of(folder), engine_kwargs=connect, skip_table_creation=True)
         return [t.state for t in optuna.load_study(study_name="s", storage=storage).trials]
     return []
