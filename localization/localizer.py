@@ -330,14 +330,18 @@ class Localizer:
             return
         self._matched_at_arc = arc
         path = self.dominant_points.points
-        straight_tail = self.config.places.straight_tail * self.config.dominant_points.e_max
-        straight = self.dominant_points.tail_error <= straight_tail
+        straight = self.dominant_points.tail_error <= self._straight_tail
         if straight:
             path = np.vstack([path, [[sx, sy]]])
         if self.phase == Phase.FOLLOW_MATCH:
             self._place_land_navigation(navigator, path)
         elif self.filter_active and self.config.search.cross_check:
             self._cross_check(navigator, path, compare_pose=straight)
+
+    @property
+    def _straight_tail(self) -> float:
+        """errorLineFit (m^2) below which the points since the newest DP still lie on a line."""
+        return self.config.places.straight_tail * self.config.dominant_points.e_max
 
     def _forget_path(self) -> None:
         """Drop the DP chain and the trace: they no longer describe the boundary the robot is on."""
@@ -483,15 +487,15 @@ class Localizer:
         corner and the fit would explain the misalignment with a wrong turn scale.
         """
         ring = navigator.rings[ring_index]
-        straight = self.config.places.straight_tail * self.config.dominant_points.e_max
-        raw, behind = self.calibration.raw_points(straight)
-        if path_length(raw) < min(self.config.odometry.min_path, ring.circumference):
+        raw, behind = self.calibration.raw_points(self._straight_tail)
+        length = path_length(raw)
+        if length < min(self.config.odometry.min_path, ring.circumference):
             return
         free = Priors(drift_sigma=1.0, scale_sigma=1.0, temperature=self.config.places.temperature)
         fit = navigator.fit(raw, ring, free)
         near = ring.cells_near(arc - behind, self.config.places.place_radius)
         best = near[int(np.argmin(fit.cost[near]))]
-        if fit.cost[best] > self.config.odometry.max_cost_rate * path_length(raw):
+        if fit.cost[best] > self.config.odometry.max_cost_rate * length:
             return  # the path does not look like the boundary there: a slip, a detour, a corner cut
         change = self.calibration.update(float(fit.scale[best]), float(fit.drift[best]))
         if change is not None:  # the odometry the filter gets is corrected more now: its guesses less

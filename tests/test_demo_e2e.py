@@ -21,6 +21,7 @@ from antnav.cli.demo import DEMO_FLOOR_SPEC, TruthTrack
 from antnav.cli.main import main
 from antnav.cli.run import RunOptions, execute
 from antnav.driver.create2 import Create2
+from antnav.evaluation.dead_man_bench import wait_for
 from antnav.firmware_mock.server import serve_mock
 from antnav.hil.log_reader import read_run
 from antnav.localization.boundary_map import load_map
@@ -78,9 +79,7 @@ def test_run_against_a_create2_mock_localizes_within_the_bounds(capsys):
         out = json.loads(capsys.readouterr().out)
         assert code == 0 and out["localized"] is True, out
         # the run ends with the wheels stopped: the truth now is the truth of the last estimate
-        wait_for_wheels_stopped = time.monotonic() + 5.0
-        while mock.oi.wheel_speeds != (0.0, 0.0) and time.monotonic() < wait_for_wheels_stopped:
-            time.sleep(0.01)
+        wait_for(lambda: mock.oi.wheel_speeds == (0.0, 0.0), 5, "the wheels to stop")
         _, truth = mock.truth()
     pose = out["pose"]
     pos_err, heading_err = pose_errors(np.array([pose["x"], pose["y"], pose["theta"]]), truth)

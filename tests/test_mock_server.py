@@ -174,7 +174,7 @@ def test_the_rate_a_client_sets_must_match_the_robots(field):
             port.write(bytes([129, 7]))  # not heard either: Baud needs the same rate
             port.baudrate = 115200
             port.write(bytes([129, 7]))  # Baud 19200
-            time.sleep(0.1)
+            wait_for(lambda: mock.baud == 19200, 2, "the robot to switch to 19200")
             port.baudrate = 19200
             port.write(bytes([SENSORS, 35]))
             assert port.read(1) == bytes([1]) and mock.baud == 19200
