@@ -35,6 +35,7 @@ METRICS = {"success_rate", "false_confident_rate", "timeout_rate", "time_median"
 
 def tune(*args: str) -> dict:
     """`antnav tune ARGS --json` in this process: its JSON document."""
+    assert "--output" in args and "--storage" in args  # never the defaults, files in the working directory
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         assert main(["tune", *args, "--json"]) == 0
@@ -273,7 +274,8 @@ def test_a_killed_study_fails_its_trial_in_flight_once_its_heartbeat_is_old(tmp_
             optuna.storages.fail_stale_trials(study)  # what every new trial of `antnav tune` does first
         time.sleep(0.1)
     assert states(tmp_path)[orphan] == optuna.trial.TrialState.FAIL
-    doc = tune(*TINY, "--trials", "1", "--held-out", "0", "--storage", storage_of(tmp_path), "--study", "s")
+    args = ["--storage", storage_of(tmp_path), "--study", "s", "--output", str(tmp_path / "b.toml")]
+    doc = tune(*TINY, "--trials", "1", "--held-out", "0", *args)
     assert (doc["trials"], doc["failed_trials"]) == (kept + 1, 1)
 
 
