@@ -26,7 +26,7 @@ from antnav.cli.common import (
     progress_bar,
     seed_option,
     sensor_offset,
-    sensor_position_option,
+    sensor_option,
     settings_options,
     world_options,
 )
@@ -144,10 +144,7 @@ backend_options = settings_options(
     "overrides apply unless --method / --set say otherwise, its [floor] spec gives the sensor position.",
 )
 @cluster_option
-@sensor_position_option(
-    "Where the binary sensor sits: one of the Create 2's cliff sensors (the default is `antnav run`'s), or the "
-    "paper's, (0.3 m, 0) ahead (default with --config: its [floor] spec's sensor)."
-)
+@sensor_option
 @world_options
 @backend_options
 @click.option(
@@ -364,7 +361,7 @@ def _seconds(value: float | None) -> str:
 @click.option("--runs", type=click.IntRange(min=1), default=40, show_default=True, help="Independent runs.")
 @click.option("--noise", type=FRACTION, default=0.1, show_default=True, help="Sensor noise factor.")
 @seed_option
-@sensor_position_option("Where the binary sensor sits (as for bench localization).")
+@sensor_option
 @world_options
 @click.option(
     "--temperatures",
@@ -509,6 +506,7 @@ def wall_follower_command(
 @click.option("--noise", type=click.FloatRange(0.0, 1.0), default=0.1, show_default=True, help="Sensor noise factor.")
 @seed_option
 @click.option("--method", type=click.Choice([m.value for m in Method]), default="antnav", show_default=True)
+@sensor_option
 @click.option(
     "--timeout", type=click.FloatRange(min=1.0), default=1200.0, show_default=True, help="Robot seconds per run."
 )
@@ -528,6 +526,7 @@ def family_command(
     noise: float,
     seed: int,
     method: str,
+    sensor: str,
     timeout: float,
     max_vertices: int | None,
     overrides: tuple[str, ...],
@@ -556,10 +555,11 @@ def family_command(
             progress=bar.update,
             timeout=timeout,
             overrides=overrides,
+            sensor_offset=sensor_offset(sensor),
         )
     totals = family_totals(rows)
     if as_json:
-        doc = {"method": method, "runs": runs, "noise": noise, "seed": seed, "timeout": timeout}
+        doc = {"method": method, "runs": runs, "noise": noise, "seed": seed, "timeout": timeout, "sensor": sensor}
         click.echo(json.dumps(json_safe({**doc, "maps": rows, "totals": totals})))
     else:
         click.echo(family_table(rows, totals, runs))

@@ -519,9 +519,7 @@ ROBOT_TIMEOUT = Checked("SECONDS|none", _robot_timeout)
 
 
 # -- simulated runs: the sensor, the cluster, progress and JSON ----------------------------------------------
-def sensor_position_option(help: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
-    """``--sensor``: where a simulated robot's binary sensor sits, a Create 2 cliff sensor (by default
-    `antnav run`'s) or the paper's; the command gets the name (see :func:`sensor_offset`)."""
+def _sensor_option() -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     from antnav.driver.floor_signal import DEFAULT_CLIFF_SENSOR
     from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
 
@@ -530,8 +528,13 @@ def sensor_position_option(help: str) -> Callable[[Callable[..., Any]], Callable
         type=click.Choice(["paper", *CLIFF_SENSOR_POSITIONS]),
         default=DEFAULT_CLIFF_SENSOR,
         show_default=True,
-        help=help,
+        help="Where the simulated robot's binary sensor sits: one of the Create 2's cliff sensors (the default is "
+        "`antnav run`'s, so the numbers are what a user gets), or the paper's, (0.3 m, 0) ahead.",
     )
+
+
+#: ``--sensor``: where a simulated robot's binary sensor sits; the command gets the name (see sensor_offset).
+sensor_option = _sensor_option()
 
 
 def sensor_offset(name: str) -> tuple[float, float]:

@@ -22,7 +22,7 @@ from antnav.cli.common import (
     progress_bar,
     seed_option,
     sensor_offset,
-    sensor_position_option,
+    sensor_option,
     world_options,
 )
 from antnav.firmware_mock.profiles import WorldProfile
@@ -34,7 +34,7 @@ DEFAULT_STORAGE = "sqlite:///antnav-tune.db"
 @click.command("tune")
 @map_option
 @world_options
-@sensor_position_option("Where the simulated robot's binary sensor sits (as for `antnav bench localization`).")
+@sensor_option
 @click.option(
     "--trials",
     type=click.IntRange(min=0),
