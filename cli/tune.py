@@ -45,9 +45,10 @@ DEFAULT_STORAGE = "sqlite:///antnav-tune.db"
 @click.option(
     "--runs",
     type=click.IntRange(min=1),
-    default=20,
+    default=60,
     show_default=True,
-    help="Bench runs per trial: indices 0..RUNS-1 of --seed, the same for every trial.",
+    help="Bench runs per trial: indices 0..RUNS-1 of --seed, the same for every trial. The false-confident bar "
+    "sees what these runs show: with 20, settings that are wrong 3 % of the time passed (see the README).",
 )
 @seed_option
 @click.option("--noise", type=FRACTION, default=0.1, show_default=True, help="Sensor noise factor.")
@@ -55,7 +56,7 @@ DEFAULT_STORAGE = "sqlite:///antnav-tune.db"
 @click.option(
     "--held-out",
     type=click.IntRange(min=0),
-    default=50,
+    default=100,
     show_default=True,
     help="Runs the search never used (indices RUNS..RUNS+N-1 of --seed) on which the best parameters and the "
     "defaults are compared at the end (0: none).",

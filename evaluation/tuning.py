@@ -24,7 +24,9 @@ interrupt (Ctrl-C, SIGTERM) marks them failed at once.
 
 Held-out seeds: the best parameters and the defaults are also run on ``held_out`` runs the search never
 saw (indices runs..runs+held_out-1 of the seed), so the summary says whether the tuning generalises or
-only fits the search's runs.
+only fits the search's runs. The bar is only as strong as the trial's runs: with 20 runs a setting that is
+false-confident 3 % of the time shows no false-confident run more often than not, and the search, which
+favours whatever localizes fastest, found such settings on paper-map-2 (README); 60 runs caught them.
 
 With several trials in flight (a cluster with more worker threads than runs per trial) the sampler's
 proposals depend on which trial finishes first; with one at a time (``slots <= runs``) a study is

@@ -90,6 +90,16 @@ def test_the_same_command_continues_the_study(study, tmp_path):
     assert numbers == [0, 1, 2]
 
 
+def test_the_same_seed_proposes_the_same_trials(study, tmp_path):
+    """One trial in flight at a time: a study is reproducible, proposals and scores alike."""
+    _, folder, _ = study
+    args = ["--trials", "2", "--held-out", "0", "--storage", storage_of(tmp_path), "--study", "s"]
+    tune(*STUDY, *args, "--output", str(tmp_path / "b.toml"))
+    first, again = (optuna.load_study(study_name="s", storage=storage_of(f)).trials for f in (folder, tmp_path))
+    assert [(t.params, t.value) for t in again] == [(t.params, t.value) for t in first]
+    assert first[1].params != first[0].params  # the second trial is the sampler's, not the defaults
+
+
 def test_the_toml_is_what_run_and_bench_read(study, bench_json):
     doc, _, output = study
     settings = load_settings(output)  # what `antnav run --config` reads
