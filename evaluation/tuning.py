@@ -296,6 +296,9 @@ def run_study(
     runner's slots busy."""
 
     def objective(trial: optuna.Trial) -> float:
+        # optuna's heartbeat thread records the first beat concurrently with this objective; a process killed
+        # before it did would leave a trial that is never failed. Beat first: a trial with parameters has one.
+        trial.storage.record_heartbeat(trial._trial_id)
         params = suggest(trial)
         (scores,) = evaluate(setup, [params], range(setup.runs), runner, progress)
         for key, value in scores.items():

@@ -249,23 +249,28 @@ def test_an_interrupted_study_loses_only_the_trial_in_flight(tmp_path, capsys, m
     assert (doc["trials"], doc["new_trials"], doc["failed_trials"]) == (2, 1, 1)
 
 
-def states(folder: Path, lock_timeout: float = 5.0) -> list[optuna.trial.TrialState]:
-    """The study's trial states, read without making tables (`antnav tune` makes them), waiting at most
-    ``lock_timeout`` s for a writer's lock on the database; [] before the study exists."""
+def trials(folder: Path, lock_timeout: float = 5.0) -> list[optuna.trial.FrozenTrial]:
+    """The trials of the study that exists there, waiting at most ``lock_timeout`` s for a writer's lock on
+    the database ([] when that is not enough). Opening a storage that is still being made writes to it, so
+    the study must exist before another process uses the database."""
     import sqlalchemy.exc
 
-    if not (folder / "study.db").exists():
-        return []
     connect = {"connect_args": {"timeout": lock_timeout}}
-    with contextlib.suppress(KeyError, sqlalchemy.exc.OperationalError):  # no study / no tables yet
+    with contextlib.suppress(sqlalchemy.exc.OperationalError, optuna.exceptions.StorageInternalError):
         storage = optuna.storages.RDBStorage(storage_of(folder), engine_kwargs=connect, skip_table_creation=True)
-        return [t.state for t in optuna.load_study(study_name="s", storage=storage).trials]
+        return optuna.load_study(study_name="s", storage=storage).trials
     return []
 
 
+def states(folder: Path) -> list[optuna.trial.TrialState]:
+    return [t.state for t in trials(folder)]
+
+
 def test_a_killed_study_fails_its_trial_in_flight_once_its_heartbeat_is_old(tmp_path, monkeypatch):
-    args = [*TINY, "--trials", "500", "--held-out", "0", "--storage", storage_of(tmp_path), "--study", "s"]
-    command = [sys.executable, "-m", "antnav", "tune", *args, "--output", str(tmp_path / "b.toml")]
+    args = [*TINY, "--held-out", "0", "--storage", storage_of(tmp_path), "--study", "s"]
+    args += ["--output", str(tmp_path / "b.toml")]
+    tune(*args, "--trials", "1")  # the study and its first complete trial, before another process opens it
+    command = [sys.executable, "-m", "antnav", "tune", *args, "--trials", "500"]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     running, complete = optuna.trial.TrialState.RUNNING, optuna.trial.TrialState.COMPLETE
     try:
@@ -283,22 +288,18 @@ def test_a_killed_study_fails_its_trial_in_flight_once_its_heartbeat_is_old(tmp_
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
             optuna.storages.fail_stale_trials(study)  # what every new trial of `antnav tune` does first
         time.sleep(0.1)
-    assert states(tmp_path)[orphan] == optuna.trial.TrialState.FAIL
-    args = ["--storage", storage_of(tmp_path), "--study", "s", "--output", str(tmp_path / "b.toml")]
-    doc = tune(*TINY, "--trials", "1", "--held-out", "0", *args)
+    assert states(tmp_path)[orphan] == optuna.trial.TrialState.FAIL and kept >= 1
+    doc = tune(*args, "--trials", "1")
     assert (doc["trials"], doc["failed_trials"]) == (kept + 1, 1)
 
 
 def kill_with_a_trial_in_flight(process: subprocess.Popen, folder: Path) -> None:
-    """SIGKILL ``process`` at a moment its study has a complete trial and a running one: stopped (SIGSTOP)
-    while the database is read, so that the running trial cannot finish in between."""
+    """SIGKILL ``process`` at a moment its study has a trial running with its parameters (so it had its first
+    heartbeat): stopped (SIGSTOP) while the database is read, so that the trial cannot finish in between."""
     deadline = time.monotonic() + 120
-    running, complete = optuna.trial.TrialState.RUNNING, optuna.trial.TrialState.COMPLETE
-    while complete not in states(folder) and time.monotonic() < deadline and process.poll() is None:
-        time.sleep(0.05)
     while time.monotonic() < deadline and process.poll() is None:
         process.send_signal(signal.SIGSTOP)
-        if running in states(folder, lock_timeout=0.05):  # [] when stopped while it held the write lock
+        if any(t.state == optuna.trial.TrialState.RUNNING and t.params for t in trials(folder, lock_timeout=0.05)):
             process.send_signal(signal.SIGKILL)
             return
         process.send_signal(signal.SIGCONT)
