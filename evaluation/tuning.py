@@ -24,7 +24,9 @@ interrupt (Ctrl-C, SIGTERM) marks them failed at once.
 
 Held-out seeds: the best parameters and the defaults are also run on ``held_out`` runs the search never
 saw (indices runs..runs+held_out-1 of the seed), so the summary says whether the tuning generalises or
-only fits the search's runs.
+only fits the search's runs. The bar is only as strong as the trial's runs: with 20 runs a setting that is
+false-confident 3 % of the time shows no false-confident run more often than not, and the search, which
+favours whatever localizes fastest, found such settings on paper-map-2 (README); 60 runs caught them.
 
 With several trials in flight (a cluster with more worker threads than runs per trial) the sampler's
 proposals depend on which trial finishes first; with one at a time (``slots <= runs``) a study is
@@ -294,6 +296,9 @@ def run_study(
     runner's slots busy."""
 
     def objective(trial: optuna.Trial) -> float:
+        # optuna's heartbeat thread records the first beat concurrently with this objective; a process killed
+        # before it did would leave a trial that is never failed. Beat first: a trial with parameters has one.
+        trial.storage.record_heartbeat(trial._trial_id)
         params = suggest(trial)
         (scores,) = evaluate(setup, [params], range(setup.runs), runner, progress)
         for key, value in scores.items():
