@@ -211,7 +211,7 @@ def localization_command(
     from antnav.evaluation.cluster import parallel_map
     from antnav.evaluation.tracking import summarize_kidnap, summarize_tracking
 
-    method_list, overrides, offset = _with_settings(settings, method_list, overrides, sensor)
+    method_list, overrides, sensor_name, offset = _with_settings(settings, method_list, overrides, sensor)
     methods = _methods(method_list)
     for method in methods:
         _check_overrides(method, overrides, boundary.name)
@@ -249,6 +249,7 @@ def localization_command(
             summary["work"] = summarize_work(mine)
         summary["world"] = summarize_world(mine, world)
         summary["backend"] = {"name": backend.name, "settings": backend.as_dict}
+        summary["sensor"] = {"name": sensor_name, "position": list(offset)}  # base_link metres
         if specs[0].track_time > 0.0:
             summary["tracking"] = summarize_tracking([r.tracking for r in mine])
         if kidnap is not None:
@@ -268,19 +269,19 @@ def localization_command(
 
 def _with_settings(
     settings: RunSettings | None, method_list: str, overrides: tuple[str, ...], sensor: str
-) -> tuple[str, tuple[str, ...], tuple[float, float]]:
-    """The methods, overrides and sensor offset of a bench with ``--config``: the file's, as `antnav run`
-    reads them, under what the command line gave (--method, --set, --sensor win)."""
+) -> tuple[str, tuple[str, ...], str, tuple[float, float]]:
+    """The methods, overrides, sensor name and sensor offset of a bench with ``--config``: the file's, as
+    `antnav run` reads them, under what the command line gave (--method, --set, --sensor win)."""
     from antnav.driver.floor_signal import parse_floor_spec
 
     settings = settings or RunSettings()
     context = click.get_current_context()
     if settings.method is not None and context.get_parameter_source("method_list") == ParameterSource.DEFAULT:
         method_list = settings.method
-    offset = sensor_offset(sensor)
+    name, offset = sensor, sensor_offset(sensor)
     if settings.floor_spec is not None and context.get_parameter_source("sensor") == ParameterSource.DEFAULT:
-        offset = parse_floor_spec(settings.floor_spec).offset  # checked when the file was read
-    return method_list, (*settings.overrides, *overrides), offset
+        name, offset = settings.floor_spec, parse_floor_spec(settings.floor_spec).offset  # checked on reading
+    return method_list, (*settings.overrides, *overrides), name, offset
 
 
 def _plot_localization(boundary: BoundaryMap, first_spec: Any, results: list[Any], directory: Path, work: bool) -> None:

@@ -86,6 +86,7 @@ def test_the_create2_world_reports_its_draws_per_run(bench):
     assert all(r["sensor_mount_error"] <= 0.01 for r in world["per_run"])
     calibration = doc["odometry_calibration"]  # what antnav learned, against each run's drawn truth
     assert calibration["runs"] == 2 and [r["wheel_base_scale_true"] for r in calibration["per_run"]] == scales
+    assert doc["sensor"] == {"name": "front-right", "position": list(CLIFF_SENSOR_POSITIONS["front-right"])}
 
 
 def test_odometry_calibration_is_compared_with_the_drawn_truth(monkeypatch):

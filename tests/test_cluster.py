@@ -15,6 +15,7 @@ import pytest
 from distributed import Client, LocalCluster
 
 from antnav.cli.main import main
+from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
 from antnav.evaluation import cluster as cluster_module
 from antnav.evaluation.bench import LocalizationRun, localization_run
 from antnav.evaluation.cluster import ClusterError, check_address, parallel_map, version_mismatch
@@ -71,6 +72,14 @@ def test_bench_config_on_the_cluster_is_the_config_locally(bench_json, threads_c
     remote = without_compute(bench_json(*TINY, "--config", str(settings), "--cluster", address))
     assert remote == local and local["method"] == "paper"  # the file's method, as `antnav run` reads it
     assert bench_json(*TINY, "--config", str(settings), "--method", "antnav")["method"] == "antnav"  # option wins
+
+
+def test_bench_config_names_the_sensor_of_its_floor_spec(bench_json, tmp_path):
+    settings = tmp_path / "settings.toml"
+    settings.write_text('[floor]\nspec = "cliff:left"\n')
+    doc = bench_json(*TINY, "--config", str(settings), "--processes", "1")
+    assert doc["sensor"] == {"name": "cliff:left", "position": list(CLIFF_SENSOR_POSITIONS["left"])}
+    assert bench_json(*TINY, "--config", str(settings), "--sensor", "right")["sensor"]["name"] == "right"
 
 
 def test_a_worker_killed_mid_run_costs_no_result():
