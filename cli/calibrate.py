@@ -17,7 +17,7 @@ from typing import Any
 import click
 import tomli_w
 
-from antnav.cli.common import OUTPUT_FILE, Checked, Number, baud_option, brc_option, check_brc
+from antnav.cli.common import OUTPUT_FILE, ROBOT_PORT, Checked, Number, baud_option, brc_option, check_brc
 from antnav.driver.create2 import Create2
 from antnav.driver.floor_signal import (
     DEFAULT_CLIFF_SENSOR,
@@ -99,7 +99,9 @@ def _write_config(path: Path, calibration: Calibration, seconds: float) -> None:
 
 
 @click.command("calibrate")
-@click.option("--port", required=True, help="Serial port of the robot (/dev/ttyUSB0, a pty, socket://host:port).")
+@click.option(
+    "--port", required=True, type=ROBOT_PORT, help="Serial port of the robot (/dev/ttyUSB0, a pty, socket://host:port)."
+)
 @click.option(
     "--sensor",
     type=Checked("SPEC", _cliff_sensor),

@@ -592,3 +592,13 @@ def robot_port_problem(port: str) -> str | None:
     if "://" in port or Path(port).exists():
         return None
     return str(port_not_found(port))
+
+
+def _robot_port(port: str) -> str:
+    if (problem := robot_port_problem(port)) is not None:
+        raise ValueError(problem)
+    return port
+
+
+#: ``--port`` of a command that opens a real robot: a device path that exists, or a pyserial URL.
+ROBOT_PORT = Checked("PORT", _robot_port)

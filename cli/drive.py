@@ -20,7 +20,7 @@ from typing import TextIO
 
 import click
 
-from antnav.cli.common import baud_option, brc_option, check_brc, max_speed_option
+from antnav.cli.common import ROBOT_PORT, baud_option, brc_option, check_brc, max_speed_option
 from antnav.driver.interface import Robot, RobotTimeout
 from antnav.hil.teleop import Key, KeyDecoder, Teleop
 
@@ -87,7 +87,12 @@ def _status(v: float, omega: float, motion: Key | None, sample: object) -> str:
 
 
 @click.command("drive")
-@click.option("--port", required=True, help="Serial port of the Create 2 (/dev/create2, /dev/ttyUSB0, rfc2217://...).")
+@click.option(
+    "--port",
+    required=True,
+    type=ROBOT_PORT,
+    help="Serial port of the Create 2 (/dev/create2, /dev/ttyUSB0, rfc2217://...).",
+)
 @max_speed_option(default=0.2, what="Driving speed forward and backward, and the cap on either wheel")
 @baud_option
 @brc_option

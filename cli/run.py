@@ -17,6 +17,7 @@ from click.core import ParameterSource
 from antnav.cli.common import (
     FLOOR_SENSOR,
     OUTPUT_FILE,
+    ROBOT_PORT,
     ROBOT_TIMEOUT,
     SETTINGS_FILE,
     SETTINGS_OUTPUT,
@@ -308,7 +309,10 @@ def config_option(help: str) -> Callable[[Callable[..., Any]], Callable[..., Any
 
 @click.command("run")
 @click.option(
-    "--port", required=True, help="Serial port of the Create 2 (/dev/ttyUSB0, a pty path, socket://host:port)."
+    "--port",
+    required=True,
+    type=ROBOT_PORT,
+    help="Serial port of the Create 2 (/dev/ttyUSB0, a pty path, socket://host:port).",
 )
 @map_option
 @sensor_option

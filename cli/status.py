@@ -11,7 +11,7 @@ import json
 
 import click
 
-from antnav.cli.common import baud_option, brc_option, check_brc, json_option
+from antnav.cli.common import ROBOT_PORT, baud_option, brc_option, check_brc, json_option
 from antnav.driver.interface import RobotTimeout
 from antnav.driver.status import STATUS_PACKETS, status_report, status_text
 
@@ -20,7 +20,12 @@ SAMPLE_WAIT = 1.0
 
 
 @click.command("status")
-@click.option("--port", required=True, help="Serial port of the Create 2 (/dev/create2, /dev/ttyUSB0, rfc2217://...).")
+@click.option(
+    "--port",
+    required=True,
+    type=ROBOT_PORT,
+    help="Serial port of the Create 2 (/dev/create2, /dev/ttyUSB0, rfc2217://...).",
+)
 @json_option
 @click.option(
     "--reset",

@@ -163,6 +163,11 @@ CASES: list[tuple[list[str], str]] = [
     (["status", "--port", "PTY", "--brc", "rts"], "is a pseudo-terminal"),
     (["status", "--port", "PTY", "--baud", "57600"], "'57600' is not one of"),
     (["drive", "--port", "PTY"], "antnav drive reads the keyboard: run it in a terminal"),
+    # a device path that does not exist is a typo or an unplugged cable, for every command that opens a robot
+    (["run", "--port", "/dev/ttyUSB97"], "serial port /dev/ttyUSB97 does not exist"),
+    (["status", "--port", "/dev/ttyUSB97"], "serial port /dev/ttyUSB97 does not exist"),
+    (["drive", "--port", "/dev/ttyUSB97"], "serial port /dev/ttyUSB97 does not exist"),
+    (["calibrate", "--port", "/dev/ttyUSB97"], "serial port /dev/ttyUSB97 does not exist"),
     (["drive", "--port", "PTY", "--max-speed", "0"], "--max-speed"),
     (["calibrate", "--port", "PTY", "--brc", "dtr"], "which has no DTR line"),
     (["mock", "--home-base", "1,2"], "is not a pose"),

@@ -200,7 +200,7 @@ def test_a_safety_stop_ends_antnav_drive_with_the_wheels_stopped_in_passive():
 
 def test_antnav_drive_refuses_to_start_without_a_terminal():
     proc = subprocess.run(
-        [sys.executable, "-m", "antnav", "drive", "--port", "/dev/ttyUSB97"],
+        [sys.executable, "-m", "antnav", "drive", "--port", "socket://localhost:9"],
         stdin=subprocess.DEVNULL,
         capture_output=True,
         text=True,
