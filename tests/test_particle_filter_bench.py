@@ -126,3 +126,30 @@ def test_bench_step_with_statistics(benchmark, n):
     pf = boundary_tracking_filter(MAPS["paper-map-1"](), n)
     (_, cov), pos_std, heading_std, _, agreement = benchmark(weaving_step(pf, read_statistics=True))
     assert cov.shape == (3, 3) and pos_std > 0 and heading_std > 0 and 0 < agreement < 1
+
+
+#: A family member of each kind that stresses a different part: vertices (5,000), holes, size, narrow teeth.
+FAMILY = ["family:curved-1", "family:garden_edge-1", "family:big_field-0", "family:corridor-0", "family:comb-1"]
+
+
+@pytest.mark.parametrize("name", FAMILY)
+def test_bench_step_with_statistics_on_the_family(benchmark, name):
+    """The same with antnav's 1,000 particles on maps users bring (issue 11: median <= 300 us, p99 <= 2 ms
+    with any family map): the cost grows with the particles, not with the map."""
+    pf = boundary_tracking_filter(load_map(name), 1000)
+    (_, cov), pos_std, heading_std, _, agreement = benchmark(weaving_step(pf, read_statistics=True))
+    assert cov.shape == (3, 3) and pos_std > 0 and heading_std > 0 and 0 <= agreement <= 1
+
+
+def test_bench_machine_floor(benchmark):
+    """A fixed numpy workload about as long as a filter step (~200 us): its spread is what the machine and
+    the other processes on it add to every step; compare the filter's p99 / median with this one's."""
+    values = np.random.default_rng(3).random((1000, 3))
+
+    def work() -> float:
+        total = 0.0
+        for _ in range(3):
+            total += float(np.sort(np.sin(values) @ values.T[:, :8], axis=0).sum())
+        return total
+
+    assert math.isfinite(benchmark(work))
