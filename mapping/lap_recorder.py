@@ -17,7 +17,12 @@ odometry increment and the binary reading in, a velocity command out. It never s
   frame the robot started in.
 
 An odometry calibration from a settings file (``[odometry]``, written by ``antnav run --save-calibration``)
-corrects every increment first, as the localizer does; nothing is learned here (there is no map to learn from).
+corrects every increment first, as the localizer does. The increments are kept: once the trace repeats itself,
+the closure tells the robot's turn scale and drift (:mod:`antnav.mapping.lap_calibration`), and the trace is
+integrated again with them before the lap is closed. A closure is taken only if that calibration is one a
+Create 2 can have and the trace before the lap lies on the lap (``pre_lap_tolerance``): a lap of the wrong
+length (three corners of a field of right angles, bent round by the drift) leaves the rest of the field
+off it. The calibration learned is part of the result (``antnav map record`` can save it as ``[odometry]``).
 
 Pure code: no clocks (time advances one ``config.period`` per step).
 """
@@ -30,20 +35,35 @@ from enum import StrEnum
 from typing import Any
 
 import numpy as np
+import shapely
 from numpy.typing import NDArray
 
 from antnav.localization.boundary_map import BoundaryMap, MapError
 from antnav.localization.config import LocalizerConfig
 from antnav.localization.geometry import compose
-from antnav.localization.odometry_calibration import OdometryCalibration
+from antnav.localization.odometry_calibration import OdometryCalibration, drift_to_ratio
 from antnav.localization.wall_follower import STOP, Command, Mode, WallFollower
-from antnav.mapping.loop_closure import ClosedLap, Closure, LoopClosureConfig, close_loop, find_closure
+from antnav.mapping.lap_calibration import (
+    CalibrationFitConfig,
+    LapCalibration,
+    fit_lap_calibration,
+    integrate,
+    plausible,
+    sensor_trace,
+)
+from antnav.mapping.loop_closure import ClosedLap, Closure, LoopClosureConfig, close_loop, find_closures
 from antnav.mapping.polygon import PolygonConfig, recorded_map
 
 #: Spacing (m) of the stored sensor trace (the localizer's).
 TRACE_SPACING = 0.05
 #: The loop-closure test runs after every this many metres of new trace.
 CHECK_INTERVAL = 0.5
+#: The trace before the lap must lie within this distance (m) plus this fraction of its length of the closed
+#: lap (90 % of its points): the odometry's random walk moves it by a few tenths of a metre over 20 m; a lap
+#: of the wrong length leaves the part of the field it skipped metres away.
+PRE_LAP_TOLERANCE = 1.0
+PRE_LAP_TOLERANCE_RATE = 0.05
+PRE_LAP_QUANTILE = 90.0
 
 
 class Phase(StrEnum):
@@ -68,6 +88,10 @@ class MapRecording:
     time: float
     #: How often the wall follower lost the boundary on the way.
     losses: int
+    #: The odometry calibration the closure implied (on top of the configured one: the robot's whole
+    #: calibration), as ``[odometry]`` takes it.
+    wheel_base_scale: float = 1.0
+    wheel_ratio: float = 1.0
 
     def summary(self) -> dict[str, Any]:
         """The fields of `antnav map record --json` (SI units)."""
@@ -81,6 +105,7 @@ class MapRecording:
             "traced_m": self.closure.end_arc,
             "lap_time_s": self.time,
             "boundary_losses": self.losses,
+            "odometry_calibration": {"wheel_base_scale": self.wheel_base_scale, "wheel_ratio": self.wheel_ratio},
             "frame": "the robot's start odometry frame (x forward, y left of its start pose)",
         }
 
@@ -101,11 +126,13 @@ class LapRecorder:
         closure: LoopClosureConfig | None = None,
         polygon: PolygonConfig | None = None,
         name: str = "recorded",
+        calibration_fit: CalibrationFitConfig | None = None,
     ) -> None:
         self.config = config
         self.sensor_offset = (float(sensor_offset[0]), float(sensor_offset[1]))
         self.closure_config = closure or LoopClosureConfig()
         self.polygon_config = polygon or PolygonConfig()
+        self.calibration_fit = calibration_fit or CalibrationFitConfig()
         self.name = name
         self.period = config.period
         self.wall_follower = WallFollower(config.wall_follower, config.period)
@@ -117,7 +144,11 @@ class LapRecorder:
         self.command = STOP
         self.measurement = True
         self._odom = np.zeros(3)
+        #: Every (corrected) odometry increment so far, (steps, 3): the trace is integrated again from them.
+        self._increments = np.zeros((1024, 3))
         self._times: list[float] = []
+        #: Per trace point: how many increments had been integrated when it was taken.
+        self._steps: list[int] = []
         self._points: list[tuple[float, float]] = []
         #: Per point: True when the segment that ends there crosses a gap (the boundary was lost before it).
         self._bridged: list[bool] = []
@@ -135,7 +166,11 @@ class LapRecorder:
     def step(self, odometry_delta: Any, binary_measurement: bool) -> tuple[Command, None]:
         """Advance one period: odometry increment (dx, dy, dtheta) in the previous odometry frame and the
         binary reading (True: sensor over the field). Returns the velocity command (no pose estimate)."""
-        self._odom = compose(self._odom, self.calibration.correct(*(float(v) for v in odometry_delta)))
+        increment = self.calibration.correct(*(float(v) for v in odometry_delta))
+        self._odom = compose(self._odom, increment)
+        if self.steps == len(self._increments):
+            self._increments = np.concatenate([self._increments, np.zeros_like(self._increments)])
+        self._increments[self.steps] = increment
         self.time += self.period
         self.steps += 1
         self.measurement = inside = bool(binary_measurement)
@@ -223,6 +258,7 @@ class LapRecorder:
             self._arc += step
         self._points.append(point)
         self._times.append(self.time)
+        self._steps.append(self.steps)
         self._bridged.append(self._gap and len(self._points) > 1)
         self._gap = False
         if self._arc - self._checked_at >= CHECK_INTERVAL:
@@ -232,7 +268,7 @@ class LapRecorder:
     def _drop_since(self, time: float) -> None:
         """Forget the trace after ``time`` (the boundary was already lost then)."""
         keep = int(np.searchsorted(self._times, time, side="right"))
-        del self._times[keep:], self._points[keep:], self._bridged[keep:]
+        del self._times[keep:], self._points[keep:], self._bridged[keep:], self._steps[keep:]
         self._gap = True
         points = self.trace
         self._arc = float(np.hypot(*np.diff(points, axis=0).T).sum()) if len(points) > 1 else 0.0
@@ -240,21 +276,64 @@ class LapRecorder:
 
     def _check_closure(self) -> None:
         points = self.trace
-        closure = find_closure(points, self.closure_config, np.array(self._bridged[1:], dtype=bool))
-        if closure is None:
-            return
-        self.closure = closure
-        self.phase = Phase.CLOSED
-        if closure.winding < 0:
-            self._error = RecordingError(
-                f"the robot went round something inside the field (clockwise, {closure.lap_length:.1f} m: a flower "
-                "bed, a tree), not round the field's edge; start it facing the outer boundary, nearer to it"
+        for closure in find_closures(points, self.closure_config, np.array(self._bridged[1:], dtype=bool)):
+            if closure.winding < 0:
+                self._close(closure)
+                self._error = RecordingError(
+                    f"the robot went round something inside the field (clockwise, {closure.lap_length:.1f} m: a "
+                    "flower bed, a tree), not round the field's edge; start it facing the outer boundary, nearer to it"
+                )
+                return
+            closed = self._calibrated_lap(points, closure)
+            if closed is None:
+                continue
+            lap, calibration = closed
+            self._close(closure)
+            try:
+                boundary = recorded_map(lap.points, self.polygon_config, self.name)
+            except MapError as exc:
+                self._error = RecordingError(f"the closed lap is no field: {exc}")
+                return
+            total = LapCalibration(self.calibration.turn_scale, self.calibration.drift).then(calibration)
+            self._result = MapRecording(
+                boundary,
+                lap,
+                closure,
+                self.time,
+                self._losses,
+                wheel_base_scale=total.turn_scale,
+                wheel_ratio=drift_to_ratio(total.drift, self.config.odometry.wheel_base),
             )
             return
-        lap = close_loop(points, closure, self.closure_config)
-        try:
-            boundary = recorded_map(lap.points, self.polygon_config, self.name)
-        except MapError as exc:
-            self._error = RecordingError(f"the closed lap is no field: {exc}")
-            return
-        self._result = MapRecording(boundary, lap, closure, self.time, self._losses)
+
+    def _close(self, closure: Closure) -> None:
+        self.closure = closure
+        self.phase = Phase.CLOSED
+
+    def _calibrated_lap(self, points: NDArray[np.float64], closure: Closure) -> tuple[ClosedLap, LapCalibration] | None:
+        """The lap of ``closure`` integrated again with the calibration its closure implies and closed; None when
+        that calibration is no Create 2's or the trace before the lap does not lie on it (a wrong lap length)."""
+        cfg = self.closure_config
+        arcs = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(points, axis=0).T))])
+        stretch = closure.start_arc + np.arange(0.0, closure.overlap, cfg.cell)
+        earlier = np.minimum(np.searchsorted(arcs, stretch), len(points) - 1)
+        repeated = np.minimum(np.searchsorted(arcs, stretch + closure.lap_length), len(points) - 1)
+        steps = np.array(self._steps, dtype=np.intp)
+        increments = self._increments[: self.steps]
+        calibration = fit_lap_calibration(
+            increments, steps, self.sensor_offset, earlier, repeated, closure.lap_length, self.calibration_fit
+        )
+        if not plausible(calibration, self.calibration_fit):
+            return None
+        calibrated = sensor_trace(integrate(increments, calibration), steps, self.sensor_offset)
+        new_arcs = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(calibrated, axis=0).T))])
+        first, last = np.searchsorted(arcs, [closure.start_arc, closure.start_arc + closure.lap_length])
+        start, stop = float(new_arcs[first]), float(new_arcs[min(last, len(points) - 1)])
+        moved = Closure(start, stop - start, float(new_arcs[-1]) - stop, closure.winding, closure.cost_rate)
+        lap = close_loop(calibrated, moved, cfg)
+        before = calibrated[:first]
+        if len(before):
+            distance = shapely.distance(shapely.LinearRing(lap.points), shapely.points(before))
+            if float(np.percentile(distance, PRE_LAP_QUANTILE)) > PRE_LAP_TOLERANCE + PRE_LAP_TOLERANCE_RATE * start:
+                return None
+        return lap, calibration

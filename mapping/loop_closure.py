@@ -74,12 +74,14 @@ class LoopClosureConfig:
     #: straight edge any lap length fits.
     min_shape: float = 0.2
     #: The heading gained over the lap may differ from a whole turn by at most this much (rad) plus this much
-    #: per metre of lap: a lap of the paper world's noise drifts by up to 0.25 rad, a wheel ratio 0.25 % off
-    #: by 0.01 rad per metre. A robot that drifts more needs its ``[odometry]`` calibration (``antnav run
-    #: --save-calibration``): more room would let a lap of the wrong length through, whose heading error
-    #: and drift-corrected end look like those of a drifting robot on the right one.
+    #: per metre of lap: a lap of the paper world's noise drifts by up to 0.25 rad, a Create 2 whose wheel
+    #: radii differ by 1 % by 0.043 rad per metre (and a wheel base 3 % off turns a lap 0.2 rad too far). This
+    #: much room lets laps of the wrong length through too (round a field of right angles three corners bent
+    #: round by the drift look like four): the recorder takes the candidates best first and keeps the first
+    #: whose calibration is a Create 2's and whose trace before the lap lies on it
+    #: (:mod:`antnav.mapping.lap_calibration`).
     max_heading_error: float = 0.25
-    max_heading_drift: float = 0.01
+    max_heading_drift: float = 0.06
     #: With its heading error spread along it, the lap must end within this distance (m) plus this fraction
     #: of the lap from where it began: the rest of a lap's odometry error (the paper world leaves 0.1-1 m
     #: over 40-56 m). A lap length that fits the shape but not the place (another corner) ends metres away.
@@ -153,11 +155,21 @@ def _compare(
 def find_closure(
     points: NDArray[np.float64], config: LoopClosureConfig, bridged: NDArray[np.bool_] | None = None
 ) -> Closure | None:
-    """The lap length with which the path's newest part repeats the path one lap earlier (None: it does not).
+    """The lap length with which the path's newest part repeats the path one lap earlier (None: it does not):
+    the most likely of :func:`find_closures`."""
+    closures = find_closures(points, config, bridged)
+    return closures[0] if closures else None
+
+
+def find_closures(
+    points: NDArray[np.float64], config: LoopClosureConfig, bridged: NDArray[np.bool_] | None = None
+) -> list[Closure]:
+    """The lap lengths with which the path's newest part repeats the path one lap earlier, most likely first
+    (empty: it does not, or the most likely is the longest tried yet).
 
     Every lap length is first tried on the newest ``min_overlap`` metres; the few that pass every gate are
-    tried again on their whole overlap (``overlap_fraction`` of the lap), and the most likely of those is the
-    lap, unless it is the longest tried yet.
+    tried again on their whole overlap (``overlap_fraction`` of the lap), and those are ranked by how likely
+    they are; of neighbouring lengths (within ``min_overlap``) only the most likely is kept.
     ``bridged`` (one per segment of the path): True where the segment is a line across a gap in the trace.
     """
     cfg = config
@@ -172,18 +184,18 @@ def find_closure(
     fits = lags + lengths <= end - edge
     lags, lengths = lags[fits], lengths[fits]
     if not len(lags) or float(headings[end - short : end].std()) < cfg.min_shape:
-        return None
+        return []
     longest = int(lags[-1])
     candidates, _, _, _ = _passing(points, headings, lags, np.full(len(lags), short), end, cfg)
     if not candidates.any():
-        return None
+        return []
     lags, lengths = lags[candidates], lengths[candidates]
     passing, offset, cost_rate, residual = _passing(points, headings, lags, lengths, end, cfg, closes=True)
     lap_end = (end - lengths) * cfg.cell
     gaps = gap_at(lap_end) - gap_at(lap_end - lags * cfg.cell)
     passing &= gaps <= cfg.max_gap_fraction * lags * cfg.cell
     if not passing.any():
-        return None
+        return []
     # The most likely lap: the fit over the overlap (its cells' squared differences against heading_noise)
     # with priors on where the lap ends and how far the heading drifted. Round a field of corners the fit
     # decides; along a smooth curve every lap length near the right one fits alike and ends where it began
@@ -195,22 +207,31 @@ def find_closure(
         + (residual / (cfg.position_tolerance + cfg.position_tolerance_rate * laps)) ** 2
         + (heading_error / (cfg.max_heading_error + cfg.max_heading_drift * laps)) ** 2
     )
-    best = int(np.flatnonzero(passing)[np.argmin(score[passing])])
-    lag, length = int(lags[best]), int(lengths[best])
-    if lag == longest:  # the best so far is the longest lap tried yet: a longer one may fit better
-        return None
-    if float(headings[end - length : end].std()) < cfg.min_shape:
-        return None
-    _, around = _compare(headings, np.array([lag - 1, lag, lag + 1]), np.full(3, length), end)
-    lap = (lag + _parabola_minimum(around, 1)) * cfg.cell
-    overlap = length * cfg.cell
-    return Closure(
-        start_arc=end * cfg.cell - overlap - lap,
-        lap_length=float(lap),
-        overlap=overlap,
-        winding=int(np.rint(offset[best] / TWO_PI)),
-        cost_rate=float(cost_rate[best]),
-    )
+    ranked = np.flatnonzero(passing)[np.argsort(score[passing], kind="stable")]
+    if int(lags[ranked[0]]) == longest:  # the best so far is the longest lap tried yet: a longer one may fit better
+        return []
+    closures: list[Closure] = []
+    taken: list[int] = []
+    for best in ranked:
+        lag, length = int(lags[best]), int(lengths[best])
+        if any(abs(lag - other) * cfg.cell < cfg.min_overlap for other in taken):
+            continue
+        if lag == longest or float(headings[end - length : end].std()) < cfg.min_shape:
+            continue
+        taken.append(lag)
+        _, around = _compare(headings, np.array([lag - 1, lag, lag + 1]), np.full(3, length), end)
+        lap = (lag + _parabola_minimum(around, 1)) * cfg.cell
+        overlap = length * cfg.cell
+        closures.append(
+            Closure(
+                start_arc=end * cfg.cell - overlap - lap,
+                lap_length=float(lap),
+                overlap=overlap,
+                winding=int(np.rint(offset[best] / TWO_PI)),
+                cost_rate=float(cost_rate[best]),
+            )
+        )
+    return closures
 
 
 def _gap_function(

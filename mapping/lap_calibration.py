@@ -1,0 +1,150 @@
+"""The odometry calibration a closed lap implies: the wheel-base scale and wheel-radius ratio that close it.
+
+A Create 2's odometry is biased, not only noisy (UMBmark, Borenstein & Feng 1996): a wheel-base error (and the
+tyres' slip while turning on the spot) scales every turn by ``k``, a wheel-radius ratio drifts the heading by
+``kappa`` rad per metre. Integrated over a lap, that bends the whole trace: with ``kappa`` = 0.04 rad/m a lap of
+45 m gains 1.8 rad, and a wheel base 3 % off turns the field's corners 3 % too far. Spreading the closure error
+linearly along the lap undoes a pure drift only approximately, and a turn-scale error not at all (its heading
+error grows at each corner, not with distance).
+
+But a lap of the boundary is a strong constraint: once the robot is back where it was, the repeated part of the
+trace must lie on the stretch it repeats, with no rotation and no translation. Both laps were integrated from the
+same increments, so the constraint fixes the calibration: the odometry increments (kept raw, one per control
+period) are integrated again with the corrected heading increments ``(dtheta - kappa dx) / k`` and the two
+parameters moved (Gauss-Newton) until the repeated part lies on the earlier stretch: three residuals (the rigid
+transform between them) for two unknowns. The heading is linear in (1/k, kappa/k); the positions are not, but
+two or three iterations converge from the nominal robot.
+
+The fitted calibration is what ``antnav run --config`` reads as ``[odometry]``: the recorder writes it with the
+map. Pure functions on numpy arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from antnav.localization.place_matcher import weighted_rigid_transform
+
+
+@dataclass(frozen=True)
+class LapCalibration:
+    """A turn scale ``k`` (odometry turns k times the truth) and a drift ``kappa`` (rad per metre of travel):
+    the corrected heading increment is (dtheta - kappa dx) / k, as :class:`OdometryCalibration` applies it."""
+
+    turn_scale: float = 1.0
+    drift: float = 0.0
+
+    def corrected_turns(self, increments: NDArray[np.float64]) -> NDArray[np.float64]:
+        return (increments[:, 2] - self.drift * increments[:, 0]) / self.turn_scale
+
+    def then(self, other: LapCalibration) -> LapCalibration:
+        """This calibration followed by ``other`` (applied to the increments this one corrected)."""
+        return LapCalibration(self.turn_scale * other.turn_scale, self.drift + self.turn_scale * other.drift)
+
+
+@dataclass(frozen=True)
+class CalibrationFitConfig:
+    #: Gauss-Newton iterations (the fit converges in two or three from the nominal robot).
+    iterations: int = 6
+    #: Finite-difference steps of the two parameters.
+    step: float = 1e-4
+    #: What one lap's closure tells: its residual (m) is the odometry's random walk within the lap (slip,
+    #: a few tenths of a metre over 50 m), weighed against Gaussian priors on the calibration (a Create 2's
+    #: wheel base is within a few percent, its radius ratio within a percent: 0.04 rad/m). With the priors a
+    #: lap whose corners say little about the turn scale leaves it near nominal instead of fitting the walk.
+    closure_noise: float = 0.5
+    turn_scale_prior: float = 0.05
+    drift_prior: float = 0.05
+    #: A fit beyond these bounds is no Create 2 (turns 7 % off: a wheel base a few percent off and the tyres'
+    #: slip on the spot; a radius ratio 1.5 % off): the lap is of the wrong length, or the robot needs repair.
+    max_turn_scale_error: float = 0.07
+    max_drift: float = 0.065
+
+
+def integrate(increments: NDArray[np.float64], calibration: LapCalibration) -> NDArray[np.float64]:
+    """Poses (N + 1, 3) after each odometry increment (dx, dy, dtheta in the previous robot frame), from the
+    origin, with ``calibration`` applied: the recorder's composition, vectorised."""
+    turns = calibration.corrected_turns(increments)
+    theta = np.concatenate([[0.0], np.cumsum(turns)])
+    c, s = np.cos(theta[:-1]), np.sin(theta[:-1])
+    dx, dy = increments[:, 0], increments[:, 1]
+    x = np.concatenate([[0.0], np.cumsum(c * dx - s * dy)])
+    y = np.concatenate([[0.0], np.cumsum(s * dx + c * dy)])
+    return np.stack([x, y, theta], axis=1)
+
+
+def sensor_trace(
+    poses: NDArray[np.float64], steps: NDArray[np.intp], offset: tuple[float, float]
+) -> NDArray[np.float64]:
+    """The sensor point (odometry frame) at the poses ``steps`` (indices into ``poses``)."""
+    p = poses[steps]
+    c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+    return np.stack([p[:, 0] + c * offset[0] - s * offset[1], p[:, 1] + s * offset[0] + c * offset[1]], axis=1)
+
+
+def _closure_residual(
+    increments: NDArray[np.float64],
+    steps: NDArray[np.intp],
+    offset: tuple[float, float],
+    earlier: NDArray[np.intp],
+    repeated: NDArray[np.intp],
+    radius: float,
+    calibration: LapCalibration,
+) -> NDArray[np.float64]:
+    """The rigid motion laying the repeated trace points onto the earlier ones: (angle x radius, dx, dy), metres."""
+    points = sensor_trace(integrate(increments, calibration), steps, offset)
+    a, b = points[repeated], points[earlier]
+    angle, _ = weighted_rigid_transform(a - a.mean(axis=0), b - b.mean(axis=0), np.ones(len(a)))
+    shift = b.mean(axis=0) - a.mean(axis=0)
+    return np.array([angle * radius, shift[0], shift[1]])
+
+
+def fit_lap_calibration(
+    increments: NDArray[np.float64],
+    steps: NDArray[np.intp],
+    offset: tuple[float, float],
+    earlier: NDArray[np.intp],
+    repeated: NDArray[np.intp],
+    lap_length: float,
+    config: CalibrationFitConfig | None = None,
+) -> LapCalibration:
+    """The calibration with which trace points ``repeated`` (indices into the trace, whose points were taken
+    at poses ``steps``) lie on the ``earlier`` points they repeat one lap before.
+
+    ``increments`` are the raw odometry increments, one per control period; the residual's rotation is
+    weighed as its displacement at the lap's radius (``lap_length`` / 2 pi)."""
+    cfg = config or CalibrationFitConfig()
+    radius = lap_length / (2.0 * math.pi)
+    params = np.array([1.0, 0.0])  # (1 / k, kappa / k): the heading is linear in them
+
+    def residual(p: NDArray[np.float64]) -> NDArray[np.float64]:
+        calibration = LapCalibration(1.0 / p[0], p[1] / p[0])
+        return _closure_residual(increments, steps, offset, earlier, repeated, radius, calibration)
+
+    nominal = params.copy()
+    prior = np.array([1.0 / cfg.turn_scale_prior, 1.0 / cfg.drift_prior])
+    scales = np.array([cfg.step, cfg.step])
+    for _ in range(cfg.iterations):
+        r = residual(params)
+        jacobian = np.stack([(residual(params + d) - r) / h for d, h in zip(np.diag(scales), scales, strict=True)], 1)
+        stacked = np.vstack([jacobian / cfg.closure_noise, np.diag(prior)])
+        target = -np.concatenate([r / cfg.closure_noise, prior * (params - nominal)])
+        delta = np.linalg.lstsq(stacked, target, rcond=None)[0]
+        params = params + delta
+        if float(np.abs(delta).max()) < 1e-7:
+            break
+    return LapCalibration(1.0 / params[0], params[1] / params[0])
+
+
+def plausible(calibration: LapCalibration, config: CalibrationFitConfig | None = None) -> bool:
+    """Whether a fitted calibration is one a Create 2 can have (within the config's bounds)."""
+    cfg = config or CalibrationFitConfig()
+    return (
+        abs(calibration.turn_scale - 1.0) <= cfg.max_turn_scale_error
+        and abs(calibration.drift) <= cfg.max_drift
+        and math.isfinite(calibration.turn_scale)
+    )
