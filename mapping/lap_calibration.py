@@ -15,8 +15,11 @@ parameters moved (Gauss-Newton) until the repeated part lies on the earlier stre
 transform between them) for two unknowns. The heading is linear in (1/k, kappa/k); the positions are not, but
 two or three iterations converge from the nominal robot.
 
-The fitted calibration is what ``antnav run --config`` reads as ``[odometry]``: the recorder writes it with the
-map. Pure functions on numpy arrays.
+The fit also tells a lap of the wrong length (round a field of right angles, three corners bent round by the
+drift look like four): its calibration is no Create 2's, or the trace outside the lap, integrated with it, lies
+off the lap (the part of the field the lap skipped). :func:`calibrated_lap` does all of it for one closure.
+
+The fitted calibration is what ``antnav run --config`` reads as ``[odometry]``. Pure functions on numpy arrays.
 """
 
 from __future__ import annotations
@@ -25,9 +28,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 from numpy.typing import NDArray
 
 from antnav.localization.place_matcher import weighted_rigid_transform
+from antnav.mapping.loop_closure import ClosedLap, Closure, LoopClosureConfig, close_loop
 
 
 @dataclass(frozen=True)
@@ -52,17 +57,30 @@ class CalibrationFitConfig:
     iterations: int = 6
     #: Finite-difference steps of the two parameters.
     step: float = 1e-4
-    #: What one lap's closure tells: its residual (m) is the odometry's random walk within the lap (slip,
-    #: a few tenths of a metre over 50 m), weighed against Gaussian priors on the calibration (a Create 2's
-    #: wheel base is within a few percent, its radius ratio within a percent: 0.04 rad/m). With the priors a
-    #: lap whose corners say little about the turn scale leaves it near nominal instead of fitting the walk.
-    closure_noise: float = 0.5
+    #: What one lap's closure tells: its residual (m) is the odometry's random walk within the lap (on the
+    #: create2 world's lawn the slip walks the heading by about 0.35 rad per lap: metres of closure error),
+    #: weighed against Gaussian priors on the calibration (a Create 2's wheel base is within a few percent,
+    #: its radius ratio within a percent: 0.04 rad/m). The drift bends the whole lap and is well told; the
+    #: turn scale shows only in small steps at the corners, and the prior keeps it near nominal instead of
+    #: fitting the walk.
+    closure_noise: float = 1.0
     turn_scale_prior: float = 0.05
     drift_prior: float = 0.05
-    #: A fit beyond these bounds is no Create 2 (turns 7 % off: a wheel base a few percent off and the tyres'
-    #: slip on the spot; a radius ratio 1.5 % off): the lap is of the wrong length, or the robot needs repair.
-    max_turn_scale_error: float = 0.07
-    max_drift: float = 0.065
+    #: A fit beyond these bounds is no Create 2: the lap is of the wrong length, or the robot needs repair. Its
+    #: odometry turns ``turn_scale`` times the truth: a wheel base a few percent off either way, and the tyres'
+    #: slip, which only ever makes a turn on the spot shorter than the encoders counted (a few percent more).
+    #: Its radius ratio is within a percent or so (0.05 rad/m: 1.2 %). A lap three corners short of a field
+    #: of right angles on an unbiased robot closes only with turns 6 % short or a drift of 0.05 rad/m.
+    min_turn_scale: float = 0.95
+    max_turn_scale: float = 1.08
+    max_drift: float = 0.05
+    #: The trace outside the lap (before it, and after it: what repeats it) must lie within this distance (m)
+    #: plus this fraction of its arc from the lap's end of the closed lap (``outside_quantile`` % of its points):
+    #: the odometry's random walk moves it by a few tenths of a metre over 20 m; a lap of the wrong length
+    #: leaves the part of the field it skipped metres away.
+    outside_tolerance: float = 1.0
+    outside_tolerance_rate: float = 0.05
+    outside_quantile: float = 90.0
 
 
 def integrate(increments: NDArray[np.float64], calibration: LapCalibration) -> NDArray[np.float64]:
@@ -144,7 +162,47 @@ def plausible(calibration: LapCalibration, config: CalibrationFitConfig | None =
     """Whether a fitted calibration is one a Create 2 can have (within the config's bounds)."""
     cfg = config or CalibrationFitConfig()
     return (
-        abs(calibration.turn_scale - 1.0) <= cfg.max_turn_scale_error
-        and abs(calibration.drift) <= cfg.max_drift
-        and math.isfinite(calibration.turn_scale)
+        cfg.min_turn_scale <= calibration.turn_scale <= cfg.max_turn_scale and abs(calibration.drift) <= cfg.max_drift
     )
+
+
+def _arcs(points: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(points, axis=0).T))])
+
+
+def calibrated_lap(
+    points: NDArray[np.float64],
+    closure: Closure,
+    increments: NDArray[np.float64],
+    steps: NDArray[np.intp],
+    offset: tuple[float, float],
+    config: LoopClosureConfig,
+    fit: CalibrationFitConfig | None = None,
+) -> tuple[ClosedLap, LapCalibration] | None:
+    """The lap of ``closure`` (found on the trace ``points``, taken at poses ``steps`` of the odometry
+    ``increments``) integrated again with the calibration its closure implies, and closed; None when that
+    calibration is no Create 2's or the trace outside the lap does not lie on the lap (a wrong lap length)."""
+    cfg = fit or CalibrationFitConfig()
+    arcs = _arcs(points)
+    last = len(points) - 1
+    stretch = closure.start_arc + np.arange(0.0, closure.overlap, config.cell)
+    earlier = np.minimum(np.searchsorted(arcs, stretch), last)
+    repeated = np.minimum(np.searchsorted(arcs, stretch + closure.lap_length), last)
+    calibration = fit_lap_calibration(increments, steps, offset, earlier, repeated, closure.lap_length, cfg)
+    if not plausible(calibration, cfg):
+        return None
+    calibrated = sensor_trace(integrate(increments, calibration), steps, offset)
+    new_arcs = _arcs(calibrated)
+    first, end = np.minimum(np.searchsorted(arcs, [closure.start_arc, closure.start_arc + closure.lap_length]), last)
+    start, stop = float(new_arcs[first]), float(new_arcs[end])
+    moved = Closure(start, stop - start, float(new_arcs[-1]) - stop, closure.winding, closure.cost_rate)
+    lap = close_loop(calibrated, moved, config)
+    # Arc of each trace point outside the lap from the lap's nearer end: the tolerance grows with it.
+    outside = np.concatenate([start - new_arcs[:first], new_arcs[end + 1 :] - stop])
+    if len(outside):
+        points_outside = np.vstack([calibrated[:first], calibrated[end + 1 :]])
+        distance = shapely.distance(shapely.LinearRing(lap.points), shapely.points(points_outside))
+        excess = distance - (cfg.outside_tolerance + cfg.outside_tolerance_rate * outside)
+        if float(np.percentile(excess, cfg.outside_quantile)) > 0.0:
+            return None
+    return lap, calibration

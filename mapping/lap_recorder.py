@@ -20,7 +20,7 @@ An odometry calibration from a settings file (``[odometry]``, written by ``antna
 corrects every increment first, as the localizer does. The increments are kept: once the trace repeats itself,
 the closure tells the robot's turn scale and drift (:mod:`antnav.mapping.lap_calibration`), and the trace is
 integrated again with them before the lap is closed. A closure is taken only if that calibration is one a
-Create 2 can have and the trace before the lap lies on the lap (``pre_lap_tolerance``): a lap of the wrong
+Create 2 can have and the trace outside the lap lies on the lap: a lap of the wrong
 length (three corners of a field of right angles, bent round by the drift) leaves the rest of the field
 off it. The calibration learned is part of the result (``antnav map record`` can save it as ``[odometry]``).
 
@@ -35,7 +35,6 @@ from enum import StrEnum
 from typing import Any
 
 import numpy as np
-import shapely
 from numpy.typing import NDArray
 
 from antnav.localization.boundary_map import BoundaryMap, MapError
@@ -43,27 +42,14 @@ from antnav.localization.config import LocalizerConfig
 from antnav.localization.geometry import compose
 from antnav.localization.odometry_calibration import OdometryCalibration, drift_to_ratio
 from antnav.localization.wall_follower import STOP, Command, Mode, WallFollower
-from antnav.mapping.lap_calibration import (
-    CalibrationFitConfig,
-    LapCalibration,
-    fit_lap_calibration,
-    integrate,
-    plausible,
-    sensor_trace,
-)
-from antnav.mapping.loop_closure import ClosedLap, Closure, LoopClosureConfig, close_loop, find_closures
+from antnav.mapping.lap_calibration import CalibrationFitConfig, LapCalibration, calibrated_lap
+from antnav.mapping.loop_closure import ClosedLap, Closure, LoopClosureConfig, find_closures
 from antnav.mapping.polygon import PolygonConfig, recorded_map
 
 #: Spacing (m) of the stored sensor trace (the localizer's).
 TRACE_SPACING = 0.05
 #: The loop-closure test runs after every this many metres of new trace.
 CHECK_INTERVAL = 0.5
-#: The trace before the lap must lie within this distance (m) plus this fraction of its length of the closed
-#: lap (90 % of its points): the odometry's random walk moves it by a few tenths of a metre over 20 m; a lap
-#: of the wrong length leaves the part of the field it skipped metres away.
-PRE_LAP_TOLERANCE = 1.0
-PRE_LAP_TOLERANCE_RATE = 0.05
-PRE_LAP_QUANTILE = 90.0
 
 
 class Phase(StrEnum):
@@ -284,7 +270,11 @@ class LapRecorder:
                     "flower bed, a tree), not round the field's edge; start it facing the outer boundary, nearer to it"
                 )
                 return
-            closed = self._calibrated_lap(points, closure)
+            increments = self._increments[: self.steps]
+            steps = np.array(self._steps, dtype=np.intp)
+            closed = calibrated_lap(
+                points, closure, increments, steps, self.sensor_offset, self.closure_config, self.calibration_fit
+            )
             if closed is None:
                 continue
             lap, calibration = closed
@@ -309,31 +299,3 @@ class LapRecorder:
     def _close(self, closure: Closure) -> None:
         self.closure = closure
         self.phase = Phase.CLOSED
-
-    def _calibrated_lap(self, points: NDArray[np.float64], closure: Closure) -> tuple[ClosedLap, LapCalibration] | None:
-        """The lap of ``closure`` integrated again with the calibration its closure implies and closed; None when
-        that calibration is no Create 2's or the trace before the lap does not lie on it (a wrong lap length)."""
-        cfg = self.closure_config
-        arcs = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(points, axis=0).T))])
-        stretch = closure.start_arc + np.arange(0.0, closure.overlap, cfg.cell)
-        earlier = np.minimum(np.searchsorted(arcs, stretch), len(points) - 1)
-        repeated = np.minimum(np.searchsorted(arcs, stretch + closure.lap_length), len(points) - 1)
-        steps = np.array(self._steps, dtype=np.intp)
-        increments = self._increments[: self.steps]
-        calibration = fit_lap_calibration(
-            increments, steps, self.sensor_offset, earlier, repeated, closure.lap_length, self.calibration_fit
-        )
-        if not plausible(calibration, self.calibration_fit):
-            return None
-        calibrated = sensor_trace(integrate(increments, calibration), steps, self.sensor_offset)
-        new_arcs = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(calibrated, axis=0).T))])
-        first, last = np.searchsorted(arcs, [closure.start_arc, closure.start_arc + closure.lap_length])
-        start, stop = float(new_arcs[first]), float(new_arcs[min(last, len(points) - 1)])
-        moved = Closure(start, stop - start, float(new_arcs[-1]) - stop, closure.winding, closure.cost_rate)
-        lap = close_loop(calibrated, moved, cfg)
-        before = calibrated[:first]
-        if len(before):
-            distance = shapely.distance(shapely.LinearRing(lap.points), shapely.points(before))
-            if float(np.percentile(distance, PRE_LAP_QUANTILE)) > PRE_LAP_TOLERANCE + PRE_LAP_TOLERANCE_RATE * start:
-                return None
-        return lap, calibration

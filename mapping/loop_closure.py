@@ -21,10 +21,13 @@ first. Going round the field once more, the newest part of the path has the shap
   turning function: they take no part. Of the qualifying lengths the most likely is the lap (the fit, its
   cells' squared differences against ``heading_noise``, with the lap's end and its heading error as
   priors: round a circle every length fits alike and the least drift decides); it is declared only once a
-  longer length has been tried. The lap is the earliest one, ending where the repeated part begins (its
-  frame is the odometry's before a lap of drift).
-* **Correction.** The closure error is the rigid transform that lays the repeated part onto the stretch
-  it repeats (a weighted Kabsch fit of arc-corresponding points, place_matcher's, which averages out the
+  longer length has been tried, and a length is tried only once the path is ``confirm_fraction`` of it
+  longer than it. The lap is the one ending where the repeated part begins. The candidates come best first
+  (:func:`find_closures`): the recorder takes the first whose calibration closes it with the path outside
+  it lying on it (:mod:`antnav.mapping.lap_calibration`).
+* **Correction.** (The recorder integrates the path again with the calibration the closure implies first;
+  what follows takes out the rest.) The closure error is the rigid transform that lays the repeated part onto
+  the stretch it repeats (a weighted Kabsch fit of arc-corresponding points, place_matcher's, which averages out the
   wall follower's wiggle). The heading error is spread linearly in arc length (a wheel-radius ratio, the
   Create 2's largest odometry error over a lap, drifts the heading in proportion to distance): every
   segment of the lap is turned by its share, and the lap is integrated again from its first point. What
@@ -62,6 +65,12 @@ class LoopClosureConfig:
     #: ... and this fraction of the lap: on a field of right angles a few metres round one corner fit any
     #: other corner; a quarter of the lap holds the sequence of edge lengths that tells the corners apart.
     overlap_fraction: float = 0.25
+    #: A lap length is tried only once the path is this fraction of it longer than the lap: with room for a
+    #: Create 2's drift, three corners of a field of right angles (3 pi / 2, bent round) pass for four, and a
+    #: lap that skips a quarter of the field repeats its beginning for a while. The path beyond such a lap
+    #: reaches the part it skipped, which does not lie on it (the recorder checks where the path outside the
+    #: lap lies: :func:`antnav.mapping.lap_calibration.calibrated_lap`).
+    confirm_fraction: float = 0.4
     #: The shortest boundary (m) a lap may have (shorter: a wiggle matching itself).
     min_lap: float = 8.0
     #: Largest mean squared heading difference (rad^2) between the newest part and the path a lap earlier:
@@ -78,7 +87,7 @@ class LoopClosureConfig:
     #: radii differ by 1 % by 0.043 rad per metre (and a wheel base 3 % off turns a lap 0.2 rad too far). This
     #: much room lets laps of the wrong length through too (round a field of right angles three corners bent
     #: round by the drift look like four): the recorder takes the candidates best first and keeps the first
-    #: whose calibration is a Create 2's and whose trace before the lap lies on it
+    #: whose calibration is a Create 2's and whose trace outside the lap lies on it
     #: (:mod:`antnav.mapping.lap_calibration`).
     max_heading_error: float = 0.25
     max_heading_drift: float = 0.06
@@ -181,7 +190,7 @@ def find_closures(
     short = round(cfg.min_overlap / cfg.cell)
     lags = np.arange(math.ceil(cfg.min_lap / cfg.cell), end - short + 1)
     lengths = np.maximum(short, np.rint(cfg.overlap_fraction * lags).astype(np.intp))
-    fits = lags + lengths <= end - edge
+    fits = (lags + lengths <= end - edge) & (lags * (1.0 + cfg.confirm_fraction) <= end - edge)
     lags, lengths = lags[fits], lengths[fits]
     if not len(lags) or float(headings[end - short : end].std()) < cfg.min_shape:
         return []

@@ -3,6 +3,11 @@
 A traced path here is a polygon's boundary walked counter-clockwise, sampled every 5 cm, with the wall
 follower's wiggle (a sine across the boundary) and an odometry heading drift (a wheel-radius ratio: the
 heading gains a constant amount per metre), as the recorder's trace would be.
+
+The calibration a closed lap implies is tested on odometry increments of a robot driving such a path, biased
+as a Create 2's odometry is: every turn scaled by ``turn_scale`` (a wheel base off, the tyres' slip on the
+spot), the heading drifting by ``drift`` rad per metre (a wheel-radius ratio). The sensor is at the robot's
+centre there, so the trace is the integrated odometry, one point per increment.
 """
 
 from __future__ import annotations
@@ -17,11 +22,16 @@ from antnav.localization.boundary_map import load_map, map_from_geojson
 from antnav.localization.geometry import rotation
 from antnav.localization.place_matcher import closest_point_fit
 from antnav.localization.turning import points_at_arc
-from antnav.mapping.loop_closure import LoopClosureConfig, close_loop, find_closure
+from antnav.mapping.lap_calibration import LapCalibration, calibrated_lap, integrate, sensor_trace
+from antnav.mapping.loop_closure import LoopClosureConfig, close_loop, find_closure, find_closures
 from antnav.mapping.polygon import PolygonConfig, recorded_map, simplify_lap
 
 L_SHAPE = load_map("paper-map-1").vertices  # 40 m, corners of right angles only: every corner looks alike
-CONFIG = LoopClosureConfig()
+#: The heading gate of a robot that drifts at most 0.01 rad/m: the detection alone tells the lap. The default
+#: gate (a Create 2's drift) lets wrong lap lengths through, which the calibration then refuses
+#: (tests/test_lap_calibration.py).
+CONFIG = LoopClosureConfig(max_heading_drift=0.01)
+DEFAULT = LoopClosureConfig()
 
 
 def traced(
@@ -51,11 +61,11 @@ def traced(
     return np.vstack([true[:1], true[:1] + np.cumsum(bent, axis=0)])
 
 
-def first_closure(path: np.ndarray, every: float = 0.5):
+def first_closure(path: np.ndarray, every: float = 0.5, config: LoopClosureConfig = CONFIG):
     """Check the growing path every ``every`` metres, as the recorder does: (metres traced, first closure)."""
     arcs = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
     for end in np.arange(every, arcs[-1], every):
-        closure = find_closure(path[: int(np.searchsorted(arcs, end)) + 1], CONFIG)
+        closure = find_closure(path[: int(np.searchsorted(arcs, end)) + 1], config)
         if closure is not None:
             return float(end), closure
     return float(arcs[-1]), None
@@ -63,14 +73,15 @@ def first_closure(path: np.ndarray, every: float = 0.5):
 
 # -- detection --------------------------------------------------------------------------------------------------
 def test_a_path_back_at_its_beginning_closes_with_the_lap_length_of_the_boundary():
-    traced_m, closure = first_closure(traced(L_SHAPE, 1.4))
+    traced_m, closure = first_closure(traced(L_SHAPE, 1.55))
     assert closure is not None and closure.winding == 1
     assert closure.lap_length == pytest.approx(40.0, abs=0.3)  # the wiggle lengthens the path a little
-    # The first lap (the frame the path began in), but for the cells the smoothing flattened at its start.
-    assert 3.0 * CONFIG.blur <= closure.start_arc < 2.0
-    # Found once the path repeated a quarter of the lap, not before (a corner alone fits any other corner).
+    # Tried once the path is confirm_fraction of the lap longer than it, not before; the lap ends where the
+    # repeated part (a quarter of the lap: a corner alone fits any other corner) begins.
     assert closure.overlap >= CONFIG.overlap_fraction * closure.lap_length - CONFIG.cell
-    assert 1.25 * 40.0 < traced_m < 1.25 * 40.0 + 3.0
+    lower = (1.0 + CONFIG.confirm_fraction) * 40.0
+    assert lower < traced_m < lower + 3.0
+    assert closure.end_arc == pytest.approx(traced_m, abs=1.0)
 
 
 def test_no_closure_short_of_a_lap_however_alike_the_corners():
@@ -78,12 +89,20 @@ def test_no_closure_short_of_a_lap_however_alike_the_corners():
     assert first_closure(traced(L_SHAPE, 1.2))[1] is None
 
 
+def test_with_a_create2_heading_gate_three_corners_pass_for_a_lap_until_the_path_goes_on():
+    # With room for a Create 2's drift (0.06 rad/m), three right-angle corners (3 pi / 2) pass the heading gate,
+    # and a quarter of such a lap repeats: tried as soon as its quarter has repeated, a lap three corners short.
+    eager = LoopClosureConfig(confirm_fraction=0.0)
+    _, closure = first_closure(traced(L_SHAPE, 1.55), config=eager)
+    assert closure is not None and closure.lap_length < 35.0
+
+
 def test_a_drifting_odometry_still_closes_and_a_wrong_turn_does_not():
     # A wheel ratio 0.3 % off (0.013 rad/m, half a radian over the lap): the same lap length.
-    _, closure = first_closure(traced(L_SHAPE, 1.4, drift=0.013))
+    _, closure = first_closure(traced(L_SHAPE, 1.55, drift=0.013))
     assert closure is not None and closure.lap_length == pytest.approx(40.0, abs=0.3)
     # Drift that turns the lap by more than half a right angle (a wrong corner is likelier) is no closure.
-    assert first_closure(traced(L_SHAPE, 1.4, drift=0.03))[1] is None
+    assert first_closure(traced(L_SHAPE, 1.55, drift=0.03))[1] is None
 
 
 def test_a_path_round_a_hole_closes_clockwise():
@@ -94,7 +113,7 @@ def test_a_path_round_a_hole_closes_clockwise():
 
 
 def test_a_lap_that_is_mostly_a_bridged_gap_is_no_lap():
-    path = traced(L_SHAPE, 1.3)
+    path = traced(L_SHAPE, 1.45)
     bridged = np.zeros(len(path) - 1, dtype=bool)
     assert find_closure(path, CONFIG, bridged) is not None
     arcs = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
@@ -113,7 +132,7 @@ def _hausdorff_to(vertices: np.ndarray, points: np.ndarray) -> float:
 
 def test_closing_the_loop_removes_a_linear_heading_drift():
     drift = 0.012  # rad per metre
-    path = traced(L_SHAPE, 1.4, drift=drift, wiggle=0.0, start=0.0)
+    path = traced(L_SHAPE, 1.55, drift=drift, wiggle=0.0, start=0.0)
     _, closure = first_closure(path)
     assert closure is not None
     lap = close_loop(path, closure, CONFIG)
@@ -126,7 +145,7 @@ def test_closing_the_loop_removes_a_linear_heading_drift():
 
 def test_closing_the_loop_removes_a_linear_position_drift():
     # Every metre of odometry a little too far to the left (a constant translation error per metre).
-    path = traced(L_SHAPE, 1.4, wiggle=0.0, start=0.0)
+    path = traced(L_SHAPE, 1.55, wiggle=0.0, start=0.0)
     arcs = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
     drifted = path + np.outer(arcs, [0.0, 0.01])
     _, closure = first_closure(drifted)
@@ -134,6 +153,71 @@ def test_closing_the_loop_removes_a_linear_position_drift():
     lap = close_loop(drifted, closure, CONFIG)
     assert lap.position_error == pytest.approx(0.4, abs=0.05) and abs(lap.heading_error) < 0.01
     assert _hausdorff_to(L_SHAPE, lap.points) < 0.03
+
+
+# -- the calibration a closure implies -----------------------------------------------------------------------
+CENTRE = (0.0, 0.0)
+
+
+def odometry(path: np.ndarray, turn_scale: float, drift: float) -> np.ndarray:
+    """Increments (dx, dy, dtheta) of a robot driving the polyline ``path``, as its biased odometry counts them:
+    the first turns it onto the first segment, each later one drives a segment and turns onto the next."""
+    segments = np.diff(path, axis=0)
+    lengths = np.hypot(*segments.T)
+    headings = np.unwrap(np.arctan2(segments[:, 1], segments[:, 0]))
+    turns = np.diff(np.concatenate([[0.0], headings]))
+    travel = np.concatenate([[0.0], lengths[:-1]])
+    return np.stack([travel, np.zeros_like(travel), turn_scale * turns + drift * travel], axis=1)
+
+
+def record(increments: np.ndarray, every: float = 0.5):
+    """The recorder's closure on a growing trace: every ``every`` metres, the candidates best first, the first
+    whose calibration closes the lap. Returns (metres traced, closure, closed lap, calibration) or None."""
+    points = sensor_trace(integrate(increments, LapCalibration()), np.arange(1, len(increments) + 1), CENTRE)
+    arcs = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(points, axis=0).T))])
+    for end in np.arange(every, arcs[-1], every):
+        n = int(np.searchsorted(arcs, end)) + 1
+        for closure in find_closures(points[:n], DEFAULT):
+            closed = calibrated_lap(points[:n], closure, increments[:n], np.arange(1, n + 1), CENTRE, DEFAULT)
+            if closed is not None:
+                return float(end), closure, *closed
+    return None
+
+
+def test_a_create2_with_a_wheel_base_3_percent_off_and_a_drifting_heading_closes_and_is_calibrated():
+    # A wheel base 3 % off and radii 0.9 % apart (0.04 rad/m): the lap turns 1.8 rad too far.
+    increments = odometry(traced(L_SHAPE, 1.7), turn_scale=1.03, drift=0.04)
+    found = record(increments)
+    assert found is not None
+    traced_m, closure, lap, calibration = found
+    assert closure.lap_length == pytest.approx(40.0, abs=0.3)
+    assert traced_m < (1.0 + DEFAULT.confirm_fraction) * 40.0 + 3.0
+    # The drift is well told by one closure; the turn scale less so (its errors are small steps at the corners)
+    # and its prior holds it nearer nominal.
+    assert calibration.drift == pytest.approx(0.04, abs=0.003)
+    assert 1.005 < calibration.turn_scale < 1.035
+    assert _hausdorff_to(L_SHAPE, lap.points) < 0.15  # the issue's target: 0.25 m
+
+
+def test_an_unbiased_robot_keeps_a_nominal_calibration():
+    found = record(odometry(traced(L_SHAPE, 1.7), turn_scale=1.0, drift=0.0))
+    assert found is not None
+    _, closure, lap, calibration = found
+    assert closure.lap_length == pytest.approx(40.0, abs=0.3)
+    assert abs(calibration.turn_scale - 1.0) < 0.005 and abs(calibration.drift) < 0.002
+    assert _hausdorff_to(L_SHAPE, lap.points) < 0.1
+
+
+def test_calibrations_compose_as_the_odometry_applies_them():
+    rng = np.random.default_rng(1)
+    increments = rng.normal(0.0, 0.05, (50, 3))
+    first, second = LapCalibration(1.02, 0.03), LapCalibration(0.99, -0.01)
+    twice = first.then(second)
+    once = LapCalibration(1.0, 0.0)
+    corrected = increments.copy()
+    corrected[:, 2] = first.corrected_turns(increments)
+    corrected[:, 2] = second.corrected_turns(corrected)
+    assert np.allclose(integrate(corrected, once), integrate(increments, twice))
 
 
 # -- the polygon ------------------------------------------------------------------------------------------------
