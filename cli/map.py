@@ -25,6 +25,7 @@ from antnav.cli.common import (
     POSITIVE,
     ROBOT_TIMEOUT,
     SEED,
+    SETTINGS_OUTPUT,
     Group,
     Number,
     baud_option,
@@ -43,6 +44,7 @@ from antnav.driver.floor_signal import FloorSpec, parse_floor_spec
 from antnav.firmware_mock.profiles import WorldProfile
 from antnav.hil.loop import Loop, LoopConfig, raise_on_termination
 from antnav.hil.runtime import DEFAULT_FLOOR_SPEC, RunSettings, package_version
+from antnav.hil.runtime import save_calibration as save_calibration_section
 from antnav.hil.state import TickRecord
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.config import ConfigError, make_config
@@ -104,6 +106,13 @@ def command() -> None:
     help="Douglas-Peucker tolerance (m): no point of the traced lap is farther than this from the polygon.",
 )
 @click.option("--name", default=None, help="The map's name in the GeoJSON [the --output file's stem].")
+@click.option(
+    "--save-calibration",
+    type=SETTINGS_OUTPUT,
+    default=None,
+    help="Write the odometry calibration the closed lap implied (wheel-base scale, wheel ratio) as the [odometry] "
+    "section of this settings file (other sections kept), for `antnav run --config` and the next recording.",
+)
 @max_speed_option(default=None, what="Cap on the drive commands, as for `antnav run`")
 @baud_option
 @brc_option
@@ -126,6 +135,7 @@ def record_command(
     timeout: float | None,
     tolerance: float,
     name: str | None,
+    save_calibration: Path | None,
     max_speed: float | None,
     baud: int,
     brc: str | None,
@@ -194,6 +204,12 @@ def record_command(
         except RecordingError as exc:
             raise click.ClickException(str(exc)) from None
         _write(output, recording)
+        if save_calibration is not None:
+            calibration = recording.summary()["odometry_calibration"]
+            note = (
+                f"odometry calibration implied by the lap antnav {package_version()} map record closed ({map_name!r})"
+            )
+            save_calibration_section(save_calibration, calibration, note)
         report: dict[str, Any] = {"output": str(output), "name": map_name, **recording.summary()}
         if mock is not None:
             from antnav.evaluation.map_record_bench import compare_with_truth
@@ -231,12 +247,15 @@ def _write(path: Path, recording: MapRecording) -> None:
 
 
 def _text(report: dict[str, Any]) -> str:
+    odometry = report["odometry_calibration"]
     lines = [
         f"wrote {report['output']}: {report['vertices']} vertices, circumference {report['circumference_m']:.2f} m, "
         f"area {report['area_m2']:.2f} m^2",
         f"lap closed after {report['lap_time_s']:.0f} robot seconds ({report['traced_m']:.1f} m traced, "
         f"{_losses(report['boundary_losses'])}); closure error {report['closure_error_m']:.2f} m, "
         f"{report['closure_heading_error_rad']:+.3f} rad, spread along the lap",
+        f"odometry calibration the lap implied: wheel_base_scale {odometry['wheel_base_scale']:.4f}, "
+        f"wheel_ratio {odometry['wheel_ratio']:.4f} (--save-calibration keeps it)",
         f"frame: {report['frame']}",
     ]
     if "mock" in report:

@@ -69,11 +69,12 @@ class CalibrationFitConfig:
     #: A fit beyond these bounds is no Create 2: the lap is of the wrong length, or the robot needs repair. Its
     #: odometry turns ``turn_scale`` times the truth: a wheel base a few percent off either way, and the tyres'
     #: slip, which only ever makes a turn on the spot shorter than the encoders counted (a few percent more).
-    #: Its radius ratio is within a percent or so (0.05 rad/m: 1.2 %). A lap three corners short of a field
-    #: of right angles on an unbiased robot closes only with turns 6 % short or a drift of 0.05 rad/m.
+    #: Its radius ratio is within about a percent (0.045 rad/m: 1.06 %; a robot beyond it records with its
+    #: ``[odometry]`` calibration, on top of which this applies). A lap three corners short of a field of right
+    #: angles, on an unbiased robot, closes only with turns 6 % short or a drift of 0.048-0.05 rad/m.
     min_turn_scale: float = 0.95
     max_turn_scale: float = 1.08
-    max_drift: float = 0.05
+    max_drift: float = 0.045
     #: The trace outside the lap (before it, and after it: what repeats it) must lie within this distance (m)
     #: plus this fraction of its arc from the lap's end of the closed lap (``outside_quantile`` % of its points):
     #: the odometry's random walk moves it by a few tenths of a metre over 20 m; a lap of the wrong length

@@ -41,6 +41,11 @@ class PolygonConfig:
     corner_min_angle: float = 0.3
     #: ... and the vertex moves by at most this much (m).
     corner_max_shift: float = 0.5
+    #: Of two vertices closer than this (m), the one whose triangle with its neighbours is smaller goes, and the
+    #: refit puts the other where the edges meet: the follower's overshoot at a convex corner (a loop 0.3-0.5 m
+    #: out) gives Douglas-Peucker two vertices for one corner, and the follower (a 1 m turn) cannot trace an
+    #: edge this short anyway.
+    min_edge: float = 0.5
 
 
 def simplify_lap(points: NDArray[np.float64], config: PolygonConfig) -> NDArray[np.float64]:
@@ -60,8 +65,26 @@ def simplify_lap(points: NDArray[np.float64], config: PolygonConfig) -> NDArray[
     simple = np.asarray(line.simplify(config.tolerance, preserve_topology=True).coords, dtype=float)[:-1]
     if len(simple) < 3 or not Polygon(simple).is_valid:  # the closed line crossed itself: the polygon's own way
         simple = np.asarray(polygon.simplify(config.tolerance).exterior.coords, dtype=float)[:-1]
+    simple = merge_short_edges(simple, config.min_edge)
     refined = refit_edges(ring, simple, config)
     return refined if Polygon(refined).is_valid else simple
+
+
+def merge_short_edges(vertices: NDArray[np.float64], min_edge: float) -> NDArray[np.float64]:
+    """The polygon with one vertex of each edge shorter than ``min_edge`` dropped (shortest edge first; of its two
+    ends the one whose triangle with its neighbours is smaller)."""
+    out = vertices
+    while len(out) > 3:
+        after = np.roll(out, -1, axis=0)
+        lengths = np.hypot(*(after - out).T)
+        shortest = int(np.argmin(lengths))
+        if lengths[shortest] >= min_edge:
+            break
+        ends = np.array([shortest, (shortest + 1) % len(out)])
+        a, b = out[ends - 1] - out[ends], out[(ends + 1) % len(out)] - out[ends]
+        areas = np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+        out = np.delete(out, ends[int(np.argmin(areas))], axis=0)
+    return out
 
 
 def refit_edges(ring: NDArray[np.float64], vertices: NDArray[np.float64], config: PolygonConfig) -> NDArray[np.float64]:
