@@ -53,7 +53,8 @@ def simplify_lap(points: NDArray[np.float64], config: PolygonConfig) -> NDArray[
     polygon = Polygon(points)
     if not polygon.is_valid:
         repaired = shapely.make_valid(polygon)
-        parts = [g for g in getattr(repaired, "geoms", [repaired]) if isinstance(g, Polygon)]
+        # A collection may hold a MultiPolygon (a loop where the overshoot touched the lap) and lines.
+        parts = [g for g in shapely.get_parts(shapely.get_parts(repaired)) if isinstance(g, Polygon)]
         if not parts:
             raise MapError("the traced lap encloses no area; record it again")
         polygon = max(parts, key=lambda g: g.area)

@@ -230,6 +230,26 @@ def test_a_wiggling_lap_becomes_the_polygon_of_its_corners():
     assert nearest.max() < 0.03
 
 
+def test_the_followers_overshoot_at_a_convex_corner_is_no_corner_of_the_field():
+    # At the convex corner (10, 4) the follower runs on 0.35 m past the corner, up the line of the edge it
+    # leaves, and comes back onto the next edge 0.1 m on: Douglas-Peucker keeps the tip and a point of the
+    # next edge, a short edge apart.
+    path = traced(L_SHAPE, 1.0, wiggle=0.04, start=1.0)[:-1]
+    corner = int(np.argmin(np.hypot(*(path - [10.0, 4.0]).T)))
+    join = int(np.argmin(np.hypot(*(path - [9.9, 4.0]).T)))
+    t = np.linspace(0.0, 1.0, 30)[1:-1]
+    tip = np.stack([10.0 + 0.05 * np.sin(np.pi * t) - 0.1 * t**2, 4.0 + 0.35 * np.sin(np.pi * t)], axis=1)
+    path = np.vstack([path[:corner], tip, path[join:]])
+
+    def off(vertices: np.ndarray) -> float:
+        return float(np.min(np.hypot(*(vertices[:, None, :] - L_SHAPE[None, :, :]).transpose(2, 0, 1)), 0).max())
+
+    kept = simplify_lap(path, PolygonConfig(min_edge=0.0))
+    assert len(kept) == len(L_SHAPE) + 1 and off(kept) > 0.1
+    vertices = simplify_lap(path, PolygonConfig())
+    assert len(vertices) == len(L_SHAPE) and off(vertices) < 0.03
+
+
 def test_the_recorded_map_validates_as_any_map_does():
     path = traced(L_SHAPE, 1.0, wiggle=0.04, start=1.0)[:-1]
     boundary = recorded_map(path, PolygonConfig(), "garden")

@@ -143,6 +143,28 @@ def test_a_recorded_paper_map_1_is_within_the_targets_and_run_localizes_on_it():
     assert localization["pos_err_fitted"] < 0.3 and localization["heading_err_fitted"] < 0.3
 
 
+def test_a_create2_whose_heading_drifts_records_paper_map_1_within_the_targets_and_learns_its_wheel_ratio():
+    """A Create 2 whose right wheel is 0.8 % larger (its odometry drifts 0.034 rad/m: 1.5 rad over a lap), slip
+    and floor disturbances off so that the drift is the one error: the closure tells the drift, the trace is
+    integrated again with it, and the map is within the targets (spreading the closure error linearly along
+    the lap took a wrong lap length here, 53 m, and a map 4 m off). The calibration written for `run --config`
+    is the inverse ratio (left / right)."""
+    from antnav.firmware_mock.profiles import world_profile
+
+    world = world_profile(
+        "create2",
+        ["wheel_base_scale=1.0", "wheel_ratio=1.008", "slip=0", "patches=0", "shadows=0", "wet_stripes=0"],
+    )
+    result = map_record_run(MapRecordRun("paper-map-1", seed=0, index=0, world=world, localize=False))
+    assert result.closed and result.reason == "done"
+    comparison = result.comparison
+    assert comparison["hausdorff"] <= TARGET_HAUSDORFF and abs(comparison["area_error"]) <= TARGET_AREA_ERROR
+    assert result.recording["lap_length_m"] == pytest.approx(42.0, abs=1.0)  # the 40 m field, wiggled
+    calibration = result.recording["odometry_calibration"]
+    assert calibration["wheel_ratio"] == pytest.approx(1.0 / 1.008, abs=0.001)
+    assert calibration["wheel_base_scale"] == pytest.approx(1.0, abs=0.02)
+
+
 def test_bench_map_record_json(field, capsys):
     code = main(["bench", "map-record", "--map", str(field), "--runs", "1", "--no-localize", "--json"])
     out = json.loads(capsys.readouterr().out)
