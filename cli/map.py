@@ -63,8 +63,8 @@ MOCK_OPTIONS = {
     "seed": "--seed",
     "start": "--start",
 }
-#: Robot seconds a recording may take unless told otherwise: 40 minutes, a 1.25-lap drive round a 150 m
-#: boundary at the wall follower's 0.08-0.09 m/s average (a 40 m field closes in about 600 s).
+#: Robot seconds a recording may take unless told otherwise: 40 minutes, a 1.4-lap drive round a 130 m
+#: boundary at the wall follower's 0.08-0.09 m/s average (a 40 m field closes in about 700-850 s).
 DEFAULT_TIMEOUT = 2400.0
 #: The mock's robot time runs this many times faster than real time (as `antnav demo`).
 MOCK_SPEED = 10.0
