@@ -105,23 +105,6 @@ def sensor_trace(
     return np.stack([p[:, 0] + c * offset[0] - s * offset[1], p[:, 1] + s * offset[0] + c * offset[1]], axis=1)
 
 
-def _closure_residual(
-    increments: NDArray[np.float64],
-    steps: NDArray[np.intp],
-    offset: tuple[float, float],
-    earlier: NDArray[np.intp],
-    repeated: NDArray[np.intp],
-    radius: float,
-    calibration: LapCalibration,
-) -> NDArray[np.float64]:
-    """The rigid motion laying the repeated trace points onto the earlier ones: (angle x radius, dx, dy), metres."""
-    points = sensor_trace(integrate(increments, calibration), steps, offset)
-    a, b = points[repeated], points[earlier]
-    angle, _ = weighted_rigid_transform(a - a.mean(axis=0), b - b.mean(axis=0), np.ones(len(a)))
-    shift = b.mean(axis=0) - a.mean(axis=0)
-    return np.array([angle * radius, shift[0], shift[1]])
-
-
 def fit_lap_calibration(
     increments: NDArray[np.float64],
     steps: NDArray[np.intp],
@@ -141,8 +124,12 @@ def fit_lap_calibration(
     params = np.array([1.0, 0.0])  # (1 / k, kappa / k): the heading is linear in them
 
     def residual(p: NDArray[np.float64]) -> NDArray[np.float64]:
-        calibration = LapCalibration(1.0 / p[0], p[1] / p[0])
-        return _closure_residual(increments, steps, offset, earlier, repeated, radius, calibration)
+        """The rigid motion laying the repeated points onto the earlier ones: (angle x radius, dx, dy), metres."""
+        points = sensor_trace(integrate(increments, LapCalibration(1.0 / p[0], p[1] / p[0])), steps, offset)
+        a, b = points[repeated], points[earlier]
+        angle, _ = weighted_rigid_transform(a - a.mean(axis=0), b - b.mean(axis=0), np.ones(len(a)))
+        shift = b.mean(axis=0) - a.mean(axis=0)
+        return np.array([angle * radius, shift[0], shift[1]])
 
     nominal = params.copy()
     prior = np.array([1.0 / cfg.turn_scale_prior, 1.0 / cfg.drift_prior])
