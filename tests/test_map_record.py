@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import signal
+import tomllib
 
 import numpy as np
 import pytest
@@ -54,7 +55,9 @@ def test_map_record_writes_a_map_that_loads_and_matches_the_mocks_field(field, t
     output = tmp_path / "garden.geojson"
     with serve_mock(boundary, speed=SPEED, seed=0) as mock:
         start = mock.world.start_pose.copy()
-        code = main(["map", "record", "--port", mock.port, "--output", str(output), "--json"])
+        settings = tmp_path / "robot.toml"
+        args = ["--output", str(output), "--save-calibration", str(settings), "--json"]
+        code = main(["map", "record", "--port", mock.port, *args])
         captured = capsys.readouterr()
         assert code == 0, captured.err
         assert _wheels_stopped(mock)
@@ -71,6 +74,11 @@ def test_map_record_writes_a_map_that_loads_and_matches_the_mocks_field(field, t
     assert abs(comparison.area_error) <= 0.1  # a small field: the follower's rounded corners weigh more
     properties = json.loads(output.read_text())["features"][0]["properties"]
     assert properties["frame"] == "map" and properties["recorded"]["vertices"] == 5
+    # The calibration the lap implied, as `run --config` reads it (the paper world's robot is unbiased).
+    odometry = tomllib.loads(settings.read_text())["odometry"]
+    assert odometry == pytest.approx(report["odometry_calibration"], abs=1e-5)
+    assert odometry["wheel_ratio"] == pytest.approx(1.0, abs=0.003)
+    assert odometry["wheel_base_scale"] == pytest.approx(1.0, abs=0.05)
 
 
 def test_map_record_gives_up_at_the_timeout_with_the_wheels_stopped_and_no_file(field, tmp_path, capsys):
