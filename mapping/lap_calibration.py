@@ -84,6 +84,10 @@ class CalibrationFitConfig:
     outside_quantile: float = 90.0
 
 
+#: Increments between two nodes of an :class:`OdometrySummary` (1 s at 20 Hz).
+NODE_STEPS = 20
+
+
 def integrate(increments: NDArray[np.float64], calibration: LapCalibration) -> NDArray[np.float64]:
     """Poses (N + 1, 3) after each odometry increment (dx, dy, dtheta in the previous robot frame), from the
     origin, with ``calibration`` applied: the recorder's composition, vectorised."""
@@ -105,8 +109,47 @@ def sensor_trace(
     return np.stack([p[:, 0] + c * offset[0] - s * offset[1], p[:, 1] + s * offset[0] + c * offset[1]], axis=1)
 
 
+@dataclass(frozen=True)
+class OdometrySummary:
+    """The raw odometry at a few nodes (every trace point's pose and one per ``NODE_STEPS`` increments), enough to
+    integrate it again with any calibration near nominal: the heading is linear in the summed turns and travel;
+    between two nodes the raw displacement is turned by the calibration's heading change at their middle (the
+    change varies by hundredths of a radian over a node, so this is exact to millimetres). Integrating an hour
+    of increments (72,000) for every Gauss-Newton step took 0.1-0.25 s inside the control loop; this 5-20 ms."""
+
+    poses: NDArray[np.float64]
+    turned: NDArray[np.float64]
+    travelled: NDArray[np.float64]
+    #: Node of each trace point.
+    trace: NDArray[np.intp]
+
+    @staticmethod
+    def of(increments: NDArray[np.float64], steps: NDArray[np.intp]) -> OdometrySummary:
+        grid = np.arange(0, len(increments) + 1, NODE_STEPS)
+        nodes, index = np.unique(np.concatenate([grid, steps]), return_inverse=True)
+        turned = np.concatenate([[0.0], np.cumsum(increments[:, 2])])
+        travelled = np.concatenate([[0.0], np.cumsum(increments[:, 0])])
+        poses = integrate(increments, LapCalibration())
+        return OdometrySummary(poses[nodes], turned[nodes], travelled[nodes], index[len(grid) :].astype(np.intp))
+
+    def poses_with(self, calibration: LapCalibration) -> NDArray[np.float64]:
+        """The poses at the nodes, integrated again with ``calibration``."""
+        theta = (self.turned - calibration.drift * self.travelled) / calibration.turn_scale
+        change = theta - self.turned
+        middle = 0.5 * (change[1:] + change[:-1])
+        c, s = np.cos(middle), np.sin(middle)
+        d = np.diff(self.poses[:, :2], axis=0)
+        x = np.concatenate([[0.0], np.cumsum(c * d[:, 0] - s * d[:, 1])])
+        y = np.concatenate([[0.0], np.cumsum(s * d[:, 0] + c * d[:, 1])])
+        return np.stack([x, y, theta], axis=1)
+
+    def trace_with(self, calibration: LapCalibration, offset: tuple[float, float]) -> NDArray[np.float64]:
+        """The sensor trace, integrated again with ``calibration``."""
+        return sensor_trace(self.poses_with(calibration), self.trace, offset)
+
+
 def fit_lap_calibration(
-    increments: NDArray[np.float64],
+    increments: NDArray[np.float64] | OdometrySummary,
     steps: NDArray[np.intp],
     offset: tuple[float, float],
     earlier: NDArray[np.intp],
@@ -117,15 +160,16 @@ def fit_lap_calibration(
     """The calibration with which trace points ``repeated`` (indices into the trace, whose points were taken
     at poses ``steps``) lie on the ``earlier`` points they repeat one lap before.
 
-    ``increments`` are the raw odometry increments, one per control period; the residual's rotation is
-    weighed as its displacement at the lap's radius (``lap_length`` / 2 pi)."""
+    ``increments`` are the raw odometry increments, one per control period (or their summary); the residual's
+    rotation is weighed as its displacement at the lap's radius (``lap_length`` / 2 pi)."""
     cfg = config or CalibrationFitConfig()
     radius = lap_length / (2.0 * math.pi)
     params = np.array([1.0, 0.0])  # (1 / k, kappa / k): the heading is linear in them
+    odometry = increments if isinstance(increments, OdometrySummary) else OdometrySummary.of(increments, steps)
 
     def residual(p: NDArray[np.float64]) -> NDArray[np.float64]:
         """The rigid motion laying the repeated points onto the earlier ones: (angle x radius, dx, dy), metres."""
-        points = sensor_trace(integrate(increments, LapCalibration(1.0 / p[0], p[1] / p[0])), steps, offset)
+        points = odometry.trace_with(LapCalibration(1.0 / p[0], p[1] / p[0]), offset)
         a, b = points[repeated], points[earlier]
         angle, _ = weighted_rigid_transform(a - a.mean(axis=0), b - b.mean(axis=0), np.ones(len(a)))
         shift = b.mean(axis=0) - a.mean(axis=0)
@@ -176,10 +220,11 @@ def calibrated_lap(
     stretch = closure.start_arc + np.arange(0.0, closure.overlap, config.cell)
     earlier = np.minimum(np.searchsorted(arcs, stretch), last)
     repeated = np.minimum(np.searchsorted(arcs, stretch + closure.lap_length), last)
-    calibration = fit_lap_calibration(increments, steps, offset, earlier, repeated, closure.lap_length, cfg)
+    odometry = OdometrySummary.of(increments, steps)
+    calibration = fit_lap_calibration(odometry, steps, offset, earlier, repeated, closure.lap_length, cfg)
     if not plausible(calibration, cfg):
         return None
-    calibrated = sensor_trace(integrate(increments, calibration), steps, offset)
+    calibrated = odometry.trace_with(calibration, offset)
     new_arcs = _arcs(calibrated)
     first, end = np.minimum(np.searchsorted(arcs, [closure.start_arc, closure.start_arc + closure.lap_length]), last)
     start, stop = float(new_arcs[first]), float(new_arcs[end])

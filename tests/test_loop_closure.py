@@ -22,7 +22,7 @@ from antnav.localization.boundary_map import load_map, map_from_geojson
 from antnav.localization.geometry import rotation
 from antnav.localization.place_matcher import closest_point_fit
 from antnav.localization.turning import points_at_arc
-from antnav.mapping.lap_calibration import LapCalibration, calibrated_lap, integrate, sensor_trace
+from antnav.mapping.lap_calibration import LapCalibration, OdometrySummary, calibrated_lap, integrate, sensor_trace
 from antnav.mapping.loop_closure import LoopClosureConfig, close_loop, find_closure, find_closures
 from antnav.mapping.polygon import PolygonConfig, recorded_map, simplify_lap
 
@@ -206,6 +206,19 @@ def test_an_unbiased_robot_keeps_a_nominal_calibration():
     assert closure.lap_length == pytest.approx(40.0, abs=0.3)
     assert abs(calibration.turn_scale - 1.0) < 0.005 and abs(calibration.drift) < 0.002
     assert _hausdorff_to(L_SHAPE, lap.points) < 0.1
+
+
+def test_the_summarised_odometry_integrates_again_as_the_increments_do():
+    # A wiggling lap in increments of a control period (a Create 2 at 0.07 m/s: 3.3 mm), a trace point every
+    # 5 cm but for a long stretch without any (the follower searching for the boundary).
+    rng = np.random.default_rng(2)
+    increments = np.repeat(odometry(traced(L_SHAPE, 1.2), turn_scale=1.0, drift=0.0) / 15.0, 15, axis=0)
+    increments[:, 2] += rng.normal(0.0, 0.02, len(increments))
+    steps = np.concatenate([np.arange(15, 4500, 15), np.arange(9000, len(increments) + 1, 15)])
+    summary = OdometrySummary.of(increments, steps)
+    for calibration in (LapCalibration(), LapCalibration(1.03, 0.04), LapCalibration(0.95, -0.045)):
+        exact = sensor_trace(integrate(increments, calibration), steps, (0.15, -0.04))
+        assert np.abs(summary.trace_with(calibration, (0.15, -0.04)) - exact).max() < 0.005
 
 
 def test_calibrations_compose_as_the_odometry_applies_them():
