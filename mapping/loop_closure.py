@@ -21,10 +21,13 @@ first. Going round the field once more, the newest part of the path has the shap
   turning function: they take no part. Of the qualifying lengths the most likely is the lap (the fit, its
   cells' squared differences against ``heading_noise``, with the lap's end and its heading error as
   priors: round a circle every length fits alike and the least drift decides); it is declared only once a
-  longer length has been tried. The lap is the earliest one, ending where the repeated part begins (its
-  frame is the odometry's before a lap of drift).
-* **Correction.** The closure error is the rigid transform that lays the repeated part onto the stretch
-  it repeats (a weighted Kabsch fit of arc-corresponding points, place_matcher's, which averages out the
+  longer length has been tried, and a length is tried only once the path is ``confirm_fraction`` of it
+  longer than it. The lap is the one ending where the repeated part begins. The candidates come best first
+  (:func:`find_closures`): the recorder takes the first whose calibration closes it with the path outside
+  it lying on it (:mod:`antnav.mapping.lap_calibration`).
+* **Correction.** (The recorder integrates the path again with the calibration the closure implies first;
+  what follows takes out the rest.) The closure error is the rigid transform that lays the repeated part onto
+  the stretch it repeats (a weighted Kabsch fit of arc-corresponding points, place_matcher's, which averages out the
   wall follower's wiggle). The heading error is spread linearly in arc length (a wheel-radius ratio, the
   Create 2's largest odometry error over a lap, drifts the heading in proportion to distance): every
   segment of the lap is turned by its share, and the lap is integrated again from its first point. What
@@ -62,6 +65,12 @@ class LoopClosureConfig:
     #: ... and this fraction of the lap: on a field of right angles a few metres round one corner fit any
     #: other corner; a quarter of the lap holds the sequence of edge lengths that tells the corners apart.
     overlap_fraction: float = 0.25
+    #: A lap length is tried only once the path is this fraction of it longer than the lap: with room for a
+    #: Create 2's drift, three corners of a field of right angles (3 pi / 2, bent round) pass for four, and a
+    #: lap that skips a quarter of the field repeats its beginning for a while. The path beyond such a lap
+    #: reaches the part it skipped, which does not lie on it (the recorder checks where the path outside the
+    #: lap lies: :func:`antnav.mapping.lap_calibration.calibrated_lap`).
+    confirm_fraction: float = 0.4
     #: The shortest boundary (m) a lap may have (shorter: a wiggle matching itself).
     min_lap: float = 8.0
     #: Largest mean squared heading difference (rad^2) between the newest part and the path a lap earlier:
@@ -74,12 +83,14 @@ class LoopClosureConfig:
     #: straight edge any lap length fits.
     min_shape: float = 0.2
     #: The heading gained over the lap may differ from a whole turn by at most this much (rad) plus this much
-    #: per metre of lap: a lap of the paper world's noise drifts by up to 0.25 rad, a wheel ratio 0.25 % off
-    #: by 0.01 rad per metre. A robot that drifts more needs its ``[odometry]`` calibration (``antnav run
-    #: --save-calibration``): more room would let a lap of the wrong length through, whose heading error
-    #: and drift-corrected end look like those of a drifting robot on the right one.
+    #: per metre of lap: a lap of the paper world's noise drifts by up to 0.25 rad, a Create 2 whose wheel
+    #: radii differ by 1 % by 0.043 rad per metre (and a wheel base 3 % off turns a lap 0.2 rad too far). This
+    #: much room lets laps of the wrong length through too (round a field of right angles three corners bent
+    #: round by the drift look like four): the recorder takes the candidates best first and keeps the first
+    #: whose calibration is a Create 2's and whose trace outside the lap lies on it
+    #: (:mod:`antnav.mapping.lap_calibration`).
     max_heading_error: float = 0.25
-    max_heading_drift: float = 0.01
+    max_heading_drift: float = 0.06
     #: With its heading error spread along it, the lap must end within this distance (m) plus this fraction
     #: of the lap from where it began: the rest of a lap's odometry error (the paper world leaves 0.1-1 m
     #: over 40-56 m). A lap length that fits the shape but not the place (another corner) ends metres away.
@@ -153,11 +164,21 @@ def _compare(
 def find_closure(
     points: NDArray[np.float64], config: LoopClosureConfig, bridged: NDArray[np.bool_] | None = None
 ) -> Closure | None:
-    """The lap length with which the path's newest part repeats the path one lap earlier (None: it does not).
+    """The lap length with which the path's newest part repeats the path one lap earlier (None: it does not):
+    the most likely of :func:`find_closures`."""
+    closures = find_closures(points, config, bridged)
+    return closures[0] if closures else None
+
+
+def find_closures(
+    points: NDArray[np.float64], config: LoopClosureConfig, bridged: NDArray[np.bool_] | None = None
+) -> list[Closure]:
+    """The lap lengths with which the path's newest part repeats the path one lap earlier, most likely first
+    (empty: it does not, or the most likely is the longest tried yet).
 
     Every lap length is first tried on the newest ``min_overlap`` metres; the few that pass every gate are
-    tried again on their whole overlap (``overlap_fraction`` of the lap), and the most likely of those is the
-    lap, unless it is the longest tried yet.
+    tried again on their whole overlap (``overlap_fraction`` of the lap), and those are ranked by how likely
+    they are; of neighbouring lengths (within ``min_overlap``) only the most likely is kept.
     ``bridged`` (one per segment of the path): True where the segment is a line across a gap in the trace.
     """
     cfg = config
@@ -169,21 +190,21 @@ def find_closure(
     short = round(cfg.min_overlap / cfg.cell)
     lags = np.arange(math.ceil(cfg.min_lap / cfg.cell), end - short + 1)
     lengths = np.maximum(short, np.rint(cfg.overlap_fraction * lags).astype(np.intp))
-    fits = lags + lengths <= end - edge
+    fits = (lags + lengths <= end - edge) & (lags * (1.0 + cfg.confirm_fraction) <= end - edge)
     lags, lengths = lags[fits], lengths[fits]
     if not len(lags) or float(headings[end - short : end].std()) < cfg.min_shape:
-        return None
+        return []
     longest = int(lags[-1])
     candidates, _, _, _ = _passing(points, headings, lags, np.full(len(lags), short), end, cfg)
     if not candidates.any():
-        return None
+        return []
     lags, lengths = lags[candidates], lengths[candidates]
     passing, offset, cost_rate, residual = _passing(points, headings, lags, lengths, end, cfg, closes=True)
     lap_end = (end - lengths) * cfg.cell
     gaps = gap_at(lap_end) - gap_at(lap_end - lags * cfg.cell)
     passing &= gaps <= cfg.max_gap_fraction * lags * cfg.cell
     if not passing.any():
-        return None
+        return []
     # The most likely lap: the fit over the overlap (its cells' squared differences against heading_noise)
     # with priors on where the lap ends and how far the heading drifted. Round a field of corners the fit
     # decides; along a smooth curve every lap length near the right one fits alike and ends where it began
@@ -195,22 +216,31 @@ def find_closure(
         + (residual / (cfg.position_tolerance + cfg.position_tolerance_rate * laps)) ** 2
         + (heading_error / (cfg.max_heading_error + cfg.max_heading_drift * laps)) ** 2
     )
-    best = int(np.flatnonzero(passing)[np.argmin(score[passing])])
-    lag, length = int(lags[best]), int(lengths[best])
-    if lag == longest:  # the best so far is the longest lap tried yet: a longer one may fit better
-        return None
-    if float(headings[end - length : end].std()) < cfg.min_shape:
-        return None
-    _, around = _compare(headings, np.array([lag - 1, lag, lag + 1]), np.full(3, length), end)
-    lap = (lag + _parabola_minimum(around, 1)) * cfg.cell
-    overlap = length * cfg.cell
-    return Closure(
-        start_arc=end * cfg.cell - overlap - lap,
-        lap_length=float(lap),
-        overlap=overlap,
-        winding=int(np.rint(offset[best] / TWO_PI)),
-        cost_rate=float(cost_rate[best]),
-    )
+    ranked = np.flatnonzero(passing)[np.argsort(score[passing], kind="stable")]
+    if int(lags[ranked[0]]) == longest:  # the best so far is the longest lap tried yet: a longer one may fit better
+        return []
+    closures: list[Closure] = []
+    taken: list[int] = []
+    for best in ranked:
+        lag, length = int(lags[best]), int(lengths[best])
+        if any(abs(lag - other) * cfg.cell < cfg.min_overlap for other in taken):
+            continue
+        if lag == longest or float(headings[end - length : end].std()) < cfg.min_shape:
+            continue
+        taken.append(lag)
+        _, around = _compare(headings, np.array([lag - 1, lag, lag + 1]), np.full(3, length), end)
+        lap = (lag + _parabola_minimum(around, 1)) * cfg.cell
+        overlap = length * cfg.cell
+        closures.append(
+            Closure(
+                start_arc=end * cfg.cell - overlap - lap,
+                lap_length=float(lap),
+                overlap=overlap,
+                winding=int(np.rint(offset[best] / TWO_PI)),
+                cost_rate=float(cost_rate[best]),
+            )
+        )
+    return closures
 
 
 def _gap_function(

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import signal
+import tomllib
 
 import numpy as np
 import pytest
@@ -54,7 +55,9 @@ def test_map_record_writes_a_map_that_loads_and_matches_the_mocks_field(field, t
     output = tmp_path / "garden.geojson"
     with serve_mock(boundary, speed=SPEED, seed=0) as mock:
         start = mock.world.start_pose.copy()
-        code = main(["map", "record", "--port", mock.port, "--output", str(output), "--json"])
+        settings = tmp_path / "robot.toml"
+        args = ["--output", str(output), "--save-calibration", str(settings), "--json"]
+        code = main(["map", "record", "--port", mock.port, *args])
         captured = capsys.readouterr()
         assert code == 0, captured.err
         assert _wheels_stopped(mock)
@@ -71,6 +74,11 @@ def test_map_record_writes_a_map_that_loads_and_matches_the_mocks_field(field, t
     assert abs(comparison.area_error) <= 0.1  # a small field: the follower's rounded corners weigh more
     properties = json.loads(output.read_text())["features"][0]["properties"]
     assert properties["frame"] == "map" and properties["recorded"]["vertices"] == 5
+    # The calibration the lap implied, as `run --config` reads it (the paper world's robot is unbiased).
+    odometry = tomllib.loads(settings.read_text())["odometry"]
+    assert odometry == pytest.approx(report["odometry_calibration"], abs=1e-5)
+    assert odometry["wheel_ratio"] == pytest.approx(1.0, abs=0.003)
+    assert odometry["wheel_base_scale"] == pytest.approx(1.0, abs=0.05)
 
 
 def test_map_record_gives_up_at_the_timeout_with_the_wheels_stopped_and_no_file(field, tmp_path, capsys):
@@ -141,6 +149,28 @@ def test_a_recorded_paper_map_1_is_within_the_targets_and_run_localizes_on_it():
     localization = result.localization
     assert localization["localized"] and localization["success_fitted"], localization
     assert localization["pos_err_fitted"] < 0.3 and localization["heading_err_fitted"] < 0.3
+
+
+def test_a_create2_whose_heading_drifts_records_paper_map_1_within_the_targets_and_learns_its_wheel_ratio():
+    """A Create 2 whose right wheel is 0.8 % larger (its odometry drifts 0.034 rad/m: 1.5 rad over a lap), slip
+    and floor disturbances off so that the drift is the one error: the closure tells the drift, the trace is
+    integrated again with it, and the map is within the targets (spreading the closure error linearly along
+    the lap took a wrong lap length here, 53 m, and a map 4 m off). The calibration written for `run --config`
+    is the inverse ratio (left / right)."""
+    from antnav.firmware_mock.profiles import world_profile
+
+    world = world_profile(
+        "create2",
+        ["wheel_base_scale=1.0", "wheel_ratio=1.008", "slip=0", "patches=0", "shadows=0", "wet_stripes=0"],
+    )
+    result = map_record_run(MapRecordRun("paper-map-1", seed=0, index=0, world=world, localize=False))
+    assert result.closed and result.reason == "done"
+    comparison = result.comparison
+    assert comparison["hausdorff"] <= TARGET_HAUSDORFF and abs(comparison["area_error"]) <= TARGET_AREA_ERROR
+    assert result.recording["lap_length_m"] == pytest.approx(42.0, abs=1.0)  # the 40 m field, wiggled
+    calibration = result.recording["odometry_calibration"]
+    assert calibration["wheel_ratio"] == pytest.approx(1.0 / 1.008, abs=0.001)
+    assert calibration["wheel_base_scale"] == pytest.approx(1.0, abs=0.02)
 
 
 def test_bench_map_record_json(field, capsys):
