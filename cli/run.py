@@ -260,6 +260,7 @@ def result_json(result: LoopResult) -> dict[str, Any]:
         "pose": state.get("pose"),
         "cov": state.get("cov"),
         "robot_time": last.robot_time if last is not None else 0.0,
+        "run_time": round(result.run_time, 6),
         "ticks": summary["ticks"],
         "frames_good": last.frames_good if last is not None else 0,
         "frames_bad": last.frames_bad if last is not None else 0,

@@ -254,6 +254,13 @@ class LoopResult:
     reason: str
     last: TickRecord | None
     stats: LoopStats
+    #: Robot time (s) of the run's first sample: the stream may have run for a while before the loop began.
+    started: float | None = None
+
+    @property
+    def run_time(self) -> float:
+        """Robot seconds from the first sample to the last tick (what --timeout limits)."""
+        return self.last.robot_time - self.started if self.last is not None and self.started is not None else 0.0
 
     @property
     def localized(self) -> bool:
@@ -340,7 +347,8 @@ class Loop:
                 if self.config.until == "done" and getattr(self.localizer, "done", False):
                     reason = "done"
                     break
-            return LoopResult(reason, self._last, self.stats)
+            started = self._first.robot_time if self._first is not None else None
+            return LoopResult(reason, self._last, self.stats, started)
         except BaseException as exc:
             reason = f"{type(exc).__name__}: {exc}"
             raise

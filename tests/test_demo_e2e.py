@@ -139,7 +139,9 @@ def test_run_on_a_port_times_out_in_robot_seconds_with_the_json_fields(tmp_path,
     out = json.loads(capsys.readouterr().out)
     assert code == 1 and out["localized"] is False and out["phase"] in ("search_boundary", "follow_match")
     assert set(out) >= {"phase", "localized", "pose", "cov", "robot_time", "ticks", "frames_good", "frames_bad"}
-    assert 5.0 <= out["robot_time"] < 5.1 and out["ticks"] == pytest.approx(100, abs=2)
+    # --timeout counts from the run's first sample; the stream may have been running before it (robot_time
+    # is the robot's own clock, which the driver's start-up reads already advance by a few frames)
+    assert 4.95 <= out["run_time"] < 5.0 <= out["robot_time"] and out["ticks"] == pytest.approx(100, abs=2)
     meta = read_run(tmp_path / "run.mcap").metadata
     assert meta["params"]["particle_filter"]["n_particles"] == 500 and meta["floor"] == "cliff:right"
 
