@@ -43,7 +43,7 @@ def test_map_crs_applies_to_the_map_whatever_the_option_order(tmp_path, crs_firs
     path = tmp_path / "garden.geojson"
     path.write_text(json.dumps({"type": "Polygon", "coordinates": [ring]}))
     crs, where = ["--map-crs", "wgs84"], ["--map", str(path)]
-    args = [*(crs + where if crs_first else where + crs), "--port", "unused"]
+    args = [*(crs + where if crs_first else where + crs), "--port", "socket://127.0.0.1:9"]  # parsed, never opened
     ctx = run_command.make_context("run", args)  # parses and converts every option, runs nothing
     boundary = ctx.params["boundary"]
     assert boundary.projection["origin"] == {"lon": pytest.approx(8.54195), "lat": pytest.approx(47.37705)}

@@ -271,8 +271,8 @@ def test_remote_commands_are_ignored_without_allow_remote_control(tmp_path, caps
 
 
 def test_allow_remote_control_without_an_authenticating_config_is_refused_first(tmp_path, capsys):
-    missing_port = str(tmp_path / "no-such-port")  # the robot is never reached: it would fail with exit 1
-    assert main(["run", "--port", missing_port, "--allow-remote-control"]) == 2
+    closed_port = "socket://127.0.0.1:9"  # the robot is never reached: opening it would fail with exit 1
+    assert main(["run", "--port", closed_port, "--allow-remote-control"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "authenticated Zenoh session" in err[0] and "remote-control.md" in err[0]
 

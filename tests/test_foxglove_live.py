@@ -217,7 +217,7 @@ def test_a_taken_port_is_a_one_line_error(live, boundary):
     assert "\n" not in str(err.value)
 
 
-@pytest.mark.parametrize("command", [["run", "--port", "/dev/antnav-no-such-port"], ["demo"]])
+@pytest.mark.parametrize("command", [["run", "--port", "socket://127.0.0.1:9"], ["demo"]])
 def test_cli_bad_or_taken_address_exits_2_before_the_robot_is_touched(command, live, capsys):
     for value, expected in (("nonsense", "is not HOST:PORT"), (f"127.0.0.1:{live.port}", "in use")):
         assert main([*command, "--foxglove", value]) == 2

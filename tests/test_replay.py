@@ -171,8 +171,8 @@ def test_a_damaged_chunk_costs_its_ticks_only_and_the_exit_status_says_damaged(r
 def test_an_existing_record_file_is_refused_before_any_port_is_opened(tmp_path, capsys):
     existing = tmp_path / "run.mcap"
     existing.write_bytes(b"an earlier run")
-    missing_port = str(tmp_path / "no-such-port")  # the run would fail on it (exit 1) if it got that far
-    assert main(["run", "--port", missing_port, "--record", str(existing)]) == 2
+    closed_port = "socket://127.0.0.1:9"  # the run would fail on it (exit 1) if it got that far
+    assert main(["run", "--port", closed_port, "--record", str(existing)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--overwrite" in err[0] and str(existing) in err[0]
     assert main(["demo", "--record", str(existing)]) == 2
