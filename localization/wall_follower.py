@@ -15,8 +15,9 @@ whose default is the paper's behaviour; the ``antnav`` method turns them on (see
 * when the boundary is lost (for ``lost_timeout`` seconds a slow average of the readings says "mostly
   inside" or "mostly outside": the robot turns on the spot deep inside or outside the field, typically
   after a few sensor flips in a row faked a contact) it searches again: inside it drives straight like
-  at the start; outside it heads back to where its sensor last was over the field, by odometry, when it
-  is given its odometry pose (over a few metres odometry is good to centimetres); without one it turns
+  at the start; outside it heads back to the pose where its sensor last surely was over the field, by
+  odometry, when it is given its odometry pose (over a few metres odometry is good to centimetres), and
+  turns there to the heading it had, which puts the sensor back over the field; without one it turns
   back towards the field (on its left) and drives straight back (``recover_turn``, ``recover_straight``).
   If the field has still not come, a slowly widening counter-clockwise spiral until the sensor is back
   inside. A spiral alone drifts away from the field on a slipping lawn, one loop after another.
@@ -90,8 +91,14 @@ class WallFollowerConfig:
     recover_straight: float = 0.0
 
 
-#: Homing outside the field ends within this distance (m) of where the sensor was last over the field.
+#: Homing outside the field reaches the robot's position where its sensor was last over the field within
+#: this distance (m), and its heading there within this angle (rad).
 HOME_REACHED = 0.1
+HOME_HEADING_REACHED = 0.1
+
+
+def _wrap(angle: float) -> float:
+    return math.atan2(math.sin(angle), math.cos(angle))
 
 
 class Mode(IntEnum):
@@ -120,9 +127,13 @@ class WallFollower:
         self._slow_gain = self.period / config.lost_window
         self._steps_off_boundary = 0
         self._recover_time = 0.0
-        #: Odometry position of the robot when its sensor was last over the field while following.
-        self._last_inside: tuple[float, float] | None = None
+        #: Odometry pose (x, y, theta) of the robot when its sensor was last surely over the field (its mean
+        #: above 1 - contact_threshold, the evidence recovering asks for: one or two flipped readings outside
+        #: are not the field), in any mode: after searching straight out of the field it is the pose just
+        #: before the crossing, and a robot lifted and set down elsewhere records its new ground at once.
+        self._last_inside: tuple[float, float, float] | None = None
         self._homing = False
+        self._turning_home = False  # homing reached the position: turning to the heading it had there
 
     @property
     def following(self) -> bool:
@@ -161,9 +172,10 @@ class WallFollower:
                 self.mode = Mode.RECOVER
                 self._recover_time = 0.0
                 self._homing = pose is not None and self._last_inside is not None
+                self._turning_home = False
             self._sure_steps = 0
-        if self.mode == Mode.FOLLOW and pose is not None and self.mean > 0.5:
-            self._last_inside = (float(pose[0]), float(pose[1]))
+        if pose is not None and self.mean > 1.0 - cfg.contact_threshold:
+            self._last_inside = (float(pose[0]), float(pose[1]), float(pose[2]))
         if self.mode == Mode.SEARCH:
             command = Command(cfg.v0, 0.0)
         elif self.mode == Mode.FOLLOW:
@@ -199,17 +211,26 @@ class WallFollower:
         return Command(self.relative_velocity * cfg.v0, omega)
 
     def _home(self, pose: tuple[float, float, float] | list[float]) -> Command:
-        """Head for the odometry position where the sensor was last over the field; there, if the field has
-        not come back, give up homing for the spiral."""
+        """Head for the odometry pose where the sensor was last surely over the field: drive to its position,
+        then turn on the spot to its heading, which puts the sensor back where it read the field. A robot
+        that lost the boundary turning on the spot (its sensor a short lever arm ahead, the wheels just
+        outside) is already at that position; only the heading brings the field back. If the field has
+        still not come, the spiral (at once: the turn and straight leg assume a heading pointing out of the
+        field, which the robot no longer has)."""
         cfg = self.config
         assert self._last_inside is not None
-        dx, dy = self._last_inside[0] - pose[0], self._last_inside[1] - pose[1]
-        if math.hypot(dx, dy) < HOME_REACHED:
-            self._homing = False
-            self._recover_time = 0.0
-            return self._spiral()
-        error = math.atan2(dy, dx) - pose[2]
-        error = math.atan2(math.sin(error), math.cos(error))
+        x, y, heading = self._last_inside
+        dx, dy = x - pose[0], y - pose[1]
+        if not self._turning_home and math.hypot(dx, dy) < HOME_REACHED:
+            self._turning_home = True
+        if self._turning_home:
+            error = _wrap(heading - pose[2])
+            if abs(error) < HOME_HEADING_REACHED:
+                self._homing = False
+                self._recover_time = cfg.recover_turn / cfg.omega0 + cfg.recover_straight / (cfg.spiral_speed * cfg.v0)
+                return self._spiral()
+            return Command(0.0, max(-cfg.omega0, min(cfg.omega0, 2.0 * error)))
+        error = _wrap(math.atan2(dy, dx) - pose[2])
         omega = max(-cfg.omega0, min(cfg.omega0, 2.0 * error))
         return Command(cfg.spiral_speed * cfg.v0 * max(0.0, math.cos(error)) ** 2, omega)
 

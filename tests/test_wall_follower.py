@@ -107,6 +107,33 @@ def test_lost_inside_searches_again_lost_outside_spirals_left():
     assert wf.mode == Mode.FOLLOW and wf.episode == episode + 1
 
 
+def test_lost_outside_homes_to_the_pose_where_the_field_was_sure_not_to_a_flipped_reading():
+    """A robot that lost the boundary turning on the spot (its wheels just outside, the short lever arm of a
+    Create 2 cliff sensor never reaching back) goes back to the pose where its sensor last surely read the
+    field, heading included: two flipped readings outside do not move that pose, and at its position the
+    robot turns to its heading instead of turning a fixed angle and driving off in whatever direction."""
+    cfg = dataclasses.replace(FIXED, lost_timeout=3.0, recover_turn=2.5, recover_straight=2.0)
+    wf = WallFollower(cfg, PERIOD)
+    sure = (1.0, 2.0, 0.0)
+    for _ in range(20):  # searching straight over the field up to `sure` ...
+        wf.step(True, sure)
+    stuck = (1.05, 2.0, 1.5)  # ... then out, turned away, two noise flips among the outside readings
+    readings = [False] * 10 + [True, True] + [False] * round(4.0 / PERIOD)
+    for inside in readings:
+        wf.step(inside, stuck)
+    assert wf.mode == Mode.RECOVER
+    command = wf.step(False, stuck)  # within HOME_REACHED of `sure`: turn back to its heading, on the spot
+    assert command.v == 0.0 and command.omega == pytest.approx(-cfg.omega0)
+    far = (1.5, 2.0, 0.0)  # away from it: head back to `sure`'s position
+    wf = WallFollower(cfg, PERIOD)
+    for _ in range(20):
+        wf.step(True, sure)
+    for inside in readings:
+        wf.step(inside, far)
+    command = wf.step(False, far)
+    assert command.omega == pytest.approx(cfg.omega0) and command.v < 0.01  # turning round towards it first
+
+
 def test_paper_never_gives_up_on_the_boundary():
     wf = WallFollower(WallFollowerConfig(), PERIOD)
     while wf.mode != Mode.FOLLOW:
