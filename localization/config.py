@@ -147,6 +147,7 @@ FIELD_RULES: dict[str, Bound] = {
     "search.min_search_time": NON_NEGATIVE,
     "search.converge_window": POSITIVE_OR_INF,
     "search.divergence_agreement": UNIT,
+    "search.divergence_evidence": POSITIVE_OR_INF,
     "search.divergence_grace": NON_NEGATIVE,
     "search.divergence_outside": NON_NEGATIVE_OR_INF,
     "search.divergence_position_std": POSITIVE_OR_INF,
@@ -199,7 +200,10 @@ class SearchConfig:
     detect_divergence: bool = False
     #: Diverged when the smoothed agreement drops below this ...
     divergence_agreement: float = 0.6
-    #: ... (checked only after this many seconds since seeding, when it means something) ...
+    #: ... or the readings' evidence for the filter (ParticleFilter.evidence, the log-likelihood ratio of the
+    #: filter against the reading rate) drops below minus this (inf: never) ...
+    divergence_evidence: float = math.inf
+    #: ... (both checked only after this many seconds since seeding, when they mean something) ...
     divergence_grace: float = 10.0
     #: ... or the estimated robot position lies farther than this outside the field (m) ...
     divergence_outside: float = 0.5
@@ -317,6 +321,12 @@ METHOD_PRESETS: dict[Method, dict[str, Any]] = {
         "search.min_search_time": 10.0,
         "search.converge_window": 15.0,
         "search.detect_divergence": True,
+        # A correct filter's agreement spends a tenth of the time below 0.6 on a create2 floor (a cloud that
+        # straddles the boundary predicts every reading with about 0.5): each dip threw a correct pose away.
+        # The evidence against the reading rate separates lost from noisy (create2 paper-map-1: a correct,
+        # tight filter below -0.2 0.6 % of its time, against 11 % below agreement 0.6).
+        "search.divergence_agreement": 0.0,
+        "search.divergence_evidence": 0.2,
         "search.search_timeout": 300.0,
         "search.cross_check": True,
         # The rigid fit is good to ~0.1 m (p90 0.15 m, 0.03 rad): a filter farther off than this is drifting.

@@ -11,10 +11,10 @@ Phases (the ant's strategy, paper section 2):
   boundary (``work``) and comes back (``return_to_boundary``) when the uncertainty has grown too much;
   all three count as localized.
 
-A filter that stops predicting the readings (``agreement``), whose estimate leaves the field, or whose
-search spreads or takes too long is *diverged*: the localizer drops it and goes back to land navigation
-instead of staying confidently wrong. The ``global-mcl`` baseline skips land navigation: its filter starts
-uniform over the whole map and runs from the first step.
+A filter that stops predicting the readings (``agreement``; ``evidence``, against the bare reading rate),
+whose estimate leaves the field, or whose search spreads or takes too long is *diverged*: the localizer
+drops it and goes back to land navigation instead of staying confidently wrong. The ``global-mcl``
+baseline skips land navigation: its filter starts uniform over the whole map and runs from the first step.
 
 Pure code: no clocks (time advances one ``config.period`` per step), randomness from the Generator given.
 """
@@ -254,6 +254,7 @@ class Localizer:
                 "position_std": self.filter.position_std,
                 "heading_std": self.filter.heading_std,
                 "agreement": self.filter.agreement,
+                "evidence": self.filter.evidence,
                 "ess": self.filter.ess,
             }
         match = self.match
@@ -581,6 +582,8 @@ class Localizer:
         reason = ""
         if since >= cfg.divergence_grace and pf.agreement < cfg.divergence_agreement:
             reason = f"agreement {pf.agreement:.2f}"
+        elif since >= cfg.divergence_grace and pf.evidence < -cfg.divergence_evidence:
+            reason = f"evidence {pf.evidence:.2f}"
         elif searching and position_std > max(cfg.divergence_position_std, 1.5 * self._seed_position_std):
             reason = f"position std {position_std:.2f} m"
         elif searching and since > cfg.search_timeout:

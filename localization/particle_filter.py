@@ -282,6 +282,11 @@ class ParticleFilter:
         self._stats: tuple[NDArray[np.float64], NDArray[np.float64], float] | None = None
         #: Smoothed predictive probability of the received readings (see ``agreement``).
         self._agreement = self.config.w_hat
+        #: Smoothed log-likelihood ratio of the readings, filter against the reading rate (see ``evidence``) ...
+        self._evidence = 0.0
+        #: ... and that rate: the smoothed fraction of "inside" readings. A property of the readings, not of
+        #: the particles: seeding keeps it.
+        self._inside_rate = 0.5
         #: Updates since the last seeding; lets the caller wait until ``agreement`` means something.
         self.updates_since_seed = 0
         #: Resampling steps since the last seeding (diagnostic).
@@ -409,6 +414,7 @@ class ParticleFilter:
             self._length = draw(length, cfg.length_sigma)
         self._set_state(poses, np.full(n, 1.0 / n))
         self._agreement = self.config.w_hat
+        self._evidence = 0.0
         self.updates_since_seed = 0
         self.resample_count = 0
 
@@ -442,6 +448,10 @@ class ParticleFilter:
         predictive = float(np.dot(self._weights, likelihood))  # p(z | z_1:t-1) under the filter
         s = cfg.agreement_smoothing
         self._agreement = s * self._agreement + (1.0 - s) * predictive
+        rate = min(max(self._inside_rate, 1.0 - cfg.w_hat), cfg.w_hat)
+        blind = rate if measurement else 1.0 - rate
+        self._evidence = s * self._evidence + (1.0 - s) * math.log(predictive / blind)
+        self._inside_rate = s * self._inside_rate + (1.0 - s) * float(bool(measurement))
         self.updates_since_seed += 1
         # Accumulating, the normaliser is the predictive probability itself, >= 1 - w_hat > 0: the weights
         # can never all vanish. Single weights may underflow to 0 after hundreds of disagreements; that
@@ -526,6 +536,22 @@ class ParticleFilter:
         hypothesis predicts "inside", so the value discriminates only while the robot is on the boundary.
         """
         return self._agreement
+
+    @property
+    def evidence(self) -> float:
+        """Smoothed log-likelihood ratio of the readings actually received: the filter's predictive
+        probability of each (as ``agreement``) against a predictor that knows no map, only how often the
+        sensor read "inside" lately (the smoothed rate, held within [1 - w_hat, w_hat] like the filter's
+        own predictions). Smoothed like ``agreement``, starting at 0 after seeding.
+
+        ``agreement`` alone cannot tell a lost filter from a noisy one: a correct cloud straddling the
+        boundary the robot follows predicts each reading with about 0.5 as well, and spends a tenth of its
+        time below 0.6 on a real floor. Here that cloud scores about as well as the reading rate (0); a
+        filter that knows where the boundary is scores above it; one whose boundary is not where the
+        sensor meets it (lifted and set down elsewhere, slid along an edge) scores below, the more so the
+        more readings it gets wrong that the rate alone would have got right.
+        """
+        return self._evidence
 
     def odometry_error(self) -> tuple[float, float]:
         """Weighted mean of the particles' odometry drift (rad/m) and turn scale error guesses."""

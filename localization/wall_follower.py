@@ -195,13 +195,17 @@ class WallFollower:
         self._steps_off_boundary = 0
 
     def _boundary_lost(self) -> bool:
-        """True once the slow average has said "deep inside" or "deep outside" for lost_timeout."""
+        """True once the slow average has said "deep inside" or "deep outside" for lost_timeout and the
+        sensor still says so: a robot turning a convex corner slowly (a short lever arm, the wheels just
+        outside) has its sensor outside for seconds and may come back across the line just as the time is
+        up; that is the boundary, and searching straight into the field would throw the path away."""
         level = self.config.lost_level
         if 1.0 - level <= self.slow_mean <= level:
             self._steps_off_boundary = 0
             return False
         self._steps_off_boundary += 1
-        return self._steps_off_boundary > self._lost_steps
+        deep_inside = self.slow_mean > level
+        return self._steps_off_boundary > self._lost_steps and (self.mean > 0.5) == deep_inside
 
     def _follow(self) -> Command:
         cfg = self.config

@@ -239,6 +239,22 @@ def test_update_agreeing_particles_gain_weight(map1):
     assert pf.ess == pytest.approx(1 / np.sum((np.array([0.32, 0.32, 0.02, 0.02]) / 0.68) ** 2))
 
 
+def test_evidence_weighs_the_filter_against_the_bare_reading_rate_hand_computed(map1):
+    pf = split_filter(map1, agreement_smoothing=0.9)
+    assert pf.evidence == 0.0
+    pf.update(True)  # predictive 0.5; the rate 0.5 predicts it as well: no evidence either way
+    assert pf.evidence == pytest.approx(0.0)
+    pf.update(True)  # predictive 0.68 (weights 0.4, 0.4, 0.1, 0.1); the rate is 0.55 now
+    assert pf.evidence == pytest.approx(0.1 * math.log(0.68 / 0.55))
+    before = pf.evidence
+    pf.update(False)  # the filter expected "inside" more than the rate (0.595) did
+    predictive = float(np.dot(np.array([0.32, 0.32, 0.02, 0.02]) / 0.68, [0.2, 0.2, 0.8, 0.8]))
+    assert pf.evidence == pytest.approx(0.9 * before + 0.1 * math.log(predictive / (1.0 - 0.595)))
+    for _ in range(200):  # the rate is held within [1 - w_hat, w_hat], like any prediction of the filter:
+        pf.update(False)  # a filter sure of "outside" (0.8) and the rate (0.8 at most) tie
+    assert pf.evidence == pytest.approx(0.0, abs=1e-3)
+
+
 def test_paper_era_update_overwrites_the_weights(map1):
     pf = split_filter(map1, accumulate_weights=False)
     pf.update(True)
@@ -464,6 +480,8 @@ def test_filter_seeded_15_m_off_has_clearly_lower_agreement(map1):
     assert right.agreement > 0.7
     assert wrong.agreement < 0.6
     assert right.agreement - wrong.agreement > 0.15
+    # The readings are better explained by the bare reading rate than by the wrong cloud, not by the right one.
+    assert wrong.evidence < -0.2 < 0.0 < right.evidence
 
 
 def test_same_seed_gives_identical_particles_bit_for_bit(map1):

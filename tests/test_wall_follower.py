@@ -107,6 +107,25 @@ def test_lost_inside_searches_again_lost_outside_spirals_left():
     assert wf.mode == Mode.FOLLOW and wf.episode == episode + 1
 
 
+def test_a_sensor_back_over_the_field_as_the_time_runs_out_is_not_lost():
+    """Turning a convex corner slowly, the sensor is outside for seconds; coming back across the line just
+    as lost_timeout runs out is the boundary, not "lost inside" (which would search straight into the field
+    and throw the path away)."""
+    cfg = dataclasses.replace(FIXED, lost_timeout=3.0)
+    wf = _following(cfg)
+    # The slow mean starts at 0.5 and says "deep outside" after this many outside readings ...
+    deep = math.ceil(math.log((1.0 - cfg.lost_level) / 0.5) / math.log(1.0 - PERIOD / cfg.lost_window))
+    for _ in range(deep + round(cfg.lost_timeout / PERIOD) - 2):  # ... and the time is up two readings later,
+        wf.step(False)
+    for _ in range(40):  # when the sensor is back over the field (its mean passes 0.5 on the second)
+        wf.step(True)
+    assert wf.mode == Mode.FOLLOW and wf.losses == 0 and wf.episode == 1
+    wf = _following(cfg)
+    for _ in range(deep + round(cfg.lost_timeout / PERIOD) + 5):  # outside for good: lost outside
+        wf.step(False)
+    assert wf.mode == Mode.RECOVER and wf.losses == 1
+
+
 def test_lost_outside_homes_to_the_pose_where_the_field_was_sure_not_to_a_flipped_reading():
     """A robot that lost the boundary turning on the spot (its wheels just outside, the short lever arm of a
     Create 2 cliff sensor never reaching back) goes back to the pose where its sensor last surely read the
