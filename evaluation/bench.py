@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 from antnav.driver.odometry import encoder_delta, wheel_increment
 from antnav.driver.robot_model import CREATE2
 from antnav.evaluation.tracking import RELOCALIZE_WINDOW, KidnapScore, TrackingScore
+from antnav.firmware_mock.create2_world import marking_level
 from antnav.firmware_mock.profiles import PAPER, WorldProfile
 from antnav.firmware_mock.serial_like import SerialLikeRobot, backend_settings
 from antnav.firmware_mock.settings import Settings
@@ -40,6 +41,7 @@ from antnav.localization.boundary_map import BoundaryMap, load_map, map_from_tex
 from antnav.localization.config import make_config
 from antnav.localization.geometry import wrap_angle
 from antnav.localization.localizer import Event, Localizer
+from antnav.localization.marking import REGION, BoundaryMarking
 from antnav.localization.wall_follower import Mode, WallFollower
 
 #: Success bounds of the issue: declared localized with errors below these (m, rad).
@@ -87,6 +89,9 @@ class LocalizationRun:
     localizer_map: str | None = None
     #: Start pose (x, y, theta) in the world instead of a random one; the world's draws stay the run's.
     start: tuple[float, float, float] | None = None
+    #: How the field's boundary is marked (``--boundary``, localization.marking): the world renders it and
+    #: the localizer is told its width, as a robot owner tells `antnav run`.
+    marking: BoundaryMarking = REGION
 
     @property
     def track_time(self) -> float:
@@ -155,6 +160,8 @@ def run_overrides(run: LocalizationRun) -> list[str]:
         overrides.append(f"particle_filter.n_particles={run.particles}")
     if run.work > 0.0:
         overrides.append("work.enabled=true")
+    if run.marking.tape:
+        overrides.append(f"tape_width={run.marking.width!r}")
     return overrides
 
 
@@ -170,13 +177,14 @@ def localization_run(
     given = load_boundary(run.localizer_map) if run.localizer_map is not None else boundary
     config = make_config(run.method, run_overrides(run), map_name=given.name)
     world_rng, localizer_rng, backend_rng, kidnap_rng = run_seeds(run.seed, run.index, 4)
-    world = build_world(run.world, boundary, world_rng, run.noise, start=run.start)
+    world = build_world(run.world, boundary, world_rng, run.noise, start=run.start, marking=run.marking)
     result = LocalizationResult(run.index, run.method, world=world.drawn(run.sensor_offset))
     started = time.perf_counter()
     if run.backend.name == "sim":
         robot: SimulatedRobot | SerialLikeRobot = SimulatedRobot(world, run.sensor_offset, config.period)
     else:
-        robot = SerialLikeRobot(world, run.sensor_offset, backend_rng, run.backend, run.noise, _field_side(run.world))
+        side = _field_side(run.world, run.marking)
+        robot = SerialLikeRobot(world, run.sensor_offset, backend_rng, run.backend, run.noise, side)
     localizer = Localizer(given, config, localizer_rng, sensor_offset=robot.sensor_offset)
     if instrument is not None:
         instrument(localizer, world)
@@ -199,11 +207,12 @@ def localization_run(
     return result
 
 
-def _field_side(profile: WorldProfile) -> str:
-    """Which surface is brighter, as a robot owner tells the floor signal (``field=bright|dark``)."""
+def _field_side(profile: WorldProfile, marking: BoundaryMarking) -> str:
+    """Which surface is brighter, the floor or the boundary's marking (the outside, or the tape), as a robot
+    owner tells the floor signal (``field=bright|dark``)."""
     if profile.name == "paper":
-        return "bright"  # the mock's cliff sensors: 2600 over the field, 700 outside
-    return "bright" if profile.number("field_level") > profile.number("outside_level") else "dark"
+        return "bright"  # the mock's cliff sensors: 2600 over the field, 700 outside (or on the tape)
+    return "bright" if profile.number("field_level") > marking_level(profile, marking) else "dark"
 
 
 def _step_in_process(

@@ -11,6 +11,11 @@ use either without knowing which. What it adds, each drawn once per run from the
   ``sensor_mount_error`` (uniform over a disc); the localizer keeps the nominal offset;
 - survey (firmware_mock.survey): the true boundary differs smoothly from the map by up to ``survey_error``;
 - floor (firmware_mock.floor): disturbances near the boundary, varying reflectance, bursty noise.
+
+With a tape boundary (``--boundary line:W``) the floor is the field's surface on both sides of the true
+boundary, and the tape (``tape_level``, darker than the floor: black vinyl reflects a few per cent of near
+infrared) covers width/2 either side of it; the same disturbances, reflectance variation and bursty noise
+apply, a bare patch showing the other surface (the floor on the tape, the tape colour off it).
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ from antnav.firmware_mock.survey import true_boundary
 from antnav.firmware_mock.wheels import NOISE_PERIOD, Create2Wheels, SlipConfig, WheelErrors
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.geometry import rotation, wrap_angle
+from antnav.localization.marking import REGION, BoundaryMarking
 
 if TYPE_CHECKING:
     from antnav.firmware_mock.sensors import CliffSensorConfig
@@ -73,6 +79,7 @@ class Create2Truth:
     disturbances: Disturbances
     levels: SignalLevels
     survey_max: float
+    marking: BoundaryMarking = REGION
 
     def summary(self, sensor_offset: ArrayLike | None = None) -> dict[str, float]:
         """The drawn values as plain numbers (for the bench JSON); the mounting error of ``sensor_offset``."""
@@ -96,8 +103,11 @@ def _systematic(profile: WorldProfile, fixed: str, bound: str, rng: np.random.Ge
     return drawn if value is None else value
 
 
-def draw_create2(profile: WorldProfile, surveyed: BoundaryMap, rng: np.random.Generator) -> Create2Truth:
-    """One run's world behind the map ``surveyed``. Draws the same amount of randomness whatever is fixed."""
+def draw_create2(
+    profile: WorldProfile, surveyed: BoundaryMap, rng: np.random.Generator, marking: BoundaryMarking = REGION
+) -> Create2Truth:
+    """One run's world behind the map ``surveyed``. Draws the same amount of randomness whatever is fixed
+    (and whatever the marking: a tape only changes which level the boundary's surface has)."""
     p = profile
     wheels = WheelErrors(
         wheel_base_scale=_systematic(p, "wheel_base_scale", "wheel_base_error", rng),
@@ -127,13 +137,18 @@ def draw_create2(profile: WorldProfile, surveyed: BoundaryMap, rng: np.random.Ge
     )
     levels = SignalLevels(
         field_level=p.number("field_level"),
-        outside_level=p.number("outside_level"),
+        outside_level=marking_level(p, marking),
         variation=p.number("reflectance_variation"),
         sigma=p.number("signal_sigma"),
         pattern=ReflectancePattern.draw(p.number("reflectance_wavelength"), pattern_rng),
     )
     survey_max = _largest_distance(surveyed, boundary)
-    return Create2Truth(p, boundary, wheels, mount, disturbances, levels, survey_max)
+    return Create2Truth(p, boundary, wheels, mount, disturbances, levels, survey_max, marking)
+
+
+def marking_level(profile: WorldProfile, marking: BoundaryMarking) -> float:
+    """Mean cliff signal over the boundary's marking: the outside's surface, or the tape."""
+    return profile.number("tape_level" if marking.tape else "outside_level")
 
 
 def _largest_distance(surveyed: BoundaryMap, boundary: BoundaryMap) -> float:
@@ -170,7 +185,7 @@ class Create2World:
             motion_rng,
             model,
         )
-        self.floor = Floor(truth.boundary, truth.disturbances, truth.levels, EXTERNAL_SENSOR + 1)
+        self.floor = Floor(truth.boundary, truth.disturbances, truth.levels, EXTERNAL_SENSOR + 1, truth.marking)
         self._burst = (p.number("burst_share"), p.number("burst_fraction"), p.number("burst_time"))
         self._flips: dict[float, BurstyFlips] = {}
         self._channel_cache: dict[bytes, NDArray[np.intp]] = {}
@@ -238,6 +253,10 @@ class Create2World:
         """Noise-free truth: is the sensor at nominal ``offset`` over the true field?"""
         return bool(self.boundary.contains(self.sensor_position(offset)))
 
+    def reads_floor(self, offset: ArrayLike) -> bool:
+        """Noise-free reading: does the sensor at nominal ``offset`` see the floor (not the marking)?"""
+        return bool(self.boundary.reads_floor(self.sensor_position(offset), self.truth.marking.width))
+
     def flips(self, noise_factor: float) -> BurstyFlips:
         if noise_factor not in self._flips:
             self._flips[noise_factor] = BurstyFlips.split(noise_factor, *self._burst)
@@ -254,7 +273,7 @@ class Create2World:
     def cliff_signals(
         self, offsets: NDArray[np.float64], config: CliffSensorConfig, rng: np.random.Generator
     ) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
-        """Signals (0-4095) of sensors at nominal ``offsets`` (k, 2) and the noise-free truth under them.
+        """Signals (0-4095) of sensors at nominal ``offsets`` (k, 2) and the noise-free truth (floor) under them.
 
         The floor has its own levels; of ``config`` only the noise factor is used."""
         offsets = np.asarray(offsets, dtype=float)

@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 
 from antnav.firmware_mock.survey import ring_samples
 from antnav.localization.boundary_map import BoundaryMap
+from antnav.localization.marking import REGION, BoundaryMarking
 
 SIGNAL_MAX = 4095
 #: Plane waves per reflectance field (enough for a patchy look, few enough to be cheap per reading).
@@ -189,10 +190,21 @@ class BurstyFlips:
 
 
 class Floor:
-    """The floor under the sensors: true boundary, disturbances, reflectance and per-sensor bursty noise."""
+    """The floor under the sensors: true boundary, disturbances, reflectance and per-sensor bursty noise.
 
-    def __init__(self, boundary: BoundaryMap, disturbances: Disturbances, levels: SignalLevels, channels: int) -> None:
+    The levels' "outside" surface is the boundary's marking: the outside of a region, or the tape (then the
+    field's surface shows on both sides of it)."""
+
+    def __init__(
+        self,
+        boundary: BoundaryMap,
+        disturbances: Disturbances,
+        levels: SignalLevels,
+        channels: int,
+        marking: BoundaryMarking = REGION,
+    ) -> None:
         self.boundary = boundary
+        self.marking = marking
         self.disturbances = disturbances
         self.levels = levels
         self._in_burst = np.zeros(channels, dtype=bool)
@@ -206,11 +218,11 @@ class Floor:
         flips: BurstyFlips,
         rng: np.random.Generator,
     ) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
-        """Signals (0-4095) of the sensors ``channels`` at ``points`` (k, 2), and the noise-free truth."""
+        """Signals (0-4095) of the sensors ``channels`` at ``points`` (k, 2), and the noise-free truth (floor)."""
         k = len(points)
         u = rng.random((3, k))
         gauss = rng.normal(0.0, 1.0, k)
-        inside = np.asarray(self.boundary.contains(points), dtype=bool)
+        inside = np.asarray(self.boundary.reads_floor(points, self.marking.width), dtype=bool)
         inverted, gain = self.disturbances.effect(points)
         burst = self._advance_bursts(channels, time, u[0], flips)
         flip = u[1] < np.where(burst, flips.bad, flips.good)

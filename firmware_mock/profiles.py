@@ -22,6 +22,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 
 from antnav.firmware_mock.settings import Setting, SettingError, Settings, changed, resolve
+from antnav.localization.marking import BoundaryMarking
 
 PROFILE_NAMES: tuple[str, ...] = ("paper", "create2")
 DEFAULT_PROFILE = "paper"
@@ -65,6 +66,7 @@ CREATE2_SETTINGS: tuple[Setting, ...] = (
     # cliff signal levels (firmware_mock.floor)
     Setting("field_level", 2600.0, 0.0, 4095.0, "mean cliff signal over the field (0-4095)"),
     Setting("outside_level", 700.0, 0.0, 4095.0, "mean cliff signal outside the field (0-4095)"),
+    Setting("tape_level", 300.0, 0.0, 4095.0, "mean cliff signal over the tape of --boundary line:W (black tape)"),
     Setting("reflectance_variation", 0.15, 0.0, 0.5, "relative std of the levels across the floor"),
     Setting("reflectance_wavelength", 2.0, 0.1, 100.0, "typical size (m) of brighter/darker floor patches"),
     Setting("signal_sigma", 60.0, 0.0, 1000.0, "std of the Gaussian noise on the cliff signal"),
@@ -90,6 +92,16 @@ def _check_create2(profile: WorldProfile) -> None:
         raise SettingError("--world-set field_level and outside_level must differ, or the boundary is invisible")
     if (profile["sensor_dx"] is None) != (profile["sensor_dy"] is None):
         raise SettingError("--world-set sensor_dx and sensor_dy fix the mounting error together: give both")
+
+
+def check_marking(profile: WorldProfile, marking: BoundaryMarking) -> None:
+    """A tape the sensor cannot tell from the floor is an invisible boundary: refuse it (SettingError)."""
+    if (
+        marking.tape
+        and profile.name == "create2"
+        and abs(profile.number("field_level") - profile.number("tape_level")) < 1.0
+    ):
+        raise SettingError("--world-set field_level and tape_level must differ, or the tape is invisible")
 
 
 def profile_help(name: str) -> str:

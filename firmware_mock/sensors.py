@@ -32,7 +32,7 @@ CLIFF_ORDER: tuple[str, ...] = ("left", "front-left", "front-right", "right")
 
 @dataclass(frozen=True)
 class CliffSensorConfig:
-    """Reflectance levels (0-4095) seen over the field and outside it, and their noise."""
+    """Reflectance levels (0-4095) seen over the field and outside it (or over the tape), and their noise."""
 
     field_level: float = 2600.0
     outside_level: float = 700.0
@@ -68,7 +68,8 @@ class CliffReading:
 
     signals: tuple[int, int, int, int]
     cliffs: tuple[bool, bool, bool, bool]
-    #: Noise-free truth of each sensor point: over the field or not (for tests and evaluation only).
+    #: Noise-free truth of each sensor point: over the floor (True) or the boundary's marking, the outside or
+    #: a tape (localization.marking's convention; for tests and evaluation only).
     inside: tuple[bool, bool, bool, bool]
 
 

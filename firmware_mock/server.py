@@ -50,6 +50,7 @@ from numpy.typing import NDArray
 from serial.rfc2217 import PortManager
 
 from antnav.driver.oi.spec import BAUD_RATES, STREAM_PERIOD
+from antnav.firmware_mock.create2_world import marking_level
 from antnav.firmware_mock.faults import FaultInjector, FaultSpec, parse_faults
 from antnav.firmware_mock.oi_robot import DEFAULT_BAUD, BatteryConfig, FirmwareConfig, OIRobot
 from antnav.firmware_mock.profiles import PAPER, WorldProfile
@@ -57,6 +58,7 @@ from antnav.firmware_mock.sensors import CanLineSensor, CanLineSensorConfig, Cli
 from antnav.firmware_mock.session import MockSession
 from antnav.firmware_mock.world import World, build_world
 from antnav.localization.boundary_map import BoundaryMap
+from antnav.localization.marking import REGION, BoundaryMarking
 
 #: Bytes the mock holds for a slow client beyond what the kernel (pty) or socket buffers.
 OUTBOX_LIMIT = 1024
@@ -513,11 +515,13 @@ def build_session(
     battery: BatteryConfig | None = None,
     firmware: FirmwareConfig | None = None,
     world: WorldProfile = PAPER,
+    marking: BoundaryMarking = REGION,
 ) -> MockSession:
     """The sans-I/O robot :func:`serve_mock` serves, for tests that step it with robot time.
 
     ``world`` is the profile (firmware_mock.profiles); with create2 the cliff sensors' levels and the
-    firmware's cliff threshold default to the profile's mean levels.
+    firmware's cliff threshold default to the profile's mean levels. ``marking`` is how the boundary is
+    marked on the floor (a floor change or tape, localization.marking).
     """
     if not 0.0 <= noise <= 1.0:
         raise ValueError(f"noise factor {noise} must be within 0..1")
@@ -527,20 +531,20 @@ def build_session(
         pose = np.asarray(start, dtype=float)
         if pose.shape != (3,) or not np.all(np.isfinite(pose)):
             raise ValueError(f"start pose must be three finite numbers x,y,theta, got {start!r}")
-    simulated = build_world(world, boundary, rng, noise, pose)
-    cliff_config = cliff or _cliff_config(world, noise)
+    simulated = build_world(world, boundary, rng, noise, pose, marking)
+    cliff_config = cliff or _cliff_config(world, noise, marking)
     robot = OIRobot(simulated, CliffSensors(cliff_config, _rng(seed, CLIFF_STREAM)), battery, firmware=firmware)
     spec = faults if isinstance(faults, FaultSpec) else parse_faults(faults)
     injector = None if spec.empty else FaultInjector(spec, _rng(seed, FAULT_STREAM))
     return MockSession(robot, injector)
 
 
-def _cliff_config(world: WorldProfile, noise: float) -> CliffSensorConfig:
+def _cliff_config(world: WorldProfile, noise: float, marking: BoundaryMarking) -> CliffSensorConfig:
     if world.name == "paper":
         return CliffSensorConfig(noise_factor=noise)
     return CliffSensorConfig(
         field_level=world.number("field_level"),
-        outside_level=world.number("outside_level"),
+        outside_level=marking_level(world, marking),
         sigma=world.number("signal_sigma"),
         noise_factor=noise,
     )
@@ -565,6 +569,7 @@ def serve_mock(
     firmware: FirmwareConfig | None = None,
     brc_line: str | None = "rts",
     world: WorldProfile = PAPER,
+    marking: BoundaryMarking = REGION,
 ) -> Iterator[MockHandle]:
     """Run a mock Create 2 until the ``with`` block ends; yields its :class:`MockHandle`.
 
@@ -591,6 +596,7 @@ def serve_mock(
         battery=battery,
         firmware=firmware,
         world=world,
+        marking=marking,
     )
     link = _PtyTransport() if transport == "pty" else _TcpTransport(host, port, rfc2217=transport == "rfc2217")
     truth_out = None

@@ -15,6 +15,11 @@ The wheel encoders count the *commanded* wheel travel, quantised to whole counts
 like a Create 2. Odometry integrated from them therefore drifts from the truth exactly by the motion
 noise, which is what the localizer's odometry motion model has to absorb.
 
+The boundary is marked by a change of floor or by tape (``marking``, localization.marking): the sensor sees
+the floor's level over the field and the outside's level beyond a region boundary; with tape, the floor's
+level everywhere except within width/2 of a ring, where it sees the tape (the config's ``outside_level``:
+the boundary marking's level, darker than the floor as black tape is in near infrared).
+
 This is the ``paper`` world profile. ``create2`` (firmware_mock.create2_world) has the same interface
 and models a real Create 2 on a real lawn; firmware_mock.profiles builds either.
 """
@@ -34,6 +39,7 @@ from antnav.firmware_mock.create2_world import Create2World, draw_create2
 from antnav.firmware_mock.profiles import WorldProfile
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.geometry import rotation, sensor_points, wrap_angle
+from antnav.localization.marking import REGION, BoundaryMarking
 
 if TYPE_CHECKING:
     from antnav.firmware_mock.sensors import CliffSensorConfig
@@ -75,6 +81,8 @@ class World(Protocol):
 
     def inside(self, offset: ArrayLike) -> bool: ...
 
+    def reads_floor(self, offset: ArrayLike) -> bool: ...
+
     def binary_reading(self, offset: ArrayLike, noise_factor: float | None = None) -> bool: ...
 
     def cliff_signals(
@@ -114,8 +122,10 @@ class SimulatedWorld:
         rng: np.random.Generator,
         config: WorldConfig | None = None,
         model: RobotModel = CREATE2,
+        marking: BoundaryMarking = REGION,
     ) -> None:
         self.boundary = boundary
+        self.marking = marking
         self.config = config or WorldConfig()
         self.model = model
         # Separate streams, so that how often the sensor is read never changes the motion noise.
@@ -209,10 +219,15 @@ class SimulatedWorld:
         """Noise-free truth: is the sensor at ``offset`` over the field?"""
         return bool(self.boundary.contains(self.sensor_position(offset)))
 
+    def reads_floor(self, offset: ArrayLike) -> bool:
+        """Noise-free reading: does the sensor at ``offset`` see the floor (True) or the boundary's marking
+        (the outside surface, or the tape)? For a region boundary this is :meth:`inside`."""
+        return bool(self.boundary.reads_floor(self.sensor_position(offset), self.marking.width))
+
     def binary_reading(self, offset: ArrayLike, noise_factor: float | None = None) -> bool:
         """A noisy reading: with probability ``noise_factor`` the truth is replaced by a coin flip."""
         n = self.config.noise_factor if noise_factor is None else noise_factor
-        truth = self.inside(offset)
+        truth = self.reads_floor(offset)
         if n > 0.0 and self.sensor_rng.random() < n:
             return bool(self.sensor_rng.random() < 0.5)
         return truth
@@ -220,16 +235,16 @@ class SimulatedWorld:
     def cliff_signals(
         self, offsets: NDArray[np.float64], config: CliffSensorConfig, rng: np.random.Generator
     ) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
-        """Signals (0-4095) of sensors at ``offsets`` (k, 2) and the noise-free truth under them.
+        """Signals (0-4095) of sensors at ``offsets`` (k, 2) and the noise-free truth under them (floor or not).
 
-        Two levels from ``config``, Gaussian noise, and a ``config.noise_factor`` of readings showing a
-        fair coin's surface. Draws the same random numbers every time, whatever the outcome, so the stream
-        never depends on the pose.
+        Two levels from ``config`` (its outside level is the tape's with a tape boundary), Gaussian noise, and
+        a ``config.noise_factor`` of readings showing a fair coin's surface. Draws the same random numbers
+        every time, whatever the outcome, so the stream never depends on the pose.
         """
         pose = self.pose
         # x_s = x_r + R(theta) offset for all sensors at once (sensor_position, vectorised)
         points = pose[:2] + offsets @ rotation(pose[2]).T
-        inside = np.asarray(self.boundary.contains(points), dtype=bool)
+        inside = np.asarray(self.boundary.reads_floor(points, self.marking.width), dtype=bool)
         flip = rng.random(len(inside)) < config.noise_factor
         coin = rng.random(len(inside)) < 0.5
         noise = rng.normal(0.0, 1.0, len(inside)) * config.sigma
@@ -248,8 +263,9 @@ def build_world(
     rng: np.random.Generator,
     noise_factor: float,
     start: ArrayLike | None = None,
+    marking: BoundaryMarking = REGION,
 ) -> World:
-    """The world of ``profile`` behind the map ``boundary``, from one run's Generator.
+    """The world of ``profile`` behind the map ``boundary`` marked by ``marking``, from one run's Generator.
 
     ``paper``: the start pose (unless given) is drawn from ``rng``, then :class:`SimulatedWorld` spawns its
     streams from it, exactly as before there were profiles. ``create2``: the run's systematic errors, true
@@ -257,8 +273,8 @@ def build_world(
     """
     if profile.name == "paper":
         pose = random_start_pose(boundary, rng) if start is None else start
-        return SimulatedWorld(boundary, pose, rng, WorldConfig(noise_factor=noise_factor))
+        return SimulatedWorld(boundary, pose, rng, WorldConfig(noise_factor=noise_factor), marking=marking)
     draw_rng, motion_rng, sensor_rng = rng.spawn(3)
-    truth = draw_create2(profile, boundary, draw_rng)
+    truth = draw_create2(profile, boundary, draw_rng, marking)
     pose = random_start_pose(truth.boundary, rng) if start is None else start
     return Create2World(truth, pose, motion_rng, sensor_rng, noise_factor)

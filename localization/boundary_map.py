@@ -71,6 +71,8 @@ class BoundaryMap:
     #: and written into its GeoJSON so that a log records where the field is on Earth.
     projection: dict[str, Any] | None = field(default=None, compare=False)
     polygon: Polygon = field(init=False, compare=False, repr=False)
+    #: Prepared tape strips by width (see :meth:`tape_strip`), built on first use.
+    _strips: dict[float, Any] = field(init=False, compare=False, repr=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         poly = Polygon(self.vertices, [h for h in self.holes])
@@ -122,6 +124,33 @@ class BoundaryMap:
         p = np.asarray(points, dtype=float)
         pts = shapely.points(p[..., 0], p[..., 1])
         return shapely.distance(self.polygon.boundary, pts)
+
+    def tape_strip(self, width: float) -> Any:
+        """The (prepared) area covered by a tape ``width`` metres wide centred on every ring.
+
+        A point is on the tape iff it lies within width/2 of a ring: the rings buffered by width/2, a
+        polygon with holes whose prepared point-in-polygon test costs O(log n) per point like
+        :meth:`contains` (an indexed test, so the cost grows with the boundary, not with its square).
+        Round joins (8 segments per quarter circle) are within 0.1 mm of the true disc at 5 cm width.
+        """
+        strip = self._strips.get(width)
+        if strip is None:
+            strip = self.polygon.boundary.buffer(0.5 * width, quad_segs=8)
+            shapely.prepare(strip)
+            self._strips[width] = strip
+        return strip
+
+    def on_tape(self, points: ArrayLike, width: float) -> NDArray[np.bool_]:
+        """Vectorised "is this point within width/2 of the boundary (a ring)" for points of shape (..., 2)."""
+        p = np.asarray(points, dtype=float)
+        return shapely.contains_xy(self.tape_strip(width), p[..., 0], p[..., 1])
+
+    def reads_floor(self, points: ArrayLike, tape_width: float = 0.0) -> NDArray[np.bool_]:
+        """The noise-free binary reading at points (..., 2) (localization.marking's convention): True over
+        the floor surface. ``tape_width`` 0 (a region boundary): over the field; > 0: off the tape."""
+        if tape_width > 0.0:
+            return ~self.on_tape(points, tape_width)
+        return self.contains(points)
 
     def to_geojson(self) -> dict[str, Any]:
         """The normalised map as a GeoJSON FeatureCollection (what antnav serves and records)."""

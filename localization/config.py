@@ -27,6 +27,7 @@ from typing import Any
 
 from antnav.localization.dominant_points import DominantPointConfig
 from antnav.localization.land_navigation import LandNavigationConfig
+from antnav.localization.marking import MAX_TAPE_WIDTH
 from antnav.localization.odometry_calibration import OdometryConfig
 from antnav.localization.particle_filter import ParticleFilterConfig
 from antnav.localization.place_matcher import PlaceMatchConfig
@@ -83,6 +84,7 @@ FACTOR = Bound(1.0)
 #: every other numeric parameter has a rule, so a new parameter cannot go unchecked.
 FIELD_RULES: dict[str, Bound] = {
     "period": POSITIVE,
+    "tape_width": Bound(0.0, MAX_TAPE_WIDTH),
     "wall_follower.a_mu": SMOOTHING,
     "wall_follower.a_v": SMOOTHING,
     "wall_follower.K": COUNT,
@@ -257,6 +259,10 @@ class LocalizerConfig:
     method: Method = Method.PAPER
     #: Control period (s): the paper's 20 Hz.
     period: float = 0.05
+    #: How the boundary is marked (localization.marking): 0 a change of floor (``--boundary region``), else
+    #: the width (m) of the tape centred on the map's rings (``--boundary line:WIDTH``). The field's, not a
+    #: tuning knob; it lives here so that a log's parameters replay a taped run as it ran.
+    tape_width: float = 0.0
     wall_follower: WallFollowerConfig = field(default_factory=WallFollowerConfig)
     dominant_points: DominantPointConfig = field(default_factory=DominantPointConfig)
     #: The paper's vertex matcher (method ``paper``).

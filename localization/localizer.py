@@ -16,6 +16,13 @@ search spreads or takes too long is *diverged*: the localizer drops it and goes 
 instead of staying confidently wrong. The ``global-mcl`` baseline skips land navigation: its filter starts
 uniform over the whole map and runs from the first step.
 
+A tape boundary (``config.tape_width`` > 0, localization.marking): the readings say "floor" or "tape". The
+filter weighs them as they are (tape iff the sensor point is within width/2 of a ring); the wall follower
+gets them through :class:`~antnav.localization.tape_side.TapeSides`, which turns floor beyond the tape into
+"outside", so that it follows the tape's inner edge. That edge lies width/2 inside the map's rings: the
+path land navigation matches is traced at a point width/2 to the right of the sensor (towards the ring the
+robot keeps on its right), so that it lies on the rings again and the rigid fit is not biased inwards.
+
 Pure code: no clocks (time advances one ``config.period`` per step), randomness from the Generator given.
 """
 
@@ -38,6 +45,7 @@ from antnav.localization.land_navigation import LandNavigator, Match, MatchStatu
 from antnav.localization.odometry_calibration import OdometryCalibration
 from antnav.localization.particle_filter import ParticleFilter
 from antnav.localization.place_matcher import Place, PlaceMatch, PlaceMatcher, newest_part, path_length
+from antnav.localization.tape_side import TapeSideConfig, TapeSides, least_turning
 from antnav.localization.turning import Priors
 from antnav.localization.wall_follower import Command, Mode, WallFollower
 from antnav.localization.work import RandomWaypoints, boundary_approach
@@ -107,14 +115,20 @@ class Localizer:
         self.period = cfg.period
         filter_rng, work_rng = rng.spawn(2)
         self.wall_follower = WallFollower(cfg.wall_follower, cfg.period)
+        #: The follower's side memory on a tape boundary (None: a region boundary).
+        self.tape: TapeSides | None = None
+        if cfg.tape_width > 0.0:
+            self.tape = TapeSides(TapeSideConfig(cfg.tape_width, least_turning=least_turning(boundary)), cfg.period)
+        #: Where the traced boundary point sits in base_link: the sensor, or width/2 to its right on tape.
+        self.trace_offset = (self.sensor_offset[0], self.sensor_offset[1] - 0.5 * cfg.tape_width)
         self.dominant_points = DominantPoints(cfg.dominant_points)
         self.global_mode = cfg.method == Method.GLOBAL_MCL
         self.navigator: LandNavigator | PlaceMatcher | None = None
         if cfg.method == Method.PAPER:
-            self.navigator = LandNavigator(boundary, cfg.land_navigation, self.sensor_offset)
+            self.navigator = LandNavigator(boundary, cfg.land_navigation, self.trace_offset)
         elif not self.global_mode:
-            self.navigator = PlaceMatcher(boundary, cfg.places, self.sensor_offset)
-        self.filter = ParticleFilter(boundary, self.sensor_offset, cfg.particle_filter, filter_rng)
+            self.navigator = PlaceMatcher(boundary, cfg.places, self.trace_offset)
+        self.filter = ParticleFilter(boundary, self.sensor_offset, cfg.particle_filter, filter_rng, cfg.tape_width)
         self.work_pattern = RandomWaypoints(boundary, cfg.work, work_rng)
         self.calibration = OdometryCalibration(cfg.odometry, cfg.dominant_points)
         self.phase = Phase.SEARCH_BOUNDARY
@@ -154,7 +168,8 @@ class Localizer:
     # -- the one entry point --------------------------------------------------------------------------
     def step(self, odometry_delta: Any, binary_measurement: bool) -> tuple[Command, Estimate | None]:
         """Advance one period: odometry increment (dx, dy, dtheta) in the previous odometry frame and the
-        binary reading (True: sensor over the field). Returns the velocity command and the estimate."""
+        binary reading (True: sensor over the floor, i.e. over the field for a region boundary and off the
+        tape for a tape, localization.marking). Returns the velocity command and the estimate."""
         dx, dy, dtheta = self.calibration.correct(*(float(v) for v in odometry_delta))
         x, y, th = self._odom
         c, s = math.cos(th), math.sin(th)
@@ -164,12 +179,12 @@ class Localizer:
         self._odom = [x + c * dx - s * dy, y + s * dx + c * dy, heading]
         self.time += self.period
         self.steps += 1
-        inside = bool(binary_measurement)
-        self.measurement = inside
+        floor = bool(binary_measurement)
+        self.measurement = floor
         if self.filter_active:
             self.filter.predict((dx, dy, dtheta))
-            self.filter.update(inside)
-        self.command = self._control(inside)
+            self.filter.update(floor)
+        self.command = self._control(self._field_reading(floor))
         if self.phase not in (Phase.WORK, Phase.RETURN_TO_BOUNDARY):
             self._observe_boundary()
         if self.filter_active:
@@ -276,6 +291,24 @@ class Localizer:
         return state
 
     # -- control --------------------------------------------------------------------------------------
+    def _field_reading(self, floor: bool) -> bool:
+        """What the wall follower gets: the reading itself, or on tape the side memory's "over the field"."""
+        tape = self.tape
+        if tape is None:
+            return floor
+        if self.localized and self.steps % OUTSIDE_CHECK_STEPS == 0:
+            self._correct_tape_side(tape)
+        x, y, th = self._odom
+        ox, oy = self.sensor_offset
+        c, s = math.cos(th), math.sin(th)
+        return tape.step(floor, (x + c * ox - s * oy, y + s * ox + c * oy), th, self.wall_follower.mode == Mode.FOLLOW)
+
+    def _correct_tape_side(self, tape: TapeSides) -> None:
+        """Localized, the filter knows which side of the tape the sensor is on, unless it is near the tape."""
+        point = sensor_points(self.filter.estimate()[0], self.sensor_offset)
+        if float(self.boundary.distance_to_boundary(point)) > self.config.tape_width:
+            tape.set_beyond(not bool(self.boundary.contains(point)))
+
     def _control(self, inside: bool) -> Command:
         """The wall follower on the boundary, the work pattern or the way back away from it."""
         wf = self.wall_follower
@@ -308,13 +341,13 @@ class Localizer:
         if wf.mode != Mode.FOLLOW or self.time - self._contact_time < self.config.dominant_points.start_delay:
             return
         x, y, th = self._odom
-        ox, oy = self.sensor_offset
+        ox, oy = self.trace_offset
         c, s = math.cos(th), math.sin(th)
         sx, sy = x + c * ox - s * oy, y + s * ox + c * oy
         self._record_trace(sx, sy)
         new_dp = self.dominant_points.add((sx, sy))
         if self.config.odometry.learn:
-            self.calibration.observe_sensor(self.sensor_offset)
+            self.calibration.observe_sensor(self.trace_offset)
         if new_dp:
             self._last_corner = self.time
             self.dominant_points.drop_oldest(self._circumference, all_excess=self.config.method != Method.PAPER)
@@ -451,7 +484,7 @@ class Localizer:
         if self._first_estimate_pending():
             self._event("first_estimate", pose=pose, detail=detail)
         mean = self.filter.estimate()[0]
-        ring, arc = navigator.place_of(sensor_points(mean, self.sensor_offset))
+        ring, arc = navigator.place_of(sensor_points(mean, self.trace_offset))
         support = navigator.mass_near(match, ring, arc - path_length_after(self.trace, path))
         cfg = self.config.search
         far = compare_pose and math.dist(pose[:2], mean[:2]) > cfg.cross_check_distance

@@ -249,7 +249,8 @@ def sample_odometry_motion(
 
 
 class ParticleFilter:
-    """Weighted particle set over robot poses with a binary "sensor over the field" likelihood.
+    """Weighted particle set over robot poses with a binary "sensor over the field" likelihood (with a
+    tape boundary: "sensor off the tape", see ``tape_width``).
 
     Usage per 20 Hz step: ``predict(odometry_delta)`` then ``update(reading)``; read ``estimate()``,
     ``position_std``, ``heading_std`` for convergence and ``agreement`` for divergence.
@@ -261,6 +262,7 @@ class ParticleFilter:
         sensor_offset: tuple[float, float],
         config: ParticleFilterConfig | None,
         rng: np.random.Generator,
+        tape_width: float = 0.0,
     ) -> None:
         if not isinstance(rng, np.random.Generator):
             raise TypeError("ParticleFilter needs a numpy Generator (np.random.default_rng(seed)) for determinism")
@@ -271,6 +273,10 @@ class ParticleFilter:
         # shapely's prepared-polygon test is what BoundaryMap.contains uses; calling it directly on the
         # coordinate arrays skips the stacking. It beat a vectorised numpy even-odd test (see the benchmark).
         self._polygon = boundary.polygon
+        #: With a tape boundary the reading is "floor" off the tape: the prepared strip within width/2 of a
+        #: ring (BoundaryMap.tape_strip), tested the same indexed way as the polygon.
+        self.tape_width = float(tape_width)
+        self._strip = boundary.tape_strip(self.tape_width) if self.tape_width > 0.0 else None
         self._alphas = self.config.scaled_alphas
         self._particles: NDArray[np.float64] = np.zeros((0, 3))
         self._weights: NDArray[np.float64] = np.zeros(0)
@@ -428,16 +434,21 @@ class ParticleFilter:
             moved[:, 2] = wrap_angle(moved[:, 2] + (dtheta - self._drift * dx) / (1.0 + self._scale) - dtheta)
         self._set_state(moved, self._weights)
 
-    def sensor_inside(self) -> NDArray[np.bool_]:
-        """For each particle: would its sensor point be over the field (holes and boundary are outside)?"""
+    def sensor_reads_floor(self) -> NDArray[np.bool_]:
+        """For each particle: the noise-free reading its sensor point would give (localization.marking's
+        convention). A region: over the field (holes and boundary are outside). A tape: off the tape, i.e.
+        farther than width/2 from every ring, on either side."""
         s = sensor_points(self._particles, self.sensor_offset)
+        if self._strip is not None:
+            return ~shapely.contains_xy(self._strip, s[:, 0], s[:, 1])
         return shapely.contains_xy(self._polygon, s[:, 0], s[:, 1])
 
     def update(self, measurement: bool) -> None:
-        """Weight the particles by the binary reading, track ``agreement``, resample when ESS is low."""
+        """Weight the particles by the binary reading (True: floor, localization.marking), track
+        ``agreement``, resample when ESS is low. A particle whose predicted reading agrees gets w_hat."""
         cfg = self.config
         self._require_particles()
-        agrees = self.sensor_inside() == bool(measurement)
+        agrees = self.sensor_reads_floor() == bool(measurement)
         likelihood = np.where(agrees, cfg.w_hat, 1.0 - cfg.w_hat)
         predictive = float(np.dot(self._weights, likelihood))  # p(z | z_1:t-1) under the filter
         s = cfg.agreement_smoothing
@@ -539,6 +550,6 @@ class ParticleFilter:
             self._drift = self._drift - drift
             self._scale = (1.0 + self._scale) / (1.0 + scale) - 1.0
 
-    def predicted_inside_fraction(self) -> float:
-        """Weighted fraction of particles whose sensor point is over the field (diagnostic)."""
-        return float(np.dot(self._weights, self.sensor_inside()))
+    def predicted_floor_fraction(self) -> float:
+        """Weighted fraction of particles whose sensor point would read the floor (diagnostic)."""
+        return float(np.dot(self._weights, self.sensor_reads_floor()))

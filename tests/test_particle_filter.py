@@ -227,13 +227,13 @@ def split_filter(map1, **config):
 
 def test_update_agreeing_particles_gain_weight(map1):
     pf = split_filter(map1)
-    np.testing.assert_array_equal(pf.sensor_inside(), [True, True, False, False])
-    assert pf.predicted_inside_fraction() == pytest.approx(0.5)
+    np.testing.assert_array_equal(pf.sensor_reads_floor(), [True, True, False, False])
+    assert pf.predicted_floor_fraction() == pytest.approx(0.5)
     pf.update(True)
     # likelihoods 0.8, 0.8, 0.2, 0.2 with uniform prior -> 0.4, 0.4, 0.1, 0.1
     np.testing.assert_allclose(pf.weights, [0.4, 0.4, 0.1, 0.1])
     assert pf.agreement == pytest.approx(0.98 * 0.8 + 0.02 * 0.5)
-    assert pf.predicted_inside_fraction() == pytest.approx(0.8)
+    assert pf.predicted_floor_fraction() == pytest.approx(0.8)
     pf.update(True)  # accumulates: 0.4*0.8, 0.4*0.8, 0.1*0.2, 0.1*0.2 normalised
     np.testing.assert_allclose(pf.weights, np.array([0.32, 0.32, 0.02, 0.02]) / 0.68)
     assert pf.ess == pytest.approx(1 / np.sum((np.array([0.32, 0.32, 0.02, 0.02]) / 0.68) ** 2))
@@ -267,7 +267,7 @@ def test_low_ess_triggers_resampling_to_the_agreeing_particles(map1):
     assert pf.resample_count == 1
     np.testing.assert_array_equal(pf.weights, np.full(1000, 1e-3))
     # the inside cluster held 160/190 of the weight; systematic resampling copies it within one particle
-    assert pf.sensor_inside().mean() == pytest.approx(160.0 / 190.0, abs=1.5e-3)
+    assert pf.sensor_reads_floor().mean() == pytest.approx(160.0 / 190.0, abs=1.5e-3)
 
 
 def test_roughening_separates_resampled_copies(map1):
@@ -299,7 +299,7 @@ def test_sensor_inside_agrees_with_boundary_map_including_holes(holed_map):
     moved[:, :2] += np.random.default_rng(1).normal(0.0, 1.0, (5000, 2))  # some sensors end up outside
     pf.particles = moved
     expected = holed_map.contains(sensor_points(pf.particles, OFFSET))
-    np.testing.assert_array_equal(pf.sensor_inside(), expected)
+    np.testing.assert_array_equal(pf.sensor_reads_floor(), expected)
     assert 0.05 < expected.mean() < 0.95
 
 
