@@ -16,6 +16,8 @@ from antnav.cli.common import (
     SETTINGS_FILE,
     Group,
     Number,
+    boundary_option,
+    check_world_marking,
     cluster_client,
     cluster_option,
     family_kinds_option,
@@ -36,6 +38,7 @@ from antnav.firmware_mock.settings import Settings
 from antnav.hil.runtime import RunSettings
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.config import ConfigError, Method, make_config
+from antnav.localization.marking import REGION, BoundaryMarking
 from antnav.localization.particle_filter import MAX_PARTICLES
 
 
@@ -155,6 +158,7 @@ backend_options = settings_options(
     "paper's, (0.3 m, 0) ahead (default with --config: its [floor] spec's sensor)."
 )
 @world_options
+@boundary_option(default=None)
 @backend_options
 @click.option(
     "--kidnap",
@@ -188,6 +192,7 @@ def localization_command(
     cluster: str | None,
     sensor: str,
     world: WorldProfile,
+    boundary_marking: BoundaryMarking | None,
     backend: Settings,
     kidnap: float | None,
     track: float | None,
@@ -198,7 +203,8 @@ def localization_command(
     Success: localized within --timeout with position error < 0.3 m and heading error < 0.3 rad;
     false-confident: localized outside those bounds. Run i's seeds derive from (--seed, i) alone.
     The localizer gets the map, the nominal robot model and the nominal sensor offset, never the world's
-    values; the JSON's world object says which world ran and what it drew per run.
+    values; the JSON's world object says which world ran and what it drew per run, its boundary object
+    how the field was marked (--boundary).
     """
     from antnav.evaluation.bench import (
         LocalizationRun,
@@ -212,6 +218,8 @@ def localization_command(
     from antnav.evaluation.tracking import summarize_kidnap, summarize_tracking
 
     method_list, overrides, offset = _with_settings(settings, method_list, overrides, sensor)
+    marking = boundary_marking or (settings.marking if settings is not None else REGION)
+    check_world_marking(world, marking)
     methods = _methods(method_list)
     for method in methods:
         _check_overrides(method, overrides, boundary.name)
@@ -235,6 +243,7 @@ def localization_command(
             backend=backend,
             kidnap=kidnap,
             track=track,
+            marking=marking,
         )
         for method in methods
         for i in range(runs)
@@ -248,6 +257,7 @@ def localization_command(
         if work > 0.0:
             summary["work"] = summarize_work(mine)
         summary["world"] = summarize_world(mine, world)
+        summary["boundary"] = marking.as_dict()
         summary["backend"] = {"name": backend.name, "settings": backend.as_dict}
         if specs[0].track_time > 0.0:
             summary["tracking"] = summarize_tracking([r.tracking for r in mine])
@@ -314,8 +324,7 @@ def _localization_table(summaries: list[dict[str, Any]]) -> str:
     )
     first = summaries[0]
     lines = [
-        f"map {first['map']}, {first['runs']} runs, noise {first['noise']:g}, seed {first['seed']}, "
-        f"world {first['world']['name']}, backend {first['backend']['name']}",
+        f"world {first['world']['name']}, boundary {first['boundary']['spec']}, backend {first['backend']['name']}",
         header,
         "-" * len(header),
     ]

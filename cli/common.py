@@ -519,6 +519,47 @@ ROBOT_TIMEOUT = Checked("SECONDS|none", _robot_timeout)
 
 
 # -- simulated runs: the sensor, the cluster, progress and JSON ----------------------------------------------
+def _marking(text: str) -> Any:
+    from antnav.localization.marking import parse_marking
+
+    return parse_marking(text)
+
+
+#: ``--boundary region|line:WIDTH``: how the field's boundary is marked (localization.marking).
+MARKING = Checked("region|line:WIDTH", _marking)
+
+
+def boundary_option(default: str | None = "region") -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """``--boundary``: a change of floor (``region``) or a tape WIDTH metres wide (``line:0.05``); the command
+    gets ``boundary_marking``, a BoundaryMarking (None when ``default`` is None and the option not given)."""
+    return click.option(
+        "--boundary",
+        "boundary_marking",
+        type=MARKING,
+        default=default,
+        show_default=default is not None,
+        help="How the boundary is marked: region (floor changes at the map's rings) or line:WIDTH (tape of "
+        "WIDTH metres centred on them, e.g. line:0.05): the world renders it, the wall follower follows the "
+        "tape's inner edge, the filter reads 'tape' within WIDTH/2 of a ring.",
+    )
+
+
+def check_world_marking(world: Any, marking: Any) -> None:
+    """The world can show the marking (a create2 tape must differ from the floor); a usage error if not."""
+    from antnav.firmware_mock.profiles import check_marking
+    from antnav.firmware_mock.settings import SettingError
+
+    try:
+        check_marking(world, marking)
+    except SettingError as exc:
+        raise click.UsageError(str(exc)) from None
+
+
+def marking_overrides(marking: Any) -> list[str]:
+    """The localizer overrides that tell it the marking (a tape's width; none for a region)."""
+    return [f"tape_width={marking.width!r}"] if marking is not None and marking.tape else []
+
+
 def sensor_position_option(help: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """``--sensor``: where a simulated robot's binary sensor sits, a Create 2 cliff sensor (by default
     `antnav run`'s) or the paper's; the command gets the name (see :func:`sensor_offset`)."""

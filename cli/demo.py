@@ -21,10 +21,13 @@ from antnav.cli.common import (
     OUTPUT_FILE,
     POSITIVE,
     SEED,
+    boundary_option,
+    check_world_marking,
     drawn_text,
     foxglove_option,
     json_option,
     map_option,
+    marking_overrides,
     output_file_problem,
     overwrite_option,
     robot_id_option,
@@ -36,6 +39,7 @@ from antnav.firmware_mock.profiles import WorldProfile
 from antnav.hil.loop import LoopResult
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.geometry import wrap_angle
+from antnav.localization.marking import BoundaryMarking
 from antnav.transport.zenoh_bus import open_loop_bus
 
 #: Fast enough that a localization (a few hundred robot seconds) takes well under a minute of wall time
@@ -188,6 +192,7 @@ def errors(result: LoopResult, truth_pose: Any) -> dict[str, Any]:
 )
 @foxglove_option
 @world_options
+@boundary_option()
 @json_option
 def command(
     boundary: BoundaryMap,
@@ -201,13 +206,17 @@ def command(
     timeout: float,
     foxglove_address: tuple[str, int] | None,
     world: WorldProfile,
+    boundary_marking: BoundaryMarking,
     as_json: bool,
 ) -> int:
-    """Run the mock robot on a pseudo-terminal and localize it through the serial driver."""
+    """Run the mock robot on a pseudo-terminal and localize it through the serial driver (on a field marked
+    by tape with --boundary line:WIDTH: the mock renders it, the localizer is told)."""
+    check_world_marking(world, boundary_marking)
     record_path = record or default_record_path(boundary.name)
     options = RunOptions(
         boundary=boundary,
         robot_id=robot_id,
+        overrides=tuple(marking_overrides(boundary_marking)),
         seed=seed,
         record=record_path,
         overwrite=overwrite,
@@ -225,7 +234,16 @@ def command(
             bus = stack.enter_context(open_loop_bus(robot_id, zenoh_config, "antnav demo"))  # before the robot
             live = stack.enter_context(live_server(foxglove_address, boundary, robot_id))
             handle = stack.enter_context(
-                serve_mock(boundary, transport="pty", speed=speed, noise=0.1, seed=seed, faults=faults, world=world)
+                serve_mock(
+                    boundary,
+                    transport="pty",
+                    speed=speed,
+                    noise=0.1,
+                    seed=seed,
+                    faults=faults,
+                    world=world,
+                    marking=boundary_marking,
+                )
             )
             track = TruthTrack()
             handle.add_truth_listener(track)
@@ -233,7 +251,7 @@ def command(
             drawn = handle.world.drawn(robot.sensor_offset)
             world_info = {"name": world.name, "settings": world.as_dict, "drawn": drawn}
             mock_info = {"speed": speed, "faults": faults, "seed": seed, "world": world_info}
-            info = {"mock": mock_info, "floor": DEMO_FLOOR_SPEC}
+            info = {"mock": mock_info, "floor": DEMO_FLOOR_SPEC, "boundary_marking": str(boundary_marking)}
             result = execute(robot, options, backend="mock-pty", truth=track.at, extra_info=info, bus=bus, live=live)
         # The truth when the sample of the final estimate was sent, not when it was read or the loop stopped.
         last = result.last

@@ -22,6 +22,8 @@ from antnav.cli.common import (
     FRACTION,
     OUTPUT_FILE,
     POSITIVE,
+    boundary_option,
+    check_world_marking,
     drawn_text,
     map_option,
     robot_id_option,
@@ -35,6 +37,7 @@ from antnav.firmware_mock.profiles import WorldProfile
 from antnav.firmware_mock.sensors import CanLineSensorConfig
 from antnav.firmware_mock.server import MockHandle, serve_mock
 from antnav.localization.boundary_map import BoundaryMap
+from antnav.localization.marking import BoundaryMarking
 
 #: Truth goes out on Zenoh at most this often (wall seconds), however fast robot time runs.
 ZENOH_TRUTH_INTERVAL = 0.05
@@ -178,6 +181,7 @@ def _serve_until_signalled(mock: MockHandle) -> None:
 )
 @click.option("--zenoh", "use_zenoh", is_flag=True, help="Publish the truth on Zenoh (antnav/<robot-id>/truth).")
 @world_options
+@boundary_option()
 @robot_id_option("mock")
 @zenoh_config_option
 def command(
@@ -198,12 +202,17 @@ def command(
     can_config: CanLineSensorConfig | None,
     use_zenoh: bool,
     world: WorldProfile,
+    boundary_marking: BoundaryMarking,
     robot_id: str,
     zenoh_config: Path | None,
 ) -> int:
-    """Serve a simulated Create 2 (Open Interface over a pty or TCP) until Ctrl-C; prints the port first."""
+    """Serve a simulated Create 2 (Open Interface over a pty or TCP) until Ctrl-C; prints the port first.
+
+    With ``--boundary line:WIDTH`` the field is marked by tape: the cliff sensors see the tape's level
+    within WIDTH/2 of the map's rings and the floor's everywhere else (give `antnav run` the same option)."""
     if sum((use_pty, tcp_port is not None, rfc2217_port is not None)) > 1:
         raise click.UsageError("choose one of --pty, --tcp and --rfc2217")
+    check_world_marking(world, boundary_marking)
     transport = "tcp" if tcp_port is not None else "rfc2217" if rfc2217_port is not None else "pty"
     firmware = FirmwareConfig(baud=int(baud), home_base=home_base, charging_sources=INTERNAL_CHARGER if charger else 0)
     with ExitStack() as stack:
@@ -227,6 +236,7 @@ def command(
                     firmware=firmware,
                     brc_line=None if brc_line == "none" else brc_line,
                     world=world,
+                    marking=boundary_marking,
                 )
             )
         except ValueError as exc:
@@ -239,7 +249,7 @@ def command(
             click.echo(f"zenoh: {', '.join(bus.listen_endpoints)} (antnav/{robot_id}/truth)")
         click.get_text_stream("stdout").flush()
         click.echo(
-            f"antnav mock: {boundary.name} at speed {speed:g}, seed {seed}, world {world.name}"
+            f"antnav mock: {boundary.name} ({boundary_marking}) at speed {speed:g}, seed {seed}, world {world.name}"
             f"{drawn_text(mock.world.drawn())}; Ctrl-C to stop",
             err=True,
         )

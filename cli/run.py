@@ -21,11 +21,13 @@ from antnav.cli.common import (
     SETTINGS_FILE,
     SETTINGS_OUTPUT,
     baud_option,
+    boundary_option,
     brc_option,
     check_brc,
     foxglove_option,
     json_option,
     map_option,
+    marking_overrides,
     max_speed_option,
     overrides_option,
     overwrite_option,
@@ -52,6 +54,7 @@ from antnav.hil.runtime import (
 from antnav.hil.state import TickRecord
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.config import ConfigError, Method, make_config
+from antnav.localization.marking import BoundaryMarking
 from antnav.transport.foxglove_live import LiveServer, LiveServerError
 from antnav.transport.zenoh_bus import Bus, BusError, RobotIdInUse, open_loop_bus, remote_control_problem
 
@@ -362,6 +365,7 @@ def config_option(help: str) -> Callable[[Callable[..., Any]], Callable[..., Any
     help="Accept pause/resume/stop on antnav/<robot-id>/command (stop is always honoured then); needs a "
     "--zenoh-config that authenticates peers and denies by default (docs/remote-control.md).",
 )
+@boundary_option(default=None)
 @foxglove_option
 @json_option
 def command(
@@ -384,21 +388,24 @@ def command(
     overrides: tuple[str, ...],
     seed: int,
     allow_remote_control: bool,
+    boundary_marking: BoundaryMarking | None,
     foxglove_address: tuple[str, int] | None,
     as_json: bool,
 ) -> int:
     """Localize a Create 2 on MAP; exit 0 once localized (1 on --timeout with localized: false, and when the
-    robot refuses: on its charger, a safety stop)."""
+    robot refuses: on its charger, a safety stop). A field marked by tape: --boundary line:WIDTH (or
+    ``[floor] boundary = "line:0.05"`` in the --config file); the floor sensor's "field" side is the floor."""
     if timeout is None and click.get_current_context().get_parameter_source("timeout") == ParameterSource.DEFAULT:
         timeout = DEFAULT_TIMEOUT if until == "localized" else None
     check_brc(port, brc)
     settings = settings or RunSettings()
     floor = sensor or parse_floor_spec(settings.floor_spec or DEFAULT_FLOOR_SPEC)  # the file's was checked
+    marking = boundary_marking or settings.marking
     options = RunOptions(
         boundary=boundary,
         robot_id=robot_id,
         method=method or settings.method or DEFAULT_METHOD,
-        overrides=(*settings.overrides, *overrides),
+        overrides=(*settings.overrides, *marking_overrides(marking), *overrides),
         seed=seed,
         record=record,
         overwrite=overwrite,
@@ -418,7 +425,15 @@ def command(
             live_server(foxglove_address, boundary, robot_id) as live,
             Create2(port, floor=floor, baud=baud, brc=brc, max_speed=max_speed) as robot,
         ):
-            info = {"port": port, "floor": str(floor), "baud": baud, "brc": brc, "max_speed": max_speed, "dock": dock}
+            info = {
+                "port": port,
+                "floor": str(floor),
+                "boundary_marking": str(marking),
+                "baud": baud,
+                "brc": brc,
+                "max_speed": max_speed,
+                "dock": dock,
+            }
             try:
                 result = execute(robot, options, backend="create2", extra_info=info, bus=bus, live=live)
             except LowBattery:

@@ -19,6 +19,7 @@ import numpy as np
 from antnav.driver.floor_signal import DEFAULT_CLIFF_SENSOR
 from antnav.inputs import InputFileError, read_text_file
 from antnav.localization.boundary_map import BoundaryMap, MapError, map_from_geojson
+from antnav.localization.marking import REGION, BoundaryMarking, MarkingError, parse_marking
 
 DEFAULT_FLOOR_SPEC = f"cliff:{DEFAULT_CLIFF_SENSOR}"
 DEFAULT_METHOD = "antnav"
@@ -30,11 +31,13 @@ class SettingsError(ValueError):
 
 @dataclass(frozen=True)
 class RunSettings:
-    """The ``--config`` TOML file: ``[floor] spec = "cliff:right:threshold=..."`` and ``[localizer]`` overrides."""
+    """The ``--config`` TOML file: ``[floor] spec = "cliff:right:threshold=..."``, ``[floor] boundary =
+    "line:0.05"`` (a field marked by tape, localization.marking) and ``[localizer]`` overrides."""
 
     floor_spec: str | None = None
     method: str | None = None
     overrides: tuple[str, ...] = ()
+    marking: BoundaryMarking = REGION
 
 
 def _flatten(table: dict[str, Any], prefix: str = "") -> list[str]:
@@ -97,6 +100,13 @@ def load_settings(path: str | Path | None) -> RunSettings:
             parse_floor_spec(spec)
         except ValueError as exc:
             raise SettingsError(f"{where}: [floor] spec: {exc}") from None
+    boundary = floor.get("boundary", "region")
+    if not isinstance(boundary, str):
+        raise SettingsError(f'{where}: [floor] boundary must be a string like "region" or "line:0.05"')
+    try:
+        marking = parse_marking(boundary)
+    except MarkingError as exc:
+        raise SettingsError(f"{where}: [floor] boundary: {exc}") from None
     method = localizer.pop("method", None)
     if method is not None and method not in [m.value for m in Method]:
         choices = ", ".join(m.value for m in Method)
@@ -107,7 +117,7 @@ def load_settings(path: str | Path | None) -> RunSettings:
         apply_overrides(LocalizerConfig(), overrides)
     except ConfigError as exc:
         raise SettingsError(f"{where}: [odometry] or [localizer] {exc}") from None
-    return RunSettings(floor_spec=spec, method=method, overrides=overrides)
+    return RunSettings(floor_spec=spec, method=method, overrides=overrides, marking=marking)
 
 
 def save_calibration(path: Path, calibration: dict[str, Any], note: str) -> None:
