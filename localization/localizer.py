@@ -63,6 +63,8 @@ def path_length_after(trace: NDArray[np.float64], path: NDArray[np.float64]) -> 
 
 #: Check whether the estimate left the field every this many steps (a shapely call; 0.5 s at 20 Hz).
 OUTSIDE_CHECK_STEPS = 10
+#: On tape, a filter whose cloud is narrower than this (m) corrects the wall follower's side memory.
+TAPE_SIDE_POSITION_STD = 0.2
 
 
 class Phase(StrEnum):
@@ -296,7 +298,7 @@ class Localizer:
         tape = self.tape
         if tape is None:
             return floor
-        if self.localized and self.steps % OUTSIDE_CHECK_STEPS == 0:
+        if self.filter_active and self.steps % OUTSIDE_CHECK_STEPS == 0:
             self._correct_tape_side(tape)
         x, y, th = self._odom
         ox, oy = self.sensor_offset
@@ -304,7 +306,9 @@ class Localizer:
         return tape.step(floor, (x + c * ox - s * oy, y + s * ox + c * oy), th, self.wall_follower.mode == Mode.FOLLOW)
 
     def _correct_tape_side(self, tape: TapeSides) -> None:
-        """Localized, the filter knows which side of the tape the sensor is on, unless it is near the tape."""
+        """A narrow cloud knows which side of the tape the sensor is on, unless it is near the tape."""
+        if self.filter.position_std > TAPE_SIDE_POSITION_STD:
+            return
         point = sensor_points(self.filter.estimate()[0], self.sensor_offset)
         if float(self.boundary.distance_to_boundary(point)) > self.config.tape_width:
             tape.set_beyond(not bool(self.boundary.contains(point)))

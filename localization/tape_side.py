@@ -20,7 +20,8 @@ through to the other side (a *crossing*, which flips the side). A crossing needs
   out over the same edge needs a turn, and the follower turns left on the tape, so a bounce bulges right
   by the depth it reached;
 * while following (for ``settle_time``, so that the direction means something), a displacement across the
-  tape of at least ``crossing_across`` of the width, the tape's direction being the robot's heading
+  tape of at least ``crossing_across`` of the width (plus ``direction_error`` times the displacement along
+  it), the tape's direction being the robot's heading
   averaged over ``direction_time`` seconds of following (the wiggle averages out). A long shallow visit
   along the edge is straight too, but runs along the tape. The follower turns on the tape, so a crossing
   while following may bulge up to ``following_bounce_depth`` of the width.
@@ -72,8 +73,11 @@ class TapeSideConfig:
     #: the second) ...
     bounce_depth: float = 0.1
     following_bounce_depth: float = 0.2
-    #: ... and, while following, it moved across the tape's direction by at least this fraction of the width.
+    #: ... and, while following, it moved across the tape's direction by at least this fraction of the width,
+    #: plus this much per metre along it (the heading average is a few degrees off the tape's direction, and
+    #: a long visit along the edge drifts across it by as much).
     crossing_across: float = 0.4
+    direction_error: float = 0.1
     #: The most negative turn (rad) along any stretch of the rings the follower follows (least_turning);
     #: -inf: no check.
     least_turning: float = -math.inf
@@ -195,7 +199,9 @@ class TapeSides:
             return bulge < cfg.bounce_depth * cfg.width
         dx, dy = self._direction
         across = abs(chord[0] * dy - chord[1] * dx)
-        return bulge < cfg.following_bounce_depth * cfg.width and across >= cfg.crossing_across * cfg.width
+        along = abs(chord[0] * dx + chord[1] * dy)
+        needed = cfg.crossing_across * cfg.width + cfg.direction_error * along
+        return bulge < cfg.following_bounce_depth * cfg.width and across >= needed
 
 
 def least_turning(boundary: BoundaryMap) -> float:
