@@ -135,7 +135,7 @@ class TapeSides:
             if self.on_tape:
                 self._leave(self._candidate or point)
             else:
-                self._enter(self._candidate or point, following)
+                self._enter(self._candidate or point, point, following)
             self._candidate = None
         if sees_tape:
             return False
@@ -170,9 +170,10 @@ class TapeSides:
         self.beyond = not self.beyond
         self._turned = 0.0
 
-    def _enter(self, point: tuple[float, float], following: bool) -> None:
+    def _enter(self, point: tuple[float, float], current: tuple[float, float], following: bool) -> None:
+        """A visit began at ``point``, the first of the tape readings in a row; ``current`` is the latest."""
         self.on_tape = True
-        self._path = [point]
+        self._path = [point] if current == point else [point, current]
         self._entered_following = following and self._following_for >= self.config.settle_time
 
     def _leave(self, point: tuple[float, float]) -> None:

@@ -1,0 +1,269 @@
+"""Tape boundaries (``--boundary line:WIDTH``): the marking, the worlds' rendering, the filter's sensor model,
+the wall follower's side memory, and the bench and mock options."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from antnav.cli.main import main
+from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
+from antnav.evaluation.bench import LocalizationRun, localization_run
+from antnav.firmware_mock.profiles import PAPER, world_profile
+from antnav.firmware_mock.sensors import CliffSensorConfig, CliffSensors
+from antnav.firmware_mock.server import build_session
+from antnav.firmware_mock.world import build_world
+from antnav.localization.boundary_map import BoundaryMap, load_map
+from antnav.localization.geometry import rotation, sensor_points
+from antnav.localization.marking import REGION, MarkingError, parse_marking
+from antnav.localization.particle_filter import ParticleFilter, ParticleFilterConfig
+from antnav.localization.tape_side import TapeSideConfig, TapeSides, least_turning
+
+TAPE = parse_marking("line:0.05")
+FRONT_RIGHT = CLIFF_SENSOR_POSITIONS["front-right"]
+#: A create2 world without errors, disturbances or noise: the floor's and the tape's levels exactly.
+IDEAL_CREATE2 = (
+    "wheel_base_error=0",
+    "wheel_radius_error=0",
+    "slip=0",
+    "speed_noise=0",
+    "sensor_mount_error=0",
+    "survey_error=0",
+    "patches=0",
+    "shadows=0",
+    "wet_stripes=0",
+    "reflectance_variation=0",
+    "signal_sigma=0",
+)
+
+
+@pytest.fixture(scope="module")
+def field():
+    return load_map("paper-map-1")
+
+
+@pytest.fixture(scope="module")
+def holed():
+    square = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
+    hole = np.array([[4.0, 4.0], [4.0, 6.0], [6.0, 6.0], [6.0, 4.0]])  # clockwise, as holes are stored
+    return BoundaryMap("holed", square, (hole,))
+
+
+def pose_with_sensor_at(point, heading=-math.pi / 2, offset=FRONT_RIGHT):
+    """The robot pose (x, y, theta) that puts the sensor at ``offset`` on ``point``."""
+    xy = np.asarray(point, dtype=float) - rotation(heading) @ np.asarray(offset)
+    return np.array([xy[0], xy[1], heading])
+
+
+# -- the marking ------------------------------------------------------------------------------------------
+def test_the_marking_parses_region_and_tape_widths():
+    assert parse_marking("region") is REGION and not REGION.tape
+    assert parse_marking("line:0.05").width == 0.05 and parse_marking(" LINE:0.1 ").width == 0.1
+    assert TAPE.as_dict() == {"kind": "line", "width": 0.05, "spec": "line:0.05"}
+    assert parse_marking(TAPE.spec) == TAPE
+
+
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        ("line:0", "must be positive"),
+        ("line:-1", "must be positive"),
+        ("line:abc", "is not a number"),
+        ("line:nan", "must be positive"),
+        ("line:", "has no tape width"),
+        ("line:0.01", "narrower than 0.02 m"),
+        ("line:0.5", "use --boundary region"),
+        ("tape:0.05", "unknown boundary kind"),
+        ("region:1", "unknown boundary kind"),
+    ],
+)
+def test_bad_markings_name_the_problem_and_the_fix(text, fragment):
+    with pytest.raises(MarkingError, match=fragment) as caught:
+        parse_marking(text)
+    assert "\n" not in str(caught.value)
+
+
+# -- the world renders the tape ---------------------------------------------------------------------------
+def test_the_tape_is_within_half_its_width_of_every_ring_holes_included(holed):
+    points = np.random.default_rng(1).uniform(-1.0, 11.0, (20_000, 2))
+    near = holed.distance_to_boundary(points) <= 0.025
+    np.testing.assert_array_equal(holed.on_tape(points, 0.05), near)
+    assert near.sum() > 100  # the sample does reach the tape, around the hole too
+    on_hole_ring = np.array([[5.0, 4.01], [5.0, 3.99], [5.0, 4.03]])
+    np.testing.assert_array_equal(holed.reads_floor(on_hole_ring, 0.05), [False, False, True])
+    np.testing.assert_array_equal(holed.reads_floor(on_hole_ring), holed.contains(on_hole_ring))
+
+
+@pytest.mark.parametrize(
+    ("across", "floor"), [(0.0, False), (0.02, False), (-0.02, False), (0.03, True), (-0.03, True)]
+)
+def test_the_paper_world_reads_tape_on_the_tape_and_floor_on_both_sides(field, across, floor):
+    # The edge y = 0 of paper-map-1: +across is inside the field.
+    pose = pose_with_sensor_at((5.0, across))
+    world = build_world(PAPER, field, np.random.default_rng(0), 0.0, start=pose, marking=TAPE)
+    assert world.reads_floor(FRONT_RIGHT) is floor
+    assert world.binary_reading(FRONT_RIGHT) is floor
+    assert world.inside(FRONT_RIGHT) is (across > 0.0)  # the field itself is still the polygon
+    sensors = CliffSensors(CliffSensorConfig(sigma=0.0, noise_factor=0.0), np.random.default_rng(0))
+    reading = sensors.read(world)
+    front_right = 2  # CLIFF_ORDER
+    assert reading.signals[front_right] == (2600 if floor else 700)
+    assert reading.inside[front_right] is floor
+
+
+def test_the_create2_world_shows_the_darker_tape_level_on_the_tape_and_the_floor_beyond_it(field):
+    profile = world_profile("create2", IDEAL_CREATE2)
+    config = CliffSensorConfig(noise_factor=0.0)
+    signals = {}
+    for across in (0.1, 0.0, -0.1):
+        world = build_world(
+            profile, field, np.random.default_rng(0), 0.0, start=pose_with_sensor_at((5.0, across)), marking=TAPE
+        )
+        values, floor = world.cliff_signals(np.array([FRONT_RIGHT]), config, np.random.default_rng(0))
+        signals[across] = (int(values[0]), bool(floor[0]), world.binary_reading(FRONT_RIGHT))
+    assert signals == {0.1: (2600, True, True), 0.0: (300, False, False), -0.1: (2600, True, True)}
+
+
+def test_the_mock_renders_the_tape_with_the_create2_tape_level_as_its_cliff_threshold(field):
+    profile = world_profile("create2", IDEAL_CREATE2)
+    session = build_session(field, seed=0, start=pose_with_sensor_at((5.0, 0.0)), world=profile, marking=TAPE)
+    config = session.robot.cliff_sensors.config
+    assert (config.field_level, config.outside_level) == (2600.0, 300.0)
+    assert session.robot.world.reads_floor(FRONT_RIGHT) is False
+
+
+# -- the particle filter's sensor model --------------------------------------------------------------------
+def test_a_tape_reading_is_likely_only_for_particles_with_the_sensor_on_the_tape(field):
+    pf = ParticleFilter(field, FRONT_RIGHT, ParticleFilterConfig(n_particles=4), np.random.default_rng(0), 0.05)
+    pf.seed_gaussian((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), n=4)
+    # sensor on the tape, 0.2 m inside, 0.2 m outside (past the tape), and on the tape at another edge
+    pf.particles = np.array(
+        [
+            pose_with_sensor_at((5.0, 0.0)),
+            pose_with_sensor_at((5.0, 0.2)),
+            pose_with_sensor_at((5.0, -0.2)),
+            pose_with_sensor_at((0.01, 5.0), heading=math.pi),
+        ]
+    )
+    np.testing.assert_array_equal(pf.sensor_reads_floor(), [False, True, True, False])
+    pf.update(False)  # "tape": likelihood w_hat = 0.8 where the sensor is on it, 0.2 elsewhere
+    np.testing.assert_allclose(pf.weights, [0.4, 0.1, 0.1, 0.4])
+    assert pf.predicted_floor_fraction() == pytest.approx(0.2)
+
+
+def test_the_filter_asks_the_same_question_as_the_world(holed):
+    rng = np.random.default_rng(3)
+    pf = ParticleFilter(holed, FRONT_RIGHT, ParticleFilterConfig(n_particles=5000), rng, 0.05)
+    pf.seed_uniform()
+    sensors = sensor_points(pf.particles, FRONT_RIGHT)
+    np.testing.assert_array_equal(pf.sensor_reads_floor(), holed.reads_floor(sensors, 0.05))
+
+
+# -- the wall follower's side memory ------------------------------------------------------------------------
+def feed(sides, path, floors, headings, following):
+    """Step ``sides`` along sensor points with their raw readings and robot headings; the last field reading."""
+    out = None
+    for point, floor, heading in zip(path, floors, headings, strict=True):
+        out = sides.step(floor, tuple(point), heading, following)
+    return out
+
+
+def straight(start, heading, step, n):
+    return np.asarray(start) + np.outer(np.arange(n) * step, [math.cos(heading), math.sin(heading)])
+
+
+def test_driving_straight_through_the_tape_is_a_crossing_both_ways():
+    sides = TapeSides(TapeSideConfig(0.05), 0.05)
+    # the tape is y in [-0.025, 0.025]; searching downwards from y = 0.2 at 1.5 cm per reading
+    path = straight((0.0, 0.2), -math.pi / 2, 0.015, 40)
+    floors = np.abs(path[:, 1]) > 0.025
+    assert feed(sides, path, floors, [-math.pi / 2] * 40, following=False) is False
+    assert sides.beyond and sides.crossings == 1
+    back = straight(path[-1], math.pi / 2, 0.015, 40)
+    assert feed(sides, back, np.abs(back[:, 1]) > 0.025, [math.pi / 2] * 40, following=False) is True
+    assert not sides.beyond and sides.crossings == 2
+
+
+def test_two_noisy_tape_readings_are_no_crossing():
+    sides = TapeSides(TapeSideConfig(0.05), 0.05)
+    path = straight((0.0, 1.0), -math.pi / 2, 0.015, 10)
+    floors = [True, True, False, False, True, True, True, True, True, True]
+    assert feed(sides, path, floors, [-math.pi / 2] * 10, following=False) is True
+    assert not sides.beyond and sides.crossings == 0
+
+
+def test_a_visit_that_turns_back_out_of_the_tape_while_following_is_a_bounce():
+    sides = TapeSides(TapeSideConfig(0.05), 0.05)
+    # following along +x just inside the tape (y = 0.035) long enough for the heading average to settle
+    run_in = straight((-1.2, 0.035), 0.0, 0.015, 80)
+    feed(sides, run_in, [True] * 80, [0.0] * 80, following=True)
+    # an arc of radius 0.5 m that dips 1.5 cm into the tape and comes back out over the same edge
+    angles = np.linspace(-0.35, 0.35, 40)  # the heading along the arc: it turns left
+    arc = np.c_[0.5 * np.sin(angles), 0.51 - 0.5 * np.cos(angles)]  # lowest at y = 0.01, ends at y = 0.04
+    floors = np.abs(arc[:, 1]) > 0.025
+    assert not floors.all() and floors[0] and floors[-1]
+    assert feed(sides, arc, floors, angles, following=True) is True
+    assert not sides.beyond and sides.crossings == 0
+
+
+def test_turning_right_more_than_the_map_ever_does_means_following_the_tapes_outer_edge(field):
+    assert least_turning(field) == pytest.approx(-math.pi / 2)  # paper-map-1's one reflex corner
+    assert least_turning(load_map("paper-map-2")) == pytest.approx(-math.pi)
+    sides = TapeSides(TapeSideConfig(0.05, least_turning=least_turning(field)), 0.05)
+    headings = np.linspace(0.0, -2.5, 200)  # a slow right turn of 2.5 rad while following on the floor
+    path = np.zeros((200, 2))
+    results = [sides.step(True, tuple(p), h, True) for p, h in zip(path, headings, strict=True)]
+    turned_at = results.index(False)  # the floor is now "outside": the side flipped
+    assert headings[turned_at] < -math.pi / 2 - 0.75 + 0.02
+    assert sides.beyond
+
+
+def test_after_a_forced_crossing_of_the_whole_tape_the_follower_comes_back_to_the_inner_edge(field):
+    """Searching straight out of the field over the tape: the follower notices it crossed, turns back over the
+    tape and follows its inner edge (the sensor within a few centimetres inside the tape's inner edge)."""
+    start = pose_with_sensor_at((5.0, 0.5), heading=-math.pi / 2)
+    run = LocalizationRun(
+        "paper-map-1", "antnav", 0.0, 0, 0, timeout=30.0, sensor_offset=FRONT_RIGHT, marking=TAPE, start=tuple(start)
+    )
+    seen = []
+
+    def instrument(localizer, world):
+        step = localizer.step
+
+        def observed(delta, reading):
+            out = step(delta, reading)
+            p = world.sensor_position(FRONT_RIGHT)
+            seen.append((world.time, float(p[1]), localizer.tape.beyond))
+            return out
+
+        localizer.step = observed
+
+    localization_run(run, instrument)
+    times, ys, beyond = (np.array(c) for c in zip(*seen, strict=True))
+    crossed = np.flatnonzero(ys < -0.025)
+    assert crossed.size and beyond[crossed[0] + 3]  # past the tape, it knows
+    late = times > 15.0
+    assert not beyond[late].any()
+    assert np.all(ys[late] > -0.03) and np.median(ys[late]) == pytest.approx(0.025, abs=0.03)
+
+
+# -- the bench and the CLI ---------------------------------------------------------------------------------
+def test_the_bench_json_says_which_boundary_it_ran(capsys):
+    args = ["bench", "localization", "--runs", "1", "--timeout", "30", "--processes", "1", "--json"]
+    assert main([*args, "--boundary", "line:0.05"]) == 0
+    assert json.loads(capsys.readouterr().out)["boundary"] == {"kind": "line", "width": 0.05, "spec": "line:0.05"}
+    assert main(args) == 0
+    assert json.loads(capsys.readouterr().out)["boundary"]["kind"] == "region"
+
+
+@pytest.mark.slow
+def test_the_bench_localizes_on_taped_paper_map_2():
+    """Runs 0-4 of seed 0 (the bench's defaults), 10 % noise: some localize correctly, none wrongly."""
+    results = [
+        localization_run(LocalizationRun("paper-map-2", "antnav", 0.1, 0, i, sensor_offset=FRONT_RIGHT, marking=TAPE))
+        for i in range(5)
+    ]
+    assert any(r.success for r in results)
