@@ -76,6 +76,22 @@ CREATE2_SETTINGS: tuple[Setting, ...] = (
     Setting("burst_time", 0.5, 0.01, 60.0, "mean burst duration, s"),
 )
 
+#: ``--world-set`` assignments that make the create2 world ideal: no wheel, mounting or survey errors, no
+#: slip, no floor disturbances, one exact level per surface (tests turn single errors back on).
+IDEAL_CREATE2: tuple[str, ...] = (
+    "wheel_base_error=0",
+    "wheel_radius_error=0",
+    "slip=0",
+    "speed_noise=0",
+    "sensor_mount_error=0",
+    "survey_error=0",
+    "patches=0",
+    "shadows=0",
+    "wet_stripes=0",
+    "reflectance_variation=0",
+    "signal_sigma=0",
+)
+
 PROFILE_SETTINGS: dict[str, tuple[Setting, ...]] = {"paper": (), "create2": CREATE2_SETTINGS}
 
 

@@ -41,6 +41,8 @@ def _files(root: Path) -> dict[str, str]:
         "method-magic.toml": '[localizer]\nmethod = "magic"\n',
         "broken.toml": "[floor\n",
         "zenoh-bad.json5": "{ mode: 'nonsense', }",
+        "boundary-wide.toml": '[floor]\nboundary = "line:2"\n',
+        "boundary-number.toml": "[floor]\nboundary = 0.05\n",
     }
     paths = {}
     for name, text in docs.items():
@@ -218,6 +220,24 @@ CASES: list[tuple[list[str], str]] = [
     (["bench", "localization", "--plot", "/dev/full"], "is not a folder"),
     (["bench", "localization", "--map", "@digits.geojson"], "coordinates are not numbers"),
     (["bench", "wall-follower", "--timeout", "nan"], "'nan' is not a finite number"),
+    # tape boundaries: the same check on every command that takes --boundary, and in a settings file
+    (["bench", "localization", "--boundary", "line:0"], "tape width 0 m in 'line:0' must be positive"),
+    (["bench", "localization", "--boundary", "line:abc"], "tape width 'abc' in 'line:abc' is not a number"),
+    (["bench", "localization", "--boundary", "line:-1"], "must be positive: give region or line:WIDTH"),
+    (["bench", "localization", "--boundary", "line:0.5"], "wider than 0.3 m"),
+    (["bench", "localization", "--boundary", "line:0.01"], "narrower than 0.02 m"),
+    (["bench", "localization", "--boundary", "dots:1"], "unknown boundary kind 'dots:1'"),
+    (
+        ["bench", "localization", "--boundary", "line:0.05", "--world", "create2", "--world-set", "tape_level=2600"],
+        "tape is invisible",
+    ),
+    ([*RUN, "--boundary", "line:0"], "must be positive"),
+    ([*RUN, "--boundary", "stripe"], "unknown boundary kind 'stripe'"),
+    ([*RUN, "--config", "@boundary-wide.toml"], "[floor] boundary: tape 2 m wide is wider than 0.3 m"),
+    ([*RUN, "--config", "@boundary-number.toml"], "[floor] boundary must be a string"),
+    (["mock", "--boundary", "line:abc"], "is not a number"),
+    (["mock", "--boundary", "line:0.05", "--world", "create2", "--world-set", "tape_level=2600"], "tape is invisible"),
+    (["demo", "--boundary", "line:-0.05"], "must be positive"),
 ]
 
 

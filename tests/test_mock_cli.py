@@ -145,3 +145,14 @@ def test_the_first_day_options_as_a_user_meets_them(capsys):
     report = json.loads(status.stdout)
     assert report["baud"] == 115200 and report["connected_at_baud"] == 19200
     assert report["charging"]["internal_charger"] and report["charging"]["state"] == "Full Charging"
+
+
+def test_the_mock_serves_a_field_marked_by_tape():
+    proc = start_mock("--pty", "--boundary", "line:0.05", "--start", "3,3,0")
+    try:
+        assert proc.stdout.readline().startswith("port: /dev/pts/")
+        status = proc.stderr.readline()  # printed once the mock serves
+    finally:
+        code, err = stop_mock(proc)
+    assert code == 0, err
+    assert "antnav mock: paper-map-1 (line:0.05)" in status

@@ -12,7 +12,7 @@ import pytest
 from antnav.cli.main import main
 from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
 from antnav.evaluation.bench import LocalizationRun, localization_run
-from antnav.firmware_mock.profiles import PAPER, world_profile
+from antnav.firmware_mock.profiles import IDEAL_CREATE2, PAPER, world_profile
 from antnav.firmware_mock.sensors import CliffSensorConfig, CliffSensors
 from antnav.firmware_mock.server import build_session
 from antnav.firmware_mock.world import build_world
@@ -24,20 +24,6 @@ from antnav.localization.tape_side import TapeSideConfig, TapeSides, least_turni
 
 TAPE = parse_marking("line:0.05")
 FRONT_RIGHT = CLIFF_SENSOR_POSITIONS["front-right"]
-#: A create2 world without errors, disturbances or noise: the floor's and the tape's levels exactly.
-IDEAL_CREATE2 = (
-    "wheel_base_error=0",
-    "wheel_radius_error=0",
-    "slip=0",
-    "speed_noise=0",
-    "sensor_mount_error=0",
-    "survey_error=0",
-    "patches=0",
-    "shadows=0",
-    "wet_stripes=0",
-    "reflectance_variation=0",
-    "signal_sigma=0",
-)
 
 
 @pytest.fixture(scope="module")

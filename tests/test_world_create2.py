@@ -11,7 +11,7 @@ from antnav.driver.odometry import OdometryIntegrator
 from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS, CREATE2
 from antnav.firmware_mock.create2_world import Create2World, draw_create2
 from antnav.firmware_mock.floor import SIGNAL_MAX
-from antnav.firmware_mock.profiles import world_profile
+from antnav.firmware_mock.profiles import IDEAL_CREATE2, world_profile
 from antnav.firmware_mock.sensors import CliffSensorConfig, CliffSensors
 from antnav.firmware_mock.server import build_session
 from antnav.firmware_mock.survey import ring_samples, smooth_displacement, true_boundary
@@ -19,20 +19,6 @@ from antnav.firmware_mock.world import SimulatedWorld, WorldConfig, build_world
 from antnav.localization.boundary_map import load_map
 
 STEP = 0.05
-#: A world whose wheels and floor are ideal unless a test turns one error on.
-IDEAL = (
-    "wheel_base_error=0",
-    "wheel_radius_error=0",
-    "slip=0",
-    "speed_noise=0",
-    "sensor_mount_error=0",
-    "survey_error=0",
-    "patches=0",
-    "shadows=0",
-    "wet_stripes=0",
-    "reflectance_variation=0",
-    "signal_sigma=0",
-)
 FRONT_RIGHT = CLIFF_SENSOR_POSITIONS["front-right"]
 
 
@@ -42,7 +28,7 @@ def field():
 
 
 def ideal_but(field, *settings, pose=(3.0, 3.0, 0.0), seed=0, noise=0.0):
-    overrides = dict(s.split("=") for s in IDEAL)
+    overrides = dict(s.split("=") for s in IDEAL_CREATE2)
     overrides.update(dict(s.split("=") for s in settings))
     profile = world_profile("create2", [f"{k}={v}" for k, v in overrides.items()])
     return build_world(profile, field, np.random.default_rng(seed), noise, np.array(pose))
