@@ -33,7 +33,7 @@ def bench(bench_json):
 
 def test_json_object_has_exactly_the_issue_fields(bench):
     doc = bench("--method", "antnav", "--processes", "1")
-    assert set(doc) == FIELDS | {"world", "backend", "odometry_calibration"}  # antnav learns its odometry
+    assert set(doc) == FIELDS | {"world", "boundary", "backend", "odometry_calibration"}  # antnav learns odometry
     assert set(doc["first_estimate"]) == FIRST and set(doc["localized"]) == LOCALIZED
     assert set(doc["compute"]) == COMPUTE
     assert (doc["map"], doc["method"], doc["runs"], doc["noise"], doc["seed"]) == ("paper-map-1", "antnav", 2, 0.1, 5)
@@ -58,15 +58,17 @@ def test_the_sensor_position_changes_the_runs(bench):
     }
     for doc in (paper, cliff):
         doc.pop("compute")
-    assert set(cliff) == FIELDS - {"compute"} | {"world", "backend", "odometry_calibration"} and cliff != paper
+    assert (
+        set(cliff) == FIELDS - {"compute"} | {"world", "boundary", "backend", "odometry_calibration"} and cliff != paper
+    )
 
 
 def test_a_comma_list_gives_one_object_per_method_in_order(bench):
     docs = bench("--method", "antnav,paper", "--timeout", "400")
     assert [d["method"] for d in docs] == ["antnav", "paper"]
     antnav, paper = docs  # antnav learns its odometry's calibration, the paper's method does not
-    assert set(antnav) == FIELDS | {"world", "backend", "odometry_calibration"}
-    assert set(paper) == FIELDS | {"world", "backend"}
+    assert set(antnav) == FIELDS | {"world", "boundary", "backend", "odometry_calibration"}
+    assert set(paper) == FIELDS | {"world", "boundary", "backend"}
 
 
 @pytest.mark.parametrize(
