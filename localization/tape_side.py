@@ -21,10 +21,10 @@ through to the other side (a *crossing*, which flips the side). A crossing needs
   by the depth it reached;
 * while following (for ``settle_time``, so that the direction means something), a displacement across the
   tape of at least ``crossing_across`` of the width (plus ``direction_error`` times the displacement along
-  it), the tape's direction being the robot's heading
-  averaged over ``direction_time`` seconds of following (the wiggle averages out). A long shallow visit
-  along the edge is straight too, but runs along the tape. The follower turns on the tape, so a crossing
-  while following may bulge up to ``following_bounce_depth`` of the width.
+  it), the tape's direction being the robot's heading averaged over ``direction_time`` seconds of following
+  (the wiggle averages out). A long shallow visit along the edge is straight too, but runs along the tape.
+  The follower turns on the tape, so a crossing while following may bulge up to ``following_bounce_depth``
+  of the width.
 
 Two checks on the follower's turning catch a misjudged visit that the next visits do not put right:
 
@@ -36,9 +36,12 @@ Two checks on the follower's turning catch a misjudged visit that the next visit
 * believed beyond, the follower turns left back over the tape; a whole ``spin_turn`` without a crossing
   back means it was over the field all along.
 
-Measured on paper-map-1 (5 cm tape, 10 % noise, 206 visits): these rules missed 2 of 28 crossings and
-took 1 bounce for one; each rule alone was wrong 40 times or more. Once localized, the localizer corrects
-the side from the filter's estimate (:meth:`TapeSides.set_beyond`), so a misjudged visit cannot last.
+Measured on paper-map-1 and paper-map-2 (5 cm tape, 10 % noise, 16 runs of 250 s with the side fed from
+the truth after every visit, so that the follower behaved as intended): of 1,215 visits, 75 crossed the
+tape; these rules missed 20 of them and took 7 of the 1,140 bounces for crossings. The misses are mostly
+at convex corners, where the robot runs straight over the next edge's tape just as it runs straight along
+the edge in a long grazing visit. Once the filter's cloud is narrow, the localizer corrects the side from its
+estimate (:meth:`TapeSides.set_beyond`), so a misjudged visit does not last then.
 
 Pure code on plain floats, called once per reading (numpy only for the map's turning, once).
 """
@@ -110,7 +113,7 @@ class TapeSides:
         self._heading: float | None = None
 
     def set_beyond(self, beyond: bool) -> None:
-        """Correct the side from outside knowledge (the localized filter's estimate)."""
+        """Correct the side from outside knowledge (a narrow filter cloud's estimate)."""
         if self.beyond != bool(beyond):
             self._flip()
 
@@ -179,10 +182,11 @@ class TapeSides:
     def _leave(self, point: tuple[float, float]) -> None:
         self.on_tape = False
         path = self._path
-        # the readings after the exit point were the floor's
+        # the readings after the exit point (the first floor reading) were the floor's
         while len(path) > 1 and path[-1] != point:
             path.pop()
-        path.append(point)
+        if path[-1] != point:
+            path.append(point)
         self._path = []
         if self._crossed(path):
             self._flip()
