@@ -245,6 +245,19 @@ def test_the_bench_json_says_which_boundary_it_ran(capsys):
     assert json.loads(capsys.readouterr().out)["boundary"]["kind"] == "region"
 
 
+def test_a_settings_file_marks_the_field_and_run_tells_the_localizer(tmp_path):
+    from antnav.cli.common import marking_overrides
+    from antnav.hil.runtime import load_settings
+    from antnav.localization.config import make_config
+
+    path = tmp_path / "lab.toml"
+    path.write_text('[floor]\nspec = "cliff:front-right"\nboundary = "line:0.05"\n')
+    settings = load_settings(path)
+    assert settings.marking == TAPE and load_settings(None).marking == REGION
+    assert make_config("antnav", marking_overrides(settings.marking)).tape_width == 0.05
+    assert marking_overrides(REGION) == []
+
+
 @pytest.mark.slow
 def test_the_bench_localizes_on_taped_paper_map_2():
     """Runs 0-4 of seed 0 (the bench's defaults), 10 % noise: some localize correctly, none wrongly."""
