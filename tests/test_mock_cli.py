@@ -148,11 +148,17 @@ def test_the_first_day_options_as_a_user_meets_them(capsys):
 
 
 def test_the_mock_serves_a_field_marked_by_tape():
-    proc = start_mock("--pty", "--boundary", "line:0.05", "--start", "3,3,0")
+    """The front-right cliff sensor stands 1.5 cm inside the map's edge y = 0, on the tape's inner half: it reads
+    the tape's dark level, 700, where a region boundary would show the field's 2600."""
+    proc = start_mock("--pty", "--boundary", "line:0.05", "--noise", "0", "--start", "5.04,0.165,-1.5707963")
     try:
-        assert proc.stdout.readline().startswith("port: /dev/pts/")
-        status = proc.stderr.readline()  # printed once the mock serves
+        port_name = re.fullmatch(r"port: (/dev/pts/\d+)", proc.stdout.readline().strip()).group(1)
+        status = proc.stderr.readline()
+        with serial.serial_for_url(port_name, baudrate=115200, timeout=2.0) as port:
+            port.write(bytes([START, SENSORS, 30]))  # packet 30: cliff front right signal, 2 bytes
+            signal_level = int.from_bytes(port.read(2), "big")
     finally:
         code, err = stop_mock(proc)
     assert code == 0, err
     assert "antnav mock: paper-map-1 (line:0.05)" in status
+    assert abs(signal_level - 700) < 400
