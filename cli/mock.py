@@ -10,7 +10,8 @@ from __future__ import annotations
 import math
 import signal
 import time
-from contextlib import ExitStack
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -108,21 +109,29 @@ def _zenoh_truth_publisher(robot_id: str, zenoh_config: Path | None):
     return bus, publish
 
 
-def _serve_until_signalled(mock: MockHandle) -> None:
-    """Serve until SIGTERM, Ctrl-C or the mock stops by itself.
+@contextmanager
+def _sigterm_recorded() -> Iterator[list[int]]:
+    """From here on SIGTERM only appends to the yielded list. Installed before the port is announced: a
+    client that stops the mock as soon as it has read the port gets a clean exit, not a kill.
 
-    The SIGTERM handler only sets a flag: a handler that takes a lock (``Event.set``) while the main
-    thread waits on the same Event deadlocked when a second signal arrived during the first.
+    The handler only sets a flag: a handler that takes a lock (``Event.set``) while the main thread waits on
+    the same Event deadlocked when a second signal arrived during the first.
     """
     signalled: list[int] = []
     previous = signal.signal(signal.SIGTERM, lambda signum, frame: signalled.append(signum))
+    try:
+        yield signalled
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _serve_until_signalled(mock: MockHandle, signalled: list[int]) -> None:
+    """Serve until SIGTERM (recorded in ``signalled``), Ctrl-C or the mock stops by itself."""
     try:
         while not signalled and mock.running:
             time.sleep(0.05)
     except KeyboardInterrupt:
         pass
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 @click.command("mock")
@@ -216,6 +225,7 @@ def command(
     transport = "tcp" if tcp_port is not None else "rfc2217" if rfc2217_port is not None else "pty"
     firmware = FirmwareConfig(baud=int(baud), home_base=home_base, charging_sources=INTERNAL_CHARGER if charger else 0)
     with ExitStack() as stack:
+        signalled = stack.enter_context(_sigterm_recorded())
         truth_listener = None
         if use_zenoh:
             bus, truth_listener = _zenoh_truth_publisher(robot_id, zenoh_config)
@@ -253,5 +263,5 @@ def command(
             f"{drawn_text(mock.world.drawn())}; Ctrl-C to stop",
             err=True,
         )
-        _serve_until_signalled(mock)
+        _serve_until_signalled(mock, signalled)
     return 0
