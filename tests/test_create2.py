@@ -281,11 +281,21 @@ _CHILD = textwrap.dedent(
 )
 
 
+def _as_from_a_terminal() -> None:
+    """Ctrl-C as a terminal delivers it: a shell that starts a job in the background (CI scripts, nohup) makes
+    it ignore SIGINT, which Python then leaves ignored; the child here must start as a terminal's would."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_sigterm_and_ctrl_c_leave_the_robot_stopped_in_passive(boundary, signum):
     with _mock(boundary) as mock:
         child = subprocess.Popen(
-            [sys.executable, "-c", _CHILD, mock.port], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+            [sys.executable, "-c", _CHILD, mock.port],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            preexec_fn=_as_from_a_terminal,
         )
         try:
             assert child.stdout.readline().strip() == "driving"

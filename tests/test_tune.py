@@ -235,10 +235,13 @@ def signalling_run(signum: int, at_call: int):
 
 
 @pytest.mark.parametrize(("signum", "status"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_an_interrupted_study_loses_only_the_trial_in_flight(tmp_path, capsys, monkeypatch, signum, status):
+def test_an_interrupted_study_loses_only_the_trial_in_flight(tmp_path, capsys, monkeypatch, request, signum, status):
     args = [*TINY, "--held-out", "0", "--storage", storage_of(tmp_path), "--study", "s"]
     args += ["--output", str(tmp_path / "b.toml")]
     monkeypatch.setattr(tuning, "localization_run", signalling_run(signum, at_call=3))  # trial 1's first run
+    # Ctrl-C as from a terminal, even when this test runs in a job started in the background (SIGINT ignored)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    request.addfinalizer(lambda: signal.signal(signal.SIGINT, previous))
     assert main(["tune", *args, "--trials", "5"]) == status
     err = capsys.readouterr().err
     assert "keeps its 1 complete trials" in err and "Traceback" not in err
