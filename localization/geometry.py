@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -32,6 +34,13 @@ def sensor_points(poses: NDArray[np.float64], offset: ArrayLike) -> NDArray[np.f
     ox, oy = np.asarray(offset, dtype=float)
     c, s = np.cos(p[..., 2]), np.sin(p[..., 2])
     return np.stack([p[..., 0] + c * ox - s * oy, p[..., 1] + s * ox + c * oy], axis=-1)
+
+
+def body_point(x: float, y: float, theta: float, offset: tuple[float, float]) -> tuple[float, float]:
+    """:func:`sensor_points` for one pose on plain floats: the localizer calls it every 20 Hz step, where a
+    numpy call costs microseconds."""
+    c, s = math.cos(theta), math.sin(theta)
+    return x + c * offset[0] - s * offset[1], y + s * offset[0] + c * offset[1]
 
 
 def compose(pose: ArrayLike, delta: ArrayLike) -> NDArray[np.float64]:

@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.config import LocalizerConfig, Method, make_config
 from antnav.localization.dominant_points import DominantPoints
-from antnav.localization.geometry import compose, relative, sensor_points, wrap_angle
+from antnav.localization.geometry import body_point, compose, relative, sensor_points, wrap_angle
 from antnav.localization.land_navigation import LandNavigator, Match, MatchStatus
 from antnav.localization.odometry_calibration import OdometryCalibration
 from antnav.localization.particle_filter import ParticleFilter
@@ -302,9 +302,7 @@ class Localizer:
         if self.filter_active and self.steps % OUTSIDE_CHECK_STEPS == 0:
             self._correct_tape_side(tape)
         x, y, th = self._odom
-        ox, oy = self.sensor_offset
-        c, s = math.cos(th), math.sin(th)
-        return tape.step(floor, (x + c * ox - s * oy, y + s * ox + c * oy), th, self.wall_follower.mode == Mode.FOLLOW)
+        return tape.step(floor, body_point(x, y, th, self.sensor_offset), th, self.wall_follower.mode == Mode.FOLLOW)
 
     def _correct_tape_side(self, tape: TapeSides) -> None:
         """A narrow cloud knows which side of the tape the sensor is on, unless it is near the tape."""
@@ -345,10 +343,7 @@ class Localizer:
             self._event("contact")
         if wf.mode != Mode.FOLLOW or self.time - self._contact_time < self.config.dominant_points.start_delay:
             return
-        x, y, th = self._odom
-        ox, oy = self.trace_offset
-        c, s = math.cos(th), math.sin(th)
-        sx, sy = x + c * ox - s * oy, y + s * ox + c * oy
+        sx, sy = body_point(*self._odom, self.trace_offset)
         self._record_trace(sx, sy)
         new_dp = self.dominant_points.add((sx, sy))
         if self.config.odometry.learn:

@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from antnav.localization.dominant_points import DominantPointConfig, DominantPoints
+from antnav.localization.geometry import body_point
 
 
 @dataclass(frozen=True)
@@ -104,9 +105,7 @@ class OdometryCalibration:
 
     def observe_sensor(self, offset: tuple[float, float]) -> None:
         """The sensor point of the raw odometry pose joins the raw path (called while following)."""
-        x, y, th = self._raw_pose
-        c, s = math.cos(th), math.sin(th)
-        self._raw_sensor = (x + c * offset[0] - s * offset[1], y + s * offset[0] + c * offset[1])
+        self._raw_sensor = body_point(*self._raw_pose, offset)
         self.raw_path.add(self._raw_sensor)
 
     def forget_path(self) -> None:
