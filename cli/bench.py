@@ -13,6 +13,7 @@ from click.core import ParameterSource
 from antnav.cli.common import (
     FRACTION,
     OUTPUT_FOLDER,
+    POSITIVE,
     SETTINGS_FILE,
     Group,
     Number,
@@ -680,3 +681,110 @@ def _map_record_table(s: dict[str, Any]) -> str:
         f"{_fraction(loc['success_rate_fitted'])} (fitted frame); error {spread(loc['pos_err_m'], ' m')}",
     ]
     return "\n".join(lines)
+
+
+def _loaded_map_name(ctx: click.Context, param: click.Parameter, value: str) -> str:
+    """The map's name, once it loads (the mock process loads it again by that name)."""
+    from antnav.localization.boundary_map import MapError, load_map
+
+    try:
+        load_map(value)
+    except MapError as exc:
+        raise click.BadParameter(str(exc), ctx, param) from None
+    return value
+
+
+def _foxglove_modes(ctx: click.Context, param: click.Parameter, value: str) -> list[str]:
+    from antnav.evaluation.loop_bench import FOXGLOVE_MODES
+
+    modes = [m.strip() for m in value.split(",") if m.strip()]
+    unknown = sorted(set(modes) - set(FOXGLOVE_MODES))
+    if not modes or unknown:
+        raise click.BadParameter(f"{value!r}: use a comma-separated list of {', '.join(FOXGLOVE_MODES)}", ctx, param)
+    return modes
+
+
+def _progress_line(line: dict[str, Any]) -> None:
+    click.echo(json.dumps(line), err=True)
+
+
+@command.command("loop")
+@click.option(
+    "--map",
+    "map_name",
+    default="paper-map-1",
+    show_default=True,
+    callback=_loaded_map_name,
+    help="Shipped map name, family:KIND-SEED or GeoJSON path.",
+)
+@click.option("--speed", type=POSITIVE, default=20.0, show_default=True, help="Robot time / wall time of the mock.")
+@click.option("--seeds", type=click.IntRange(min=1), default=3, show_default=True, help="Runs with seeds 0..N-1.")
+@click.option("--timeout", type=POSITIVE, default=1200.0, show_default=True, help="Robot seconds per run.")
+@click.option(
+    "--until",
+    type=click.Choice(["localized", "forever"]),
+    default="localized",
+    show_default=True,
+    help="forever: run --timeout robot seconds.",
+)
+@click.option("--no-record", is_flag=True, help="Without the MCAP recorder.")
+@click.option(
+    "--mock",
+    type=click.Choice(["process", "in-process"]),
+    default="process",
+    show_default=True,
+    help="The mock in its own process (as a real robot is another machine) or in this one (as `antnav demo`).",
+)
+@click.option(
+    "--foxglove",
+    default="off",
+    show_default=True,
+    metavar="MODES",
+    callback=_foxglove_modes,
+    help="Comma-separated off, idle (live server, nobody connected), client (a subscribed WebSocket client); "
+    "every seed runs once per mode.",
+)
+@world_options
+def loop_command(
+    map_name: str,
+    speed: float,
+    seeds: int,
+    timeout: float,
+    until: str,
+    no_record: bool,
+    mock: str,
+    foxglove: list[str],
+    world: WorldProfile,
+) -> None:
+    """The onboard loop through the real serial path (the mock on a pseudo-terminal, the serial driver, the
+    localizer, Zenoh and MCAP as `antnav run` has them): overruns, tick jitter, compute per tick, wall time
+    to localized, estimate error. One JSON line per run on stderr, the summary as JSON on stdout."""
+    from antnav.evaluation.loop_bench import loop_bench
+
+    summary = loop_bench(
+        map_name, speed, seeds, timeout, until, not no_record, mock, foxglove, world, progress=_progress_line
+    )
+    click.echo(json.dumps(summary))
+
+
+def _signal_names(ctx: click.Context, param: click.Parameter, value: str) -> list[str]:
+    import signal
+
+    names = [n.strip().upper().removeprefix("SIG") for n in value.split(",") if n.strip()]
+    unknown = [n for n in names if not hasattr(signal, f"SIG{n}")]
+    if not names or unknown:
+        raise click.BadParameter(f"{value!r}: give signal names such as KILL,HUP,TERM,QUIT", ctx, param)
+    return names
+
+
+@command.command("dead-man")
+@click.option("--kills", type=click.IntRange(min=1), default=10, show_default=True, help="Kills per signal.")
+@click.option("--speed", type=POSITIVE, default=10.0, show_default=True, help="Robot time / wall time of the mock.")
+@click.option("--signals", default="KILL,HUP,TERM,QUIT", show_default=True, callback=_signal_names)
+def dead_man_command(kills: int, speed: float, signals: list[str]) -> None:
+    """How fast the wheels stop when `antnav run` is killed: runs `antnav run --until forever` on `antnav mock
+    --pty` again and again, kills it once the wheels turn and reads the mock's truth for when they stood
+    still. Latency per signal and whether every run left the robot in Passive, as JSON on stdout."""
+    from antnav.evaluation.dead_man_bench import dead_man_bench
+
+    click.echo(json.dumps(dead_man_bench(kills, speed, signals, progress=_progress_line)))

@@ -45,8 +45,8 @@ from antnav.transport.zenoh_bus import open_loop_bus
 #: Fast enough that a localization (a few hundred robot seconds) takes well under a minute of wall time
 #: (10x: 27-29 s here), slow enough that the loop keeps up on a 2-core laptop with the mock in the same
 #: process. At 20x the mock's thread and the loop outran the GIL on a 2-core VM: the driver's sample queue
-#: overflowed, ticks spanned up to 0.4 s of robot time, and 2 of 3 runs timed out (`python -m
-#: hil.loop_bench`, with the mock in its own process, does localize at 20x).
+#: overflowed, ticks spanned up to 0.4 s of robot time, and 2 of 3 runs timed out (`antnav bench
+#: loop`, with the mock in its own process, does localize at 20x).
 DEFAULT_SPEED = 10.0
 #: The default seed of the mock (start pose, noise) and the localizer; nothing is picked per seed.
 DEFAULT_SEED = 0

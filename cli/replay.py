@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -165,7 +166,8 @@ def command(
     as_json: bool,
 ) -> int:
     """Re-run the localizer on FILE's recorded inputs; exit 1 if the recorded estimates are not reproduced,
-    3 if the log is damaged (ticks lost inside it) but what remains reproduces."""
+    3 if the log is damaged (ticks lost inside it) but what remains reproduces. Reproduced means bit for bit
+    on the machine that recorded it; elsewhere within floating-point rounding (`max_difference`)."""
     if foxglove_address is not None and not publish:
         raise click.UsageError("--foxglove streams the replay live: add --publish (and --rate for its speed)")
     try:
@@ -209,6 +211,8 @@ def command(
             plot_run(plot, result, log, plot_data)
     summary = {
         "identical": result.identical,
+        "reproduced": result.reproduced,
+        "max_difference": result.max_difference if math.isfinite(result.max_difference) else None,
         "mismatches": result.mismatches,
         "first_mismatch": result.first_mismatch,
         "ticks": result.ticks,
@@ -228,7 +232,7 @@ def command(
         click.echo(json.dumps(summary))
     else:
         click.echo(_text(result, overrides))
-    if not (result.identical or overrides):
+    if not (result.reproduced or overrides):
         return 1
     return EXIT_DAMAGED if result.damaged else 0
 
@@ -246,6 +250,12 @@ def _text(result: ReplayResult, overrides: tuple[str, ...]) -> str:
     if result.identical:
         upto = " up to the first lost tick" if result.damaged else ""
         head = f"replayed {result.ticks} ticks: identical to the recorded estimates{upto} (bit for bit)"
+    elif result.reproduced and not overrides:
+        head = (
+            f"replayed {result.ticks} ticks: the recorded estimates reproduced within floating-point rounding "
+            f"(largest difference {result.max_difference:.1e}; {result.mismatches} ticks not bit for bit, as on "
+            "another machine or numpy build)"
+        )
     elif overrides:
         head = (
             f"replayed {result.ticks} ticks with {', '.join(overrides)}: {result.mismatches} ticks differ from the log"

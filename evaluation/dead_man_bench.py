@@ -1,4 +1,4 @@
-"""How fast the wheels stop when `antnav run` is killed: `python -m antnav.evaluation.dead_man_bench`.
+"""How fast the wheels stop when `antnav run` is killed: `antnav bench dead-man`.
 
 Runs `antnav mock --pty` and, again and again, `antnav run --until forever` on it in processes of their
 own, as a user would; once the mock's wheels turn, sends the signal to the pid of `antnav run` and reads
@@ -9,7 +9,6 @@ every run left the robot in Passive. The tests use the same helpers (tests/test_
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import os
@@ -109,17 +108,15 @@ def kill_and_measure(port: str, truth: TruthTail, signum: int, robot_id: str) ->
     return {"latency": latency, "returncode": run.returncode, "mode": truth.lines[-1]["mode"], "stderr": err}
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--kills", type=int, default=10, help="Kills per signal.")
-    parser.add_argument("--speed", type=float, default=SPEED)
-    parser.add_argument("--signals", default="KILL,HUP,TERM,QUIT")
-    args = parser.parse_args(argv)
-    report: dict[str, Any] = {"speed": args.speed, "kills": args.kills}
-    with tempfile.TemporaryDirectory() as tmp, mock_process(Path(tmp) / "truth.jsonl", args.speed) as (port, truth):
-        for name in args.signals.split(","):
+def dead_man_bench(
+    kills: int, speed: float, signals: list[str], progress: Callable[[dict[str, Any]], None] = lambda line: None
+) -> dict[str, Any]:
+    """``kills`` runs killed by each of ``signals`` (names without SIG); the latency report per signal."""
+    report: dict[str, Any] = {"speed": speed, "kills": kills}
+    with tempfile.TemporaryDirectory() as tmp, mock_process(Path(tmp) / "truth.jsonl", speed) as (port, truth):
+        for name in signals:
             signum = signal.Signals[f"SIG{name}"]
-            runs = [kill_and_measure(port, truth, signum, f"bench-{name}-{i}") for i in range(args.kills)]
+            runs = [kill_and_measure(port, truth, signum, f"bench-{name}-{i}") for i in range(kills)]
             ms = np.array([r["latency"] for r in runs]) * 1e3
             report[name] = {
                 "latency_ms_p50": round(float(np.median(ms)), 1),
@@ -128,10 +125,11 @@ def main(argv: list[str] | None = None) -> int:
                 "all_passive": all(r["mode"] == OIMode.PASSIVE for r in runs),
                 "returncodes": sorted({r["returncode"] for r in runs}),
             }
-            print(json.dumps({name: report[name]}), file=sys.stderr, flush=True)
-    print(json.dumps(report))
-    return 0
+            progress({name: report[name]})
+    return report
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from antnav.cli.bench import dead_man_command
+
+    dead_man_command(prog_name="python -m antnav.evaluation.dead_man_bench")

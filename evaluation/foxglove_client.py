@@ -11,17 +11,16 @@ connected client). Needs the ``websockets`` package (``pip install antnav[test]`
 
 from __future__ import annotations
 
-import argparse
 import base64
 import contextlib
 import json
 import signal
 import struct
-import sys
 import time
 from collections.abc import Iterable
 from typing import Any
 
+import click
 from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory
 from websockets.exceptions import ConnectionClosed
@@ -104,20 +103,21 @@ def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m antnav.evaluation.foxglove_client", description=__doc__.split("\n")[0]
-    )
-    parser.add_argument("url", help="ws://HOST:PORT of a Foxglove live server")
-    parser.add_argument("--wait", type=float, default=10.0, help="Seconds to wait for the connection and channels.")
-    args = parser.parse_args(argv)
+@click.command()
+@click.argument("url")
+@click.option(
+    "--wait", type=float, default=10.0, show_default=True, help="Seconds to wait for the connection and channels."
+)
+def main(url: str, wait: float) -> None:
+    """Subscribe to every channel of the Foxglove live server at URL (ws://HOST:PORT) and count messages until
+    stopped (SIGTERM or Ctrl-C): one JSON line when subscribed, one with the counts at the end."""
     signal.signal(signal.SIGTERM, _interrupt)
     counts: dict[str, int] = {}
-    with FoxgloveClient(args.url, timeout=args.wait) as client:
-        deadline = time.monotonic() + args.wait
+    with FoxgloveClient(url, timeout=wait) as client:
+        deadline = time.monotonic() + wait
         while not client.channels:  # advertised right after serverInfo
             if time.monotonic() > deadline:
-                raise SystemExit(f"{args.url} advertised no channels within {args.wait:g} s")
+                raise click.ClickException(f"{url} advertised no channels within {wait:g} s")
             client.receive(0.1)
         client.subscribe(client.channels)
         print(json.dumps({"subscribed": sorted(client.channels)}), flush=True)
@@ -127,8 +127,7 @@ def main(argv: list[str] | None = None) -> int:
                 if message is not None:
                     counts[message[0]] = counts.get(message[0], 0) + 1
     print(json.dumps({"received": counts}), flush=True)
-    return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main(prog_name="python -m antnav.evaluation.foxglove_client")

@@ -1,4 +1,4 @@
-"""Benchmark of the onboard loop through the real serial path: `python -m antnav.evaluation.loop_bench`.
+"""Benchmark of the onboard loop through the real serial path: `antnav bench loop`.
 
 Runs the mock Create 2 on a pseudo-terminal at ``--speed`` N and, in this process, the serial driver, the
 real localizer and the loop with Zenoh and MCAP recording (what `antnav run` does on the robot laptop),
@@ -18,7 +18,6 @@ does; needs the ``websockets`` package). Target: no more overruns with a client 
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import signal
@@ -27,7 +26,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -37,8 +36,7 @@ from antnav.cli.demo import DEMO_FLOOR_SPEC, TruthTrack, errors
 from antnav.cli.run import RunOptions, execute
 from antnav.driver.interface import RobotError
 from antnav.evaluation.bench import within_bounds
-from antnav.firmware_mock.profiles import PAPER, PROFILE_NAMES, WorldProfile, assignments_of, world_profile
-from antnav.firmware_mock.settings import SettingError
+from antnav.firmware_mock.profiles import PAPER, WorldProfile, assignments_of
 from antnav.localization.boundary_map import BoundaryMap, load_map
 from antnav.transport.foxglove_live import LIVE_TOPICS, LiveServer
 
@@ -267,62 +265,37 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def foxglove_modes(text: str) -> list[str]:
-    modes = [m.strip() for m in text.split(",") if m.strip()]
-    unknown = sorted(set(modes) - set(FOXGLOVE_MODES))
-    if not modes or unknown:
-        raise argparse.ArgumentTypeError(f"{text!r}: use a comma-separated list of {', '.join(FOXGLOVE_MODES)}")
-    return modes
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m antnav.evaluation.loop_bench", description=__doc__.splitlines()[0])
-    parser.add_argument("--map", default="paper-map-1")
-    parser.add_argument("--speed", type=float, default=20.0)
-    parser.add_argument("--seeds", type=int, default=3, help="Runs with seeds 0..N-1.")
-    parser.add_argument("--timeout", type=float, default=1200.0, help="Robot seconds per run.")
-    parser.add_argument(
-        "--until", choices=["localized", "forever"], default="localized", help="forever: run --timeout robot seconds"
-    )
-    parser.add_argument("--no-record", action="store_true", help="Without the MCAP recorder.")
-    parser.add_argument("--mock", choices=["process", "in-process"], default="process")
-    parser.add_argument(
-        "--foxglove",
-        type=foxglove_modes,
-        default=["off"],
-        metavar="MODES",
-        help="Comma-separated off, idle (live server, nobody connected), client (a subscribed WebSocket client); "
-        "every seed runs once per mode.",
-    )
-    parser.add_argument("--world", choices=PROFILE_NAMES, default="paper", help="The mock's world profile.")
-    parser.add_argument(
-        "--world-set", action="append", default=[], metavar="KEY=VALUE", help="A world setting (see antnav mock -h)."
-    )
-    args = parser.parse_args(argv)
-    try:
-        world = world_profile(args.world, args.world_set)
-    except SettingError as exc:
-        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
-        return 2
-    runs: dict[str, list[dict[str, Any]]] = {mode: [] for mode in args.foxglove}
+def loop_bench(
+    map_name: str,
+    speed: float,
+    seeds: int,
+    timeout: float,
+    until: str,
+    record: bool,
+    mock: str,
+    foxglove: list[str],
+    world: WorldProfile,
+    progress: Callable[[dict[str, Any]], None] = lambda run: None,
+) -> dict[str, Any]:
+    """Every seed 0..``seeds``-1 once per Foxglove mode, interleaved; the summary (``progress`` gets each run)."""
+    runs: dict[str, list[dict[str, Any]]] = {mode: [] for mode in foxglove}
     with machine_timer_lateness() as machine:
-        for seed in range(args.seeds):
-            for mode in args.foxglove:
-                run = bench_once(
-                    args.map, args.speed, seed, args.timeout, args.until, not args.no_record, args.mock, mode, world
-                )
-                print(json.dumps(run), file=sys.stderr)
+        for seed in range(seeds):
+            for mode in foxglove:
+                run = bench_once(map_name, speed, seed, timeout, until, record, mock, mode, world)
+                progress(run)
                 runs[mode].append(run)
-    summary: dict[str, Any] = {"map": args.map, "speed": args.speed, "mock": args.mock}
+    summary: dict[str, Any] = {"map": map_name, "speed": speed, "mock": mock}
     summary["world"] = {"name": world.name, "settings": world.as_dict}
     if len(runs) == 1:
-        summary.update(foxglove=args.foxglove[0], **summarize(runs[args.foxglove[0]]))
+        summary.update(foxglove=foxglove[0], **summarize(runs[foxglove[0]]))
     else:
         summary["foxglove"] = {mode: summarize(mode_runs) for mode, mode_runs in runs.items()}
     summary.update(machine)
-    print(json.dumps(summary))
-    return 0
+    return summary
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from antnav.cli.bench import loop_command
+
+    loop_command(prog_name="python -m antnav.evaluation.loop_bench")

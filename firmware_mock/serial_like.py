@@ -18,7 +18,7 @@ the serial driver differs, and :class:`SerialLikeRobot` has each difference, eac
   raises :class:`RobotTimeout` once, so the loop stops the wheels, as it does with a real robot. Robot
   time counts the frames received, as the serial driver does, so a stall does not advance it.
 
-The defaults are what the serial path showed in `python -m antnav.evaluation.loop_bench --speed 20` on the
+The defaults are what the serial path showed in `antnav bench loop --speed 20` on the
 2-core development machine: the loop's latency p50 well under a slot but p99 several slots (``late``
 0.05), and the loop's stall watchdog fired about 5 times in 1200 robot seconds (``stalls`` 0.25).
 Deterministic for a seed: everything random comes from the Generator given.

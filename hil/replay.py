@@ -2,7 +2,11 @@
 
 The localizer is pure and seeded, and the log stores its exact inputs (JSON floats round-trip bit for bit),
 so with the recorded parameters and seed the replay must reproduce every recorded estimate exactly; any
-difference is a determinism bug and is reported tick by tick. With extra overrides the same inputs show
+difference is a determinism bug and is reported tick by tick. Exactly means on the same machine and
+numpy: another CPU or C library rounds sin, cos and atan2 differently in the last bit (a log recorded on
+the robot's laptop, replayed on a desktop), so the replay also reports the largest difference of any
+recorded number, and a run that differs only by such rounding (:data:`ROUNDING`) still counts as
+reproduced. With extra overrides the same inputs show
 what other parameters would have done on a real log.
 
 The log is streamed (:mod:`antnav.hil.log_reader`): memory stays that of one chunk whatever the log's
@@ -24,6 +28,30 @@ from antnav.hil.loop import phase_name
 from antnav.hil.runtime import localizer_from_run_info
 from antnav.hil.state import calibration_message, odometry_calibration_of, pose_dict
 from antnav.localization.boundary_map import BoundaryMap
+
+#: Largest difference (m, rad, or whatever a number measures) that counts as floating-point rounding: a
+#: few hundred ulps of the map's coordinates. A real difference of behaviour (another resampling, another
+#: phase) is orders of magnitude larger or not a number at all.
+ROUNDING = 1e-9
+
+
+def largest_difference(recorded: Any, replayed: Any) -> float:
+    """The largest absolute difference between two values of a state message (nested dicts, lists,
+    numbers): infinite where they differ in anything but a number's value (a phase, a flag, a missing pose)."""
+    if isinstance(recorded, dict) and isinstance(replayed, dict):
+        if recorded.keys() != replayed.keys():
+            return np.inf
+        return max((largest_difference(v, replayed[k]) for k, v in recorded.items()), default=0.0)
+    if isinstance(recorded, list) and isinstance(replayed, list):
+        if len(recorded) != len(replayed):
+            return np.inf
+        return max((largest_difference(a, b) for a, b in zip(recorded, replayed, strict=True)), default=0.0)
+    if isinstance(recorded, bool) or isinstance(replayed, bool):  # a flag, not the number 0 or 1
+        return 0.0 if type(recorded) is type(replayed) and recorded == replayed else np.inf
+    if isinstance(recorded, int | float) and isinstance(replayed, int | float):
+        difference = abs(float(recorded) - float(replayed))
+        return difference if np.isfinite(difference) else (0.0 if recorded == replayed else np.inf)
+    return 0.0 if recorded == replayed else np.inf
 
 
 @dataclass
@@ -55,6 +83,8 @@ class ReplayResult:
     bytes_skipped: int = 0
     #: Ticks re-run after the first loss: their estimates cannot be compared with the log.
     uncompared: int = 0
+    #: The largest difference of any compared number (0 when identical; inf when something else differed).
+    max_difference: float = 0.0
 
     @property
     def damaged(self) -> bool:
@@ -65,6 +95,14 @@ class ReplayResult:
         """Every recorded estimate before the first loss reproduced; a cut log may lack its last state."""
         missing = self.ticks - self.uncompared - self.compared
         return self.ticks > 0 and self.mismatches == 0 and missing <= (1 if self.truncated else 0)
+
+    @property
+    def reproduced(self) -> bool:
+        """Identical, or different only by floating-point rounding (:data:`ROUNDING`: another machine)."""
+        if self.identical:
+            return True
+        missing = self.ticks - self.uncompared - self.compared
+        return self.ticks > 0 and self.max_difference <= ROUNDING and missing <= (1 if self.truncated else 0)
 
 
 def _outputs(localizer: Any, command: Any, estimate: Any) -> dict[str, Any]:
@@ -106,6 +144,7 @@ class _Comparison:
         self.on_tick = on_tick
         self.ticks = self.compared = self.mismatches = self.lost = self.uncompared = 0
         self.first_mismatch: int | None = None
+        self.max_difference = 0.0
         self.final: dict[str, Any] | None = None
         self.truth: Any = None
         self._expected_tick = 0  # a run's inputs count from tick 0
@@ -138,6 +177,8 @@ class _Comparison:
             # a field an older log does not have (odometry_calibration before 0.2) is not compared
             matches = all(before.get(k) == v for k, v in outputs.items() if k in before)
             if not matches:
+                difference = max(largest_difference(before[k], v) for k, v in outputs.items() if k in before)
+                self.max_difference = max(self.max_difference, difference)
                 self.mismatches += 1
                 if self.first_mismatch is None:
                     self.first_mismatch = message["tick"]
@@ -183,4 +224,5 @@ def replay(
         damaged_chunks=len(log.damage),
         bytes_skipped=log.bytes_skipped,
         uncompared=comparison.uncompared,
+        max_difference=comparison.max_difference,
     )

@@ -19,6 +19,7 @@ from antnav.firmware_mock.world import SimulatedWorld, random_start_pose
 from antnav.hil.foxglove import LogLevel
 from antnav.hil.log_reader import read_run
 from antnav.hil.recorder import TOPICS
+from antnav.hil.replay import ROUNDING, largest_difference
 from antnav.localization.boundary_map import load_map
 from antnav.transport.foxglove_live import LIVE_TOPICS, MAX_RATE, LiveServer, LiveServerError, parse_address
 
@@ -249,8 +250,12 @@ def test_replay_publish_serves_the_replayed_states_live(format2_log, capsys):
     assert codes == [0]
     recorded = {s["tick"]: s for s in read_run(format2_log).topic("/antnav/state")}
     states = [client.decode("/antnav/state", payload) for _, _, payload in got["/antnav/state"]]
-    # The replayed estimates, identical to the log in every field it recorded (a newer antnav adds some).
-    assert all({key: s[key] for key in recorded[s["tick"]]} == recorded[s["tick"]] for s in states)
+    # The replayed estimates, the log's in every field it recorded (a newer antnav adds some), to the last
+    # bit on the machine that recorded it and within rounding on another (the log is antnav 0.1.0's).
+    assert all(
+        largest_difference(recorded[s["tick"]], {key: s[key] for key in recorded[s["tick"]]}) <= ROUNDING
+        for s in states
+    )
     capsys.readouterr()
 
 

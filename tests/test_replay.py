@@ -20,7 +20,7 @@ from antnav.cli.run import RunOptions, execute
 from antnav.firmware_mock.sim_robot import SimulatedRobot
 from antnav.firmware_mock.world import SimulatedWorld, random_start_pose
 from antnav.hil.log_reader import read_run
-from antnav.hil.replay import replay
+from antnav.hil.replay import ROUNDING, largest_difference, replay
 from antnav.hil.runtime import recipe_from_run_info
 from antnav.localization.boundary_map import load_map
 from antnav.transport.zenoh_bus import free_tcp_endpoint, make_config
@@ -80,6 +80,35 @@ def test_a_changed_log_is_detected_as_not_reproduced(recorded, tmp_path):
     states[k]["pose"] = {**states[k]["pose"], "x": np.nextafter(states[k]["pose"]["x"], np.inf)}  # one ulp
     result = replay(log)
     assert not result.identical and result.mismatches == 1 and result.first_mismatch == states[k]["tick"]
+    # One ulp is what another machine's rounding does: not bit for bit, but reproduced.
+    assert 0.0 < result.max_difference <= ROUNDING and result.reproduced
+
+
+@pytest.mark.parametrize(
+    "change, difference",
+    [
+        (lambda s: {**s, "pose": {**s["pose"], "x": s["pose"]["x"] + 1e-6}}, 1e-6),
+        (lambda s: {**s, "phase": "recover"}, np.inf),
+        (lambda s: {**s, "pose": None}, np.inf),
+    ],
+)
+def test_a_difference_beyond_rounding_is_not_reproduced(recorded, change, difference):
+    log = read_run(recorded)
+    states = log.topic("/antnav/state")
+    k = next(i for i, s in enumerate(states) if s["pose"] is not None) + 3
+    states[k].update(change(states[k]))
+    result = replay(log)
+    assert not result.reproduced and result.max_difference == pytest.approx(difference, rel=1e-6)
+
+
+def test_largest_difference_compares_numbers_and_nothing_else():
+    state = {"pose": {"x": 1.0, "y": 2.0, "theta": 0.5}, "cov": [[1.0, 0.0], [0.0, 1.0]], "localized": True}
+    assert largest_difference(state, state) == 0.0
+    assert largest_difference(state, {**state, "cov": [[1.0, 3e-16], [0.0, 1.0]]}) == 3e-16
+    assert largest_difference(state, {**state, "localized": 1}) == np.inf  # a flag is not a number
+    assert largest_difference(state, {**state, "cov": [[1.0, 0.0]]}) == np.inf
+    assert largest_difference({"x": float("nan")}, {"x": float("nan")}) == np.inf  # nan never equals
+    assert largest_difference({"x": float("inf")}, {"x": float("inf")}) == 0.0
 
 
 def test_a_log_of_an_older_version_and_format_still_replays(format2_log, capsys):
@@ -94,7 +123,9 @@ def test_a_log_of_an_older_version_and_format_still_replays(format2_log, capsys)
     assert "land_navigation.auto" in recipe.ignored_params and recipe.config.method.value == "global-mcl"
     code = main(["replay", str(format2_log), "--json"])
     out = json.loads(capsys.readouterr().out)
-    assert out["ticks"] == out["compared"] == 80 and code == (0 if out["identical"] else 1)
+    # Bit for bit where it was recorded, within rounding on another machine's sin, cos and atan2.
+    assert out["ticks"] == out["compared"] == 80 and out["reproduced"] and code == 0
+    assert out["max_difference"] <= ROUNDING and out["identical"] == (out["max_difference"] == 0.0)
     truths = log.truths()
     assert len(truths) == 20 and all(-np.pi < pose[2] <= np.pi for _, pose in truths)
     assert [t for t, _ in truths] == sorted(t for t, _ in truths) and 0 < truths[0][0] < truths[-1][0] <= 4.05

@@ -102,12 +102,21 @@ def test_bad_world_and_backend_options_are_one_line_and_exit_2(capsys, args):
     assert len(err) == 1 and "error" in err[0]
 
 
-def test_loop_bench_rejects_a_bad_world_setting_in_one_line(capsys):
-    from antnav.evaluation.loop_bench import main as loop_bench
+@pytest.mark.parametrize(
+    "args, named",
+    [
+        (["bench", "loop", "--world", "create2", "--world-set", "slip=7"], "slip=7"),
+        (["bench", "loop", "--map", "no-such-map"], "no-such-map"),
+        (["bench", "loop", "--foxglove", "off,loud"], "loud"),
+        (["bench", "dead-man", "--signals", "KILL,NOPE"], "NOPE"),
+    ],
+)
+def test_serial_path_benches_reject_bad_options_in_one_line_before_starting(capsys, args, named):
+    from antnav.cli.main import main
 
-    assert loop_bench(["--world", "create2", "--world-set", "slip=7"]) == 2
+    assert main(args) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "slip=7" in err[0]
+    assert len(err) == 1 and named in err[0]
 
 
 def test_help_documents_every_world_setting(capsys):
