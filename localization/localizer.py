@@ -624,7 +624,7 @@ class Localizer:
             xy = pf.estimate()[0][:2]
             if (
                 not self.boundary.contains(xy)
-                and float(self.boundary.distance_to_boundary(xy)) > cfg.divergence_outside
+                and float(self.boundary.distance_to_boundary(xy)) > cfg.divergence_outside + self._off_field_reach()
             ):
                 reason = "estimate outside the field"
         if not reason:
@@ -645,6 +645,16 @@ class Localizer:
             self.phase = Phase.FOLLOW_MATCH if self.wall_follower.mode == Mode.FOLLOW else Phase.SEARCH_BOUNDARY
         self._converged_for = 0.0
         return True
+
+    def _off_field_reach(self) -> float:
+        """How far (m) the robot has come, by odometry, from where its sensor was last surely over the field
+        (the wall follower's home): it can be that far outside the field, give or take its sensor's lever
+        arm. A robot that lost the boundary outside and is homing or spiralling back is outside for real; an
+        estimate outside the field there is no sign of a wrong filter, one farther out than this is."""
+        home = self.wall_follower.last_inside
+        if home is None:
+            return 0.0
+        return math.hypot(self._odom[0] - home[0], self._odom[1] - home[1])
 
     # -- bookkeeping ----------------------------------------------------------------------------------
     def _first_estimate_pending(self) -> bool:

@@ -82,9 +82,12 @@ class WallFollowerConfig:
     lost_level: float = 0.7
     #: Forward velocity of the recovery spiral (outside the field) as a fraction of v0.
     spiral_speed: float = 0.5
-    #: Initial radius (m) and radial growth (m per second) of the recovery spiral.
+    #: Initial radius (m) of the recovery spiral and how much it widens per loop (m): an Archimedean spiral,
+    #: whose arms lie ``spiral_growth`` apart, so that it sweeps the ground round the pose where it started
+    #: ring by ring. (A radius that grew by a rate per *second* tripled every loop at these speeds: 0.4 m,
+    #: 1.2 m, 3.8 m, ...; a few loops and the robot circled metres away from where it lost the field.)
     spiral_radius: float = 0.4
-    spiral_growth: float = 0.05
+    spiral_growth: float = 0.3
     #: Before the spiral: turn left on the spot by this much (rad), then drive straight back this far (m).
     #: 0 turns and 0 metres: the spiral at once (the reference behaviour).
     recover_turn: float = 0.0
@@ -129,8 +132,9 @@ class WallFollower:
         self._recover_time = 0.0
         #: Odometry pose (x, y, theta) of the robot when its sensor was last surely over the field (its mean
         #: above 1 - contact_threshold, the evidence recovering asks for: one or two flipped readings outside
-        #: are not the field), in any mode: after searching straight out of the field it is the pose just
-        #: before the crossing, and a robot lifted and set down elsewhere records its new ground at once.
+        #: are not the field), in any mode but recovering: after searching straight out of the field it is
+        #: the pose just before the crossing, and a robot lifted and set down elsewhere records its new ground
+        #: at once.
         self._last_inside: tuple[float, float, float] | None = None
         self._homing = False
         self._turning_home = False  # homing reached the position: turning to the heading it had there
@@ -139,6 +143,11 @@ class WallFollower:
     def following(self) -> bool:
         """True while the robot follows the boundary (not searching for it)."""
         return self.mode == Mode.FOLLOW
+
+    @property
+    def last_inside(self) -> tuple[float, float, float] | None:
+        """Odometry pose (x, y, theta) where the sensor was last surely over the field (None before)."""
+        return self._last_inside
 
     def search(self) -> None:
         """Start over: drive straight until the next boundary contact (used after leaving the boundary)."""
@@ -174,7 +183,9 @@ class WallFollower:
                 self._homing = pose is not None and self._last_inside is not None
                 self._turning_home = False
             self._sure_steps = 0
-        if pose is not None and self.mean > 1.0 - cfg.contact_threshold:
+        if pose is not None and self.mean > 1.0 - cfg.contact_threshold and self.mode != Mode.RECOVER:
+            # Not while recovering: outside the field a burst of flipped readings lifts the mean as high but
+            # ends no recovery (that takes contact_steps of it), and would move home to where the field was not.
             self._last_inside = (float(pose[0]), float(pose[1]), float(pose[2]))
         if self.mode == Mode.SEARCH:
             command = Command(cfg.v0, 0.0)
@@ -250,5 +261,7 @@ class WallFollower:
         straight = cfg.recover_straight / v
         if elapsed < turning + straight:
             return Command(v, 0.0)
-        radius = cfg.spiral_radius + cfg.spiral_growth * (elapsed - turning - straight)
+        # Radius r growing spiral_growth per loop at speed v: dr/dt = growth / (2 pi) * v / r, so r^2 grows
+        # linearly, by growth * v / pi per second.
+        radius = math.sqrt(cfg.spiral_radius**2 + cfg.spiral_growth * v * (elapsed - turning - straight) / math.pi)
         return Command(v, min(v / radius, cfg.omega0))

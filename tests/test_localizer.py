@@ -149,6 +149,32 @@ def test_a_kidnapped_robot_is_noticed_instead_of_staying_confidently_wrong():
     assert pos_err < sim.localizer.config.places.place_radius and heading_err < 0.3
 
 
+def _outside_check(home_distance: float) -> list[str]:
+    """A localizer whose sensor read the field at the odometry origin and then drove ``home_distance`` m
+    straight out, with a (tight, seeded by hand) estimate 1.2 m outside the square field: its divergences."""
+    side = 6.0
+    ring = [[0, 0], [side, 0], [side, side], [0, side], [0, 0]]
+    boundary = map_from_geojson({"type": "Polygon", "coordinates": [ring]}, name="square")
+    loc = Localizer(boundary, make_config("antnav"), np.random.default_rng(0), sensor_offset=(0.15, 0.0))
+    loc.step((0.0, 0.0, 0.0), True)  # the sensor over the field here: the wall follower's home
+    steps = round(home_distance / 0.05)
+    for _ in range(steps):  # straight out, the sensor reading outside
+        loc.step((0.05, 0.0, 0.0), False)
+    loc.filter.seed_gaussian(np.array([side + 1.2, 3.0, 0.0]), np.array([0.02, 0.02, 0.01]))
+    loc.filter_active = True
+    for _ in range(20):  # standing still: two outside checks
+        loc.step((0.0, 0.0, 0.0), False)
+    return [e.detail for e in loc.events if e.kind == "diverged"]
+
+
+def test_an_estimate_outside_the_field_is_wrong_only_if_the_robot_cannot_be_there():
+    """The robot can be as far outside the field as it has come since its sensor was last over it (homing
+    or spiralling back after losing the boundary outside): a correct estimate there is kept. Right after
+    reading the field, an estimate 1.2 m out is wrong (a kidnap is often noticed this way)."""
+    assert "estimate outside the field" not in _outside_check(1.5)
+    assert "estimate outside the field" in _outside_check(0.0)
+
+
 def test_global_mcl_starts_with_particles_all_over_the_map():
     boundary = load_map("paper-map-2")
     sim = Simulation(boundary, method="global-mcl", seed=1)

@@ -153,6 +153,50 @@ def test_lost_outside_homes_to_the_pose_where_the_field_was_sure_not_to_a_flippe
     assert command.omega == pytest.approx(cfg.omega0) and command.v < 0.01  # turning round towards it first
 
 
+def test_home_does_not_move_on_flipped_readings_while_recovering():
+    """Outside the field, a burst of flipped readings lifts the sensor mean over 1 - contact_threshold for a
+    step or two without ending the recovery (that takes contact_steps in a row): home stays the pose where
+    the field was sure, not the place the burst came."""
+    cfg = dataclasses.replace(FIXED, lost_timeout=3.0, contact_steps=3)
+    wf = WallFollower(cfg, PERIOD)
+    sure = (1.0, 2.0, 0.0)
+    for _ in range(20):
+        wf.step(True, sure)
+    outside = (1.3, 2.0, 0.0)
+    for inside in [False] * 10 + [False] * round(4.0 / PERIOD):
+        wf.step(inside, outside)
+    assert wf.mode == Mode.RECOVER and wf.last_inside == sure
+    burst = (2.5, 2.0, 0.0)
+    means = []
+    for inside in [True] * 5 + [False] * 3:
+        wf.step(inside, burst)
+        means.append(wf.mean)
+    assert max(means) > 1.0 - cfg.contact_threshold  # the burst passed the level that records home ...
+    assert wf.mode == Mode.RECOVER and wf.last_inside == sure  # ... but recovering, home stays put
+    for _ in range(10):  # back over the field for sure: following again, and home is recorded again
+        wf.step(True, burst)
+    assert wf.mode == Mode.FOLLOW and wf.last_inside == burst
+
+
+def test_the_recovery_spiral_widens_by_spiral_growth_per_loop():
+    """An Archimedean spiral: each loop's radius of curvature is spiral_growth larger than the one before (a
+    rate per second had made it triple every loop)."""
+    cfg = dataclasses.replace(FIXED, lost_timeout=3.0)
+    wf = _following(cfg)
+    while wf.mode != Mode.RECOVER:
+        command = wf.step(False)
+    turned, radii = 0.0, []
+    for _ in range(round(600.0 / PERIOD)):
+        command = wf.step(False)
+        turned += command.omega * PERIOD
+        if turned >= 2.0 * math.pi * (len(radii) + 1):
+            radii.append(command.v / command.omega)
+        if len(radii) == 4:
+            break
+    assert len(radii) == 4
+    np.testing.assert_allclose(np.diff(radii), cfg.spiral_growth, rtol=0.05)
+
+
 def test_paper_never_gives_up_on_the_boundary():
     wf = WallFollower(WallFollowerConfig(), PERIOD)
     while wf.mode != Mode.FOLLOW:
