@@ -165,7 +165,8 @@ backend_options = settings_options(
     type=Number(min=0.0),
     default=None,
     help="T robot seconds after a run first localized, teleport the robot to a random pose inside the field "
-    "(the localizer is not told); implies --track T+600 unless --track is given. Adds a kidnap object.",
+    "(the localizer is not told); implies --track T+600 (600 s to relocalize) unless --track is given. Adds a "
+    "kidnap object (its window: the seconds after the kidnap, --track minus T).",
 )
 @click.option(
     "--track",
@@ -355,7 +356,8 @@ def _localization_table(summaries: list[dict[str, Any]]) -> str:
             k = s["kidnap"]
             lines.append(
                 f"{'':<11} kidnap: {k['kidnapped']} kidnapped, detected {_fraction(k['detected_rate'])} (median"
-                f" {_seconds(k['detect_time_median'])}), relocalized {_fraction(k['relocalized_rate'])} (median"
+                f" {_seconds(k['detect_time_median'])}), relocalized within {_seconds(k['window'])}"
+                f" {_fraction(k['relocalized_rate'])} (median"
                 f" {_seconds(k['relocalize_time_median'])}), falsely {_fraction(k['false_relocalized_rate'])}"
             )
         if "odometry_calibration" in s:

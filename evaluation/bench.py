@@ -417,7 +417,9 @@ class RunMonitor:
         self.world.pose = pose
         self._previous = None  # the teleport is no step of the odometry
         self.odometry.flush()
-        self.result.kidnap = KidnapScore(now, (float(pose[0]), float(pose[1]), float(pose[2])))
+        self.result.kidnap = KidnapScore(
+            now, (float(pose[0]), float(pose[1]), float(pose[2])), window=self.end_time - now
+        )
         self.result.kidnap.observe(now, self.localizer.localized, False)
 
     def trajectory(self) -> dict[str, Any]:

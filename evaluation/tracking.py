@@ -5,7 +5,8 @@ scores every step of that time: declared localized and within the success bounds
 localized but outside them (false-confident), or not declaring itself localized. ``--kidnap T``
 teleports the robot, T robot seconds after the first "localized", to a random pose inside the field (the
 localizer is not told) and measures whether the localizer notices (leaves the localized phases or
-reports a divergence) and whether its next "localized" is right about the new pose.
+reports a divergence) and whether its next "localized" is right about the new pose, within the run's
+remaining time (the ``window``: ``--track`` minus T, both counted from the first "localized").
 """
 
 from __future__ import annotations
@@ -44,6 +45,9 @@ class KidnapScore:
 
     time: float
     pose: tuple[float, float, float]
+    #: Robot seconds the run goes on after the kidnap: the time the localizer has to relocalize. ``--track``
+    #: counts from the first "localized", so a kidnap T s after it leaves track - T.
+    window: float = math.nan
     detect_delay: float = math.nan
     relocalize_delay: float = math.nan
     #: The first "localized" after the kidnap: its errors against the new truth and whether they pass.
@@ -86,6 +90,7 @@ def summarize_kidnap(scores: Sequence[KidnapScore | None], runs: int) -> dict[st
     return {
         "runs": runs,
         "kidnapped": n,
+        "window": min((s.window for s in done), default=math.nan),
         "detected_rate": sum(s.detected for s in done) / n if n else math.nan,
         "detect_time_median": _median([s.detect_delay for s in done]),
         "relocalized_rate": sum(s.relocalized for s in done) / n if n else math.nan,

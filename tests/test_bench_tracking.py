@@ -28,6 +28,7 @@ def test_kidnap_and_track_objects_are_present_and_sane(bench):
     assert {"detected_rate", "detect_time_median", "relocalized_rate", "relocalize_time_median"} <= set(kidnap)
     assert {"time_fraction_correct", "time_fraction_false_confident"} <= set(tracking)
     assert kidnap["kidnapped"] == 2 and kidnap["runs"] == 2
+    assert kidnap["window"] == pytest.approx(100.0, abs=0.06)  # --track counts from "localized", not the kidnap
     for rate in ("detected_rate", "relocalized_rate", "false_relocalized_rate"):
         assert 0.0 <= kidnap[rate] <= 1.0
     if kidnap["detect_time_median"] is not None:
