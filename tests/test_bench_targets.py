@@ -33,9 +33,10 @@ def test_antnav_meets_the_targets(map_name):
 
 def test_a_kidnapped_create2_relocalizes_and_is_seldom_confidently_wrong():
     """Issue 10's kidnap target on a smaller sample: lifted 60 s after localizing, set down at random in
-    the create2 world (paper-map-1), it relocalizes within the 540 s left of --track 600 (target 0.95 on
-    100 runs; main before the wall follower's homing and the evidence test: 0.75 on 40) and is declared
-    localized but wrong for at most 5 % of the tracked time."""
+    the create2 world (paper-map-1), it relocalizes within the target's 600 s after the kidnap (the bench's
+    default --track of kidnap + 600 s; target 0.95 on 100 runs; main before the wall follower's homing and
+    the evidence test: 0.75 on 40, in 540 s) and is declared localized but wrong for at most 5 % of the
+    tracked time."""
     world = world_profile("create2")
     runs = [
         LocalizationRun(
@@ -47,7 +48,6 @@ def test_a_kidnapped_create2_relocalizes_and_is_seldom_confidently_wrong():
             sensor_offset=CLIFF_SENSOR_POSITIONS["front-right"],
             world=world,
             kidnap=60.0,
-            track=600.0,
         )
         for i in range(20)
     ]
