@@ -102,9 +102,12 @@ def _print_analysis(boundary: BoundaryMap, as_json: bool) -> None:
     if report["ambiguous"]:
         click.echo(f"ambiguous: {len(report['ambiguous_places'])} pairs of places look the same (symmetric map)")
     if floor["median"] is not None:
+        # p95 is None (never) when more than 5 % of the places are ambiguous, e.g. around a symmetric bed.
+        p95 = "never" if floor["p95"] is None else f"{floor['p95']:.1f} m"
+        p95_time = "never" if expected["p95"] is None else f"{expected['p95']:.0f} s"
         click.echo(
-            f"information floor: median {floor['median']:.1f} m, p95 {floor['p95']:.1f} m of boundary before a place "
-            f"is unique; expected time to localize about {expected['median']:.0f} s (p95 {expected['p95']:.0f} s)"
+            f"information floor: median {floor['median']:.1f} m, p95 {p95} of boundary before a place "
+            f"is unique; expected time to localize about {expected['median']:.0f} s (p95 {p95_time})"
         )
     for warning in report["warnings"]:
         click.echo(f"warning: {warning}", err=True)

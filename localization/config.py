@@ -127,7 +127,6 @@ FIELD_RULES: dict[str, Bound] = {
     "places.decide_probability": Bound(0.5, 1.0, low_open=True, high_open=True),
     "places.max_hypotheses": COUNT,
     "places.hypothesis_probability": UNIT,
-    "places.twin_tolerance": NON_NEGATIVE,
     "places.path_decay": POSITIVE,
     "places.trace_decay": POSITIVE,
     "places.trace_outlier": POSITIVE,

@@ -92,7 +92,7 @@ class Event:
     """A milestone of the run (for benches, logs and the status line)."""
 
     time: float
-    kind: str  # contact, first_estimate, seeded, localized, diverged, ambiguous, work, return
+    kind: str  # contact, first_estimate, seeded, localized, diverged, ambiguous, leave, work, return
     pose: tuple[float, float, float] | None = None
     detail: str = ""
 
@@ -432,6 +432,11 @@ class Localizer:
         detail = ", ".join(f"ring {p.ring} at {p.arc:.1f} m ({p.probability:.3f})" for p in match.places)
         if match.status == MatchStatus.AMBIGUOUS:
             self._note_ambiguous(poses, f"places look the same: {detail}")
+            if match.places[0].ring != 0:
+                # A hole that looks the same all round (an elliptic bed) never tells where the robot is, however
+                # often it goes round: leave it for another boundary, which the outer one at least is.
+                self.wall_follower.leave()
+                self._event("leave", detail=f"ring {match.places[0].ring} looks the same all round")
             return
         self.ambiguous = False
         self.hypotheses = poses
@@ -450,16 +455,18 @@ class Localizer:
     ) -> None:
         """Seed the filter around the poses. With ``places`` (one per pose), their posterior spread along the
         boundary widens the seed (a smooth curve pins the position along it down less than a corner) and
-        their fitted drift and turn scale centre the particles' guesses of the remaining odometry error."""
+        their fitted drift and turn scale centre the particles' guesses of the remaining odometry error.
+        The guesses of the distance error stay centred on none: the fit's stretch measures the wall
+        follower's corners more than the wheels (see PlaceMatcher.estimate), and particles that took a
+        +3 % stretch for the odometry's fell behind the robot by 3 % of every metre after seeding."""
         base = np.asarray(self.config.search.seed_sigma, dtype=float)
         sigma = np.tile(base, (len(poses), 1))
-        drift = scale = length = np.zeros(len(poses))
+        drift = scale = np.zeros(len(poses))
         if places:
             sigma[:, :2] = np.maximum(sigma[:, :2], np.array([p.spread for p in places])[:, None])
             drift = -np.array([p.drift for p in places])  # a backward-arc drift a' is a forward drift -a'
             scale = np.array([p.scale for p in places])
-            length = np.array([p.stretch for p in places])
-        self.filter.seed_gaussian(np.array(poses), sigma, drift=drift, scale=scale, length=length)
+        self.filter.seed_gaussian(np.array(poses), sigma, drift=drift, scale=scale)
         self._confirmed = confirmed
         self._far_since = math.inf
         self.filter_active = True

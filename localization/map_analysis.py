@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from antnav.localization.boundary_map import BoundaryMap
-from antnav.localization.place_matcher import find_twins
+from antnav.localization.place_matcher import PlaceMatchConfig, find_twins
 from antnav.localization.turning import Ring, make_ring
 
 #: Cell length (m) of the analysis: a place every cell, turning functions averaged over it.
@@ -178,10 +178,12 @@ def analyze_map(boundary: BoundaryMap, cell: float = ANALYSIS_CELL) -> MapAnalys
     outlines = [boundary.vertices, *boundary.holes]
     rings = [make_ring(v, i, 1 if i == 0 else -1, cell) for i, v in enumerate(outlines)]
     floors = [place_floors(r, rings) for r in rings]
-    # Symmetry, as the place matcher sees it (smoothed rings, sub-cell shifts): those rings are ambiguous
-    # everywhere, whatever a cell-by-cell comparison says about shifts that fall between cells.
-    smooth = [make_ring(v, i, 1 if i == 0 else -1, cell, blur=0.25) for i, v in enumerate(outlines)]
-    found = find_twins(smooth, tolerance=0.05, exclude=1.0)
+    # Symmetry, as the place matcher sees it (its smoothed rings, sub-cell shifts and twin cost): those rings
+    # are ambiguous everywhere, whatever a cell-by-cell comparison says about shifts that fall between
+    # cells, and so are places whose laps differ by less than a decision needs (a nearly symmetric pond).
+    places = PlaceMatchConfig()
+    smooth = [make_ring(v, i, 1 if i == 0 else -1, cell, blur=places.blur) for i, v in enumerate(outlines)]
+    found = find_twins(smooth, tolerance=places.twin_cost, exclude=places.place_radius)
     for twin in found:
         floors[twin.ring][:] = np.inf
     twins = tuple(((t.ring, 0.0), (t.other, round(t.shift, 3))) for t in found)
@@ -198,11 +200,18 @@ def analyze_map(boundary: BoundaryMap, cell: float = ANALYSIS_CELL) -> MapAnalys
 
 def _warnings(analysis: MapAnalysis) -> list[str]:
     out = []
-    if analysis.symmetric:
+    outer = any(a[0] == 0 or b[0] == 0 for a, b in analysis.twins)
+    if outer:
         out.append(
-            "the map is symmetric: some places look exactly like others, and no binary-sensor robot can tell "
-            "them apart (antnav reports them as ambiguous instead of guessing); break the symmetry with a "
-            "feature or a different boundary"
+            "the map is symmetric: some places of the outer boundary look like others all the way round "
+            "(exactly, or too nearly for a lap of boundary to tell apart), and antnav reports them as "
+            "ambiguous instead of guessing; break the symmetry with a feature or a different boundary"
+        )
+    elif analysis.symmetric:
+        beds = sorted({ring for pair in analysis.twins for ring, _ in pair})
+        out.append(
+            f"holes {', '.join(map(str, beds))} look the same all round (a symmetric bed, or congruent ones): a "
+            "robot that meets one first cannot localize on it and leaves it for another boundary"
         )
     median = analysis.floor_percentile(50)
     if math.isfinite(median) and analysis.expected_time(median) > SLOW_MAP:

@@ -79,8 +79,6 @@ class PlaceMatchConfig:
     #: each with at least ``hypothesis_probability`` of the mass.
     max_hypotheses: int = 3
     hypothesis_probability: float = 0.02
-    #: Two places whose whole laps differ by less than this (rad^2 m) are twins (symmetry).
-    twin_tolerance: float = 0.05
     #: Rigid fit: a path point s metres back weighs exp(-s / path_decay); the sensor trace refines it with
     #: weights exp(-s / trace_decay); trace points farther than trace_outlier from the ring are ignored.
     path_decay: float = 20.0
@@ -92,6 +90,15 @@ class PlaceMatchConfig:
     @property
     def priors(self) -> Priors:
         return Priors(self.drift_sigma, self.scale_sigma, self.temperature)
+
+    @property
+    def twin_cost(self) -> float:
+        """Two places whose whole laps differ by less than this (rad^2 m) are twins: the cost a place must
+        beat its look-alike by to pass ``decide_probability`` against it (temperature times the log odds).
+        The matcher compares at most one lap, so however long the robot follows, such places are never
+        told apart: a rectangle's corners (a lap cost of 0), and a pond whose halves differ by an RMS
+        heading of 0.08 rad (0.19 rad^2 m, where the decision needs 0.35: its posterior stayed at 0.95)."""
+        return self.temperature * math.log(self.decide_probability / (1.0 - self.decide_probability))
 
 
 @dataclass(frozen=True)
@@ -105,7 +112,8 @@ class Place:
     scale: float  # fitted turn scale error there
     cost: float  # fit cost (rad^2 m)
     spread: float = 0.0  # standard deviation (m) of the posterior along the ring around the place
-    stretch: float = 0.0  # the path's arc length is (1 + stretch) times the ring's there
+    #: The path's arc length is (1 + stretch) times the ring's there (a diagnostic: estimate does not apply it).
+    stretch: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -170,7 +178,7 @@ class PlaceMatcher:
         self.rings = [
             make_ring(v, i, 1 if i == 0 else -1, config.cell, config.blur) for i, v in enumerate(rings_vertices)
         ]
-        self.twins = find_twins(self.rings, config.twin_tolerance, config.place_radius)
+        self.twins = find_twins(self.rings, config.twin_cost, config.place_radius)
         self.circumference = sum(r.circumference for r in self.rings)
 
     @property
@@ -326,13 +334,21 @@ class PlaceMatcher:
         )
 
     def _twin_mass(self, best: Place, probability: list[NDArray[np.float64]]) -> float:
-        """Posterior mass at the places that look exactly like ``best``."""
-        mass = 0.0
+        """Posterior mass at the places that look like ``best``: its hill (the cells its probability counts)
+        carried over to every twin, each cell counted once and none of best's own. On a small symmetric bed
+        (an ellipse of 4.7 m) the hill spans most of a half lap; a twin counted only within place_radius
+        left the mass between out, and the two halves became two hypotheses instead of an ambiguity."""
+        ring = self.rings[best.ring]
+        hill = self._hill(ring, probability[best.ring], int(np.argmax(probability[best.ring])))
+        arcs = hill * ring.step
+        counted = [np.zeros(r.cells, dtype=bool) for r in self.rings]
         for twin in self.twins:
             if twin.ring == best.ring:
                 other = self.rings[twin.other]
-                mass += self._mass_near(other, probability[twin.other], best.arc + twin.shift)
-        return mass
+                cells = np.floor((arcs + twin.shift) / other.step + 0.5).astype(np.intp)  # not np.round: half-cell
+                counted[twin.other][cells % other.cells] = True  # shifts would round every other cell to the same
+        counted[best.ring][hill] = False
+        return float(sum(p[c].sum() for p, c in zip(probability, counted, strict=True)))
 
     # -- the pose of a place -------------------------------------------------------------------------------
     def estimate(
@@ -347,7 +363,11 @@ class PlaceMatcher:
         oldest first); both end at the current sensor point."""
         cfg = self.config
         ring = self.rings[place.ring]
-        path = undistort(points, place.drift, place.scale, place.stretch)
+        # Drift and turn scale, not the stretch: the fitted stretch is mostly the wall follower's, not the
+        # odometry's. Its path runs long around convex corners and short across concave ones, so a garden
+        # of 20-45 degree corners fits +2-3 % where the odometry's distance scale was 1.000; shrinking the
+        # path by it shrank the newest straight leg too and put the pose 0.1-0.25 m behind along the edge.
+        path = undistort(points, place.drift, place.scale)
         length = min(path_length(path), ring.circumference)
         s = np.arange(0.0, length, cfg.fit_spacing)
         source = _points_back(path, s)
@@ -361,7 +381,7 @@ class PlaceMatcher:
             target_ring, source, weights, angle, translation, cfg.fit_iterations
         )
         if trace is not None and len(trace) >= 3:
-            straight = undistort(trace, place.drift, place.scale, place.stretch)
+            straight = undistort(trace, place.drift, place.scale)
             arc = _arc_back(straight)
             wanted = np.arange(0.0, min(length, float(arc[0])), cfg.fit_spacing)
             pick = np.unique(len(arc) - 1 - np.searchsorted(arc[::-1], wanted, side="left"))
@@ -415,15 +435,14 @@ def _points_back(points: NDArray[np.float64], s: NDArray[np.float64]) -> NDArray
     return np.stack([np.interp(s, knots, rev[:, 0]), np.interp(s, knots, rev[:, 1])], axis=-1)
 
 
-def undistort(points: NDArray[np.float64], drift: float, scale: float, stretch: float = 0.0) -> NDArray[np.float64]:
+def undistort(points: NDArray[np.float64], drift: float, scale: float) -> NDArray[np.float64]:
     """The polyline (oldest first) with the fitted odometry distortion taken out, newest point and heading kept.
 
     Relative to its newest segment, a segment u metres back turned by (1 + scale) times the truth plus
-    ``drift`` * u, and every length is (1 + stretch) times the truth; the inverse is applied to every
-    segment and the polyline rebuilt backwards.
+    ``drift`` * u; the inverse is applied to every segment and the polyline rebuilt backwards (lengths kept).
     """
     p = np.asarray(points, dtype=float)
-    if len(p) < 2 or (drift == 0.0 and scale == 0.0 and stretch == 0.0):
+    if len(p) < 2 or (drift == 0.0 and scale == 0.0):
         return p
     segments = np.diff(p, axis=0)[::-1]  # newest first
     lengths = np.hypot(segments[:, 0], segments[:, 1])
@@ -431,7 +450,7 @@ def undistort(points: NDArray[np.float64], drift: float, scale: float, stretch: 
     relative = np.concatenate([[0.0], np.cumsum(wrap_angle(np.diff(heading)))])
     u = np.cumsum(lengths) - 0.5 * lengths
     corrected = heading[0] + (relative - drift * u) / (1.0 + scale)
-    steps = np.stack([np.cos(corrected), np.sin(corrected)], axis=1) * (lengths / (1.0 + stretch))[:, None]
+    steps = np.stack([np.cos(corrected), np.sin(corrected)], axis=1) * lengths[:, None]
     rebuilt = p[-1] - np.concatenate([[[0.0, 0.0]], np.cumsum(steps, axis=0)])
     return rebuilt[::-1]
 

@@ -134,6 +134,7 @@ class WallFollower:
         self._last_inside: tuple[float, float, float] | None = None
         self._homing = False
         self._turning_home = False  # homing reached the position: turning to the heading it had there
+        self._leave_steps = 0  # steps of the turn on the spot that leaving a boundary starts with
 
     @property
     def following(self) -> bool:
@@ -145,11 +146,23 @@ class WallFollower:
         self.mode = Mode.SEARCH
         self.mean = 1.0
         self._sure_steps = 0
+        self._leave_steps = 0
+
+    def leave(self, turn: float = 0.5 * math.pi) -> None:
+        """Leave the boundary being followed for another: turn left on the spot by ``turn`` (rad), away from
+        the boundary on the robot's right, then search straight on. Readings during the turn are ignored
+        (the sensor sweeps back over the line it leaves)."""
+        self.search()
+        self._leave_steps = math.ceil(abs(turn) / (self.config.omega0 * self.period))
 
     def step(self, inside: bool, pose: tuple[float, float, float] | list[float] | None = None) -> Command:
         """One control step with the latest binary reading (True: sensor over the field) and, if known, the
         robot's odometry pose (x, y, theta), which the recovery outside the field uses to head back."""
         cfg = self.config
+        if self._leave_steps > 0:
+            self._leave_steps -= 1
+            self.k += 1
+            return Command(0.0, cfg.omega0)
         s = 1.0 if inside else 0.0
         self.mean = cfg.a_mu * self.mean + (1.0 - cfg.a_mu) * s
         self.slow_mean += self._slow_gain * (s - self.slow_mean)
