@@ -13,8 +13,8 @@ from the rings' own turning functions compared with themselves (*twins*). Mass s
 *ambiguous* answer, reported as such instead of guessed.
 
 The pose of a matched place comes from a rigid fit of the path, first undistorted with the fit's own
-drift and turn scale, onto the ring around that place: arc-length correspondences, then closest-point
-iterations on the raw sensor trace (which wiggles evenly about the boundary).
+drift and turn scale, onto the ring around that place: arc-length correspondences, then point-to-line
+iterations on the path and on the raw sensor trace (which wiggles evenly about the boundary).
 """
 
 from __future__ import annotations
@@ -377,7 +377,7 @@ class PlaceMatcher:
             lead = float(np.hypot(*(trace[-1] - points[-1])))
         target_ring = ring.window(place.arc - length - 2.0, place.arc + lead + 2.0)
         angle, translation = weighted_rigid_transform(source, ring.point_at(place.arc - s), weights)
-        angle, translation, residual = closest_point_fit(
+        angle, translation, residual = point_to_line_fit(
             target_ring, source, weights, angle, translation, cfg.fit_iterations
         )
         if trace is not None and len(trace) >= 3:
@@ -385,7 +385,7 @@ class PlaceMatcher:
             arc = _arc_back(straight)
             wanted = np.arange(0.0, min(length, float(arc[0])), cfg.fit_spacing)
             pick = np.unique(len(arc) - 1 - np.searchsorted(arc[::-1], wanted, side="left"))
-            angle, translation, residual = closest_point_fit(
+            angle, translation, residual = point_to_line_fit(
                 target_ring,
                 straight[pick],
                 np.exp(-arc[pick] / cfg.trace_decay),
@@ -459,6 +459,8 @@ def undistort(points: NDArray[np.float64], drift: float, scale: float) -> NDArra
 
 #: A closest-point iteration that moves the fit by less than this (rad or m) ends the refinement.
 FIT_TOLERANCE = 1e-4
+#: Ridge of a point-to-line step, relative to the total weight (m^2 per m^2 of squared distance).
+RIDGE = 1e-4
 
 
 def weighted_rigid_transform(
@@ -482,6 +484,13 @@ def closest_points_on_polyline(polyline: NDArray[np.float64], points: NDArray[np
     Works on (M, K-1) arrays of x and y separately: a few microseconds per operation instead of the
     (M, K, 2) temporaries of the obvious formulation (this runs in every closest-point iteration).
     """
+    return _closest_on_polyline(polyline, points)[0]
+
+
+def _closest_on_polyline(
+    polyline: NDArray[np.float64], points: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """The closest points on the polyline and the index of the segment each lies on."""
     start = polyline[:-1]
     edge = np.diff(polyline, axis=0)
     inv_len2 = 1.0 / np.maximum((edge * edge).sum(axis=1), 1e-18)
@@ -492,7 +501,46 @@ def closest_points_on_polyline(polyline: NDArray[np.float64], points: NDArray[np
     ry = dy - t * edge[:, 1]
     k = np.argmin(rx * rx + ry * ry, axis=1)
     tk = t[np.arange(len(points)), k]
-    return start[k] + tk[:, None] * edge[k]
+    return start[k] + tk[:, None] * edge[k], k
+
+
+def point_to_line_fit(
+    polyline: NDArray[np.float64],
+    source: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    angle: float,
+    translation: NDArray[np.float64],
+    iterations: int,
+    outlier: float = np.inf,
+) -> tuple[float, NDArray[np.float64], float]:
+    """:func:`closest_point_fit` with point-to-line steps: each iteration minimises the distances of the points
+    to the lines of their closest segments (Gauss-Newton on the rotation about the points' centroid and the
+    translation), not to the closest points themselves. Along an edge a point-to-point step moves the fit
+    only by a fraction of the way the corners ask for (the closest points slide with it): eight of them left
+    the pose on a garden of shallow corners 0.12 m behind along the edge, a hundred 0.04 m. A point-to-line
+    step goes the whole way; a small ridge keeps a direction no segment constrains (a straight edge's own)
+    where the previous fit had it."""
+    for _ in range(iterations):
+        moved = source @ rotation(angle).T + translation
+        target, segment = _closest_on_polyline(polyline, moved)
+        w = weights * (np.hypot(*(moved - target).T) < outlier)
+        if w.sum() <= 0.0:
+            break
+        edge = np.diff(polyline, axis=0)[segment]
+        normal = np.stack([-edge[:, 1], edge[:, 0]], axis=1) / np.maximum(np.hypot(*edge.T), 1e-12)[:, None]
+        centre = (w @ moved) / w.sum()
+        arm = moved - centre
+        jacobian = np.stack([arm[:, 0] * normal[:, 1] - arm[:, 1] * normal[:, 0], normal[:, 0], normal[:, 1]], axis=1)
+        error = ((moved - target) * normal).sum(axis=1)
+        normal_matrix = (jacobian * w[:, None]).T @ jacobian + RIDGE * w.sum() * np.eye(3)
+        d_angle, dx, dy = np.linalg.solve(normal_matrix, -(jacobian * w[:, None]).T @ error)
+        angle = float(wrap_angle(angle + d_angle))
+        translation = rotation(d_angle) @ (translation - centre) + centre + np.array([dx, dy])
+        if max(abs(d_angle), abs(dx), abs(dy)) < FIT_TOLERANCE:
+            break
+    moved = source @ rotation(angle).T + translation
+    d2 = ((moved - closest_points_on_polyline(polyline, moved)) ** 2).sum(axis=1)
+    return angle, translation, float(np.sqrt(weights @ d2 / weights.sum()))
 
 
 def closest_point_fit(
