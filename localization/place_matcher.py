@@ -241,19 +241,19 @@ class PlaceMatcher:
         if length < cfg.min_length:
             return PlaceMatch(MatchStatus.TOO_SHORT, path_length=length)
         fits, probability = self.posterior(points)
-        places = self._modes(fits, probability)
+        places, hills = self._modes(fits, probability)
         best = places[0]
         if best.cost > cfg.max_cost_rate * length:  # not a boundary, or not all of it
             if length >= 2.0 * cfg.min_length:
                 return self.match(newest_part(points, 0.5 * length))
             return PlaceMatch(MatchStatus.NO_MATCH, tuple(places), length, 0.0, tuple(probability))
-        twin_mass = self._twin_mass(best, probability)
+        twin_mass, twins = self._twin_mass(places, hills, probability)
         status, kept = MatchStatus.NO_MATCH, places
         held = [p for p in places if p.probability >= cfg.hypothesis_probability]
         if best.probability >= cfg.decide_probability:
             status, kept = MatchStatus.MATCHED, [best]
         elif best.probability + twin_mass >= cfg.decide_probability:
-            status, kept = MatchStatus.AMBIGUOUS, [best, *(p for p in places[1:] if self._twins(best, p))]
+            status, kept = MatchStatus.AMBIGUOUS, [best, *twins]
         elif 2 <= len(held) <= cfg.max_hypotheses and sum(p.probability for p in held) >= cfg.decide_probability:
             status, kept = MatchStatus.MULTIPLE, held
         return PlaceMatch(status, tuple(kept), length, twin_mass, tuple(probability))
@@ -276,11 +276,15 @@ class PlaceMatcher:
         arcs = np.arange(ring.cells) * ring.step
         return float(probability[_cyclic_distance(arcs, arc, ring.circumference) <= self.config.place_radius].sum())
 
-    def _modes(self, fits: list[RingFit], probability: list[NDArray[np.float64]]) -> list[Place]:
-        """The best places, best first (up to max_hypotheses + 1), each with the mass of its hill."""
+    def _modes(
+        self, fits: list[RingFit], probability: list[NDArray[np.float64]]
+    ) -> tuple[list[Place], list[NDArray[np.intp]]]:
+        """The best places, best first (up to max_hypotheses + 1), each with the mass of its hill, and the
+        cells of each hill (on the place's ring)."""
         cfg = self.config
         remaining = [p.copy() for p in probability]
         places: list[Place] = []
+        hills: list[NDArray[np.intp]] = []
         for _ in range(cfg.max_hypotheses + 1):
             ring_index = int(np.argmax([r.max() for r in remaining]))
             cell = int(np.argmax(remaining[ring_index]))
@@ -292,6 +296,7 @@ class PlaceMatcher:
             offsets = (hill - cell + ring.cells // 2) % ring.cells - ring.cells // 2
             spread = float(np.sqrt(mass @ (offsets * ring.step) ** 2 / mass.sum())) if mass.sum() > 0 else 0.0
             remaining[ring_index][hill] = 0.0
+            hills.append(hill)
             places.append(
                 Place(
                     ring_index,
@@ -304,7 +309,7 @@ class PlaceMatcher:
                     float(fit.stretch[cell]),
                 )
             )
-        return places
+        return places, hills
 
     def _hill(self, ring: Ring, probability: NDArray[np.float64], peak: int) -> NDArray[np.intp]:
         """The cells of the posterior's hill around ``peak``: within place_radius, and on along the ring while
@@ -333,22 +338,31 @@ class PlaceMatcher:
             for t in self.twins
         )
 
-    def _twin_mass(self, best: Place, probability: list[NDArray[np.float64]]) -> float:
-        """Posterior mass at the places that look like ``best``: its hill (the cells its probability counts)
-        carried over to every twin, each cell counted once and none of best's own. On a small symmetric bed
-        (an ellipse of 4.7 m) the hill spans most of a half lap; a twin counted only within place_radius
-        left the mass between out, and the two halves became two hypotheses instead of an ambiguity."""
-        ring = self.rings[best.ring]
-        hill = self._hill(ring, probability[best.ring], int(np.argmax(probability[best.ring])))
-        arcs = hill * ring.step
+    def _twin_mass(
+        self, places: list[Place], hills: list[NDArray[np.intp]], probability: list[NDArray[np.float64]]
+    ) -> tuple[float, list[Place]]:
+        """Posterior mass at the places that look like the best one (``places[0]``), and those of the other
+        places that are its twins: its hill carried over to
+        every twin, and the hills of the other modes that are its twins, each cell counted once and none of
+        the best's own. On a small symmetric bed (an ellipse of 4.7 m) the hill spans most of a half lap,
+        and on a nearly symmetric pond the twin's hill lies up to a metre off the shifted one (a mode whose
+        hill touches the shifted one is a twin): a twin counted only within place_radius left mass out, and
+        the twins became hypotheses instead of an ambiguity."""
+        best, hill = places[0], hills[0]
+        arcs = hill * self.rings[best.ring].step
         counted = [np.zeros(r.cells, dtype=bool) for r in self.rings]
         for twin in self.twins:
             if twin.ring == best.ring:
                 other = self.rings[twin.other]
                 cells = np.floor((arcs + twin.shift) / other.step + 0.5).astype(np.intp)  # not np.round: half-cell
                 counted[twin.other][cells % other.cells] = True  # shifts would round every other cell to the same
+        twins = []
+        for place, cells in zip(places[1:], hills[1:], strict=True):
+            if self._twins(best, place) or counted[place.ring][cells].any():
+                counted[place.ring][cells] = True
+                twins.append(place)
         counted[best.ring][hill] = False
-        return float(sum(p[c].sum() for p, c in zip(probability, counted, strict=True)))
+        return float(sum(p[c].sum() for p, c in zip(probability, counted, strict=True))), twins
 
     # -- the pose of a place -------------------------------------------------------------------------------
     def estimate(
