@@ -62,3 +62,14 @@ def test_a_big_field_is_slow_and_says_so(capsys):
     assert main(["maps", "--analyze", "family:big_field-0"]) == 0
     captured = capsys.readouterr()
     assert "information floor" in captured.out and "slow to localize" in captured.err
+
+
+def test_a_nearly_symmetric_pond_is_ambiguous_and_a_symmetric_bed_only_sends_the_robot_elsewhere(capsys):
+    pond = analyze_map(load_map("family:curved-0"))
+    assert pond.symmetric and any("outer boundary" in w for w in pond.warnings)
+    garden = analyze_map(load_map("family:garden_edge-0"))  # an elliptic bed 1-2 m from the boundary
+    assert garden.symmetric and np.isfinite(garden.floors[0]).all() and np.isinf(garden.floors[1]).all()
+    assert [w for w in garden.warnings if "leaves it" in w] and not [w for w in garden.warnings if "outer" in w]
+    # more than 5 % of its places never become unique: the p95 is "never", not a crash
+    assert main(["maps", "--analyze", "family:garden_edge-0"]) == 0
+    assert "p95 never" in capsys.readouterr().out

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from shapely.geometry import LinearRing, Polygon
 
 from antnav.cli.main import main
-from antnav.evaluation.bench import LocalizationRun
+from antnav.evaluation.bench import LocalizationRun, localization_run
 from antnav.evaluation.family_bench import guarded_localization_run
 from antnav.localization.boundary_map import load_map, map_from_geojson, polygon_turning_angles
 from antnav.localization.geometry import rotation
@@ -308,3 +308,38 @@ def test_family_bench_skips_maps_above_max_vertices(capsys):
 def test_a_map_the_localizer_cannot_start_on_is_an_error_row_not_a_crash():
     outcome = guarded_localization_run(LocalizationRun("family:lawn-1", "antnav", 0.1, seed=0, index=0))
     assert isinstance(outcome, str) and outcome.startswith("MapError:") and "lawn" in outcome
+
+
+def test_a_robot_that_meets_an_elliptic_bed_first_leaves_it_and_localizes_on_the_outer_boundary():
+    # garden_edge-0's bed looks the same from either side: following it, land navigation stays ambiguous
+    # for ever (before: two hypotheses whose mean lay in the bed, diverged and reseeded until the timeout).
+    from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
+    from antnav.localization.localizer import Localizer
+
+    events = []
+
+    def record(localizer: Localizer, world: object) -> None:
+        def note(kind: str, pose: object = None, detail: str = "") -> None:
+            original(kind, pose, detail)
+            events.append((kind, detail))
+
+        original = localizer._event
+        localizer._event = note  # type: ignore[method-assign]
+
+    run = LocalizationRun(
+        "family:garden_edge-0",
+        "antnav",
+        0.1,
+        seed=0,
+        index=0,
+        sensor_offset=CLIFF_SENSOR_POSITIONS["front-right"],
+        start=(7.25, 11.0, math.pi / 2),  # 1.4 m south of the bed, heading for it
+        timeout=600.0,
+    )
+    result = localization_run(run, record)
+    kinds = [k for k, _ in events]
+    assert kinds[:4] == ["contact", "ambiguous", "leave", "contact"]
+    assert "ring 1" in events[1][1] and "ring 0" not in events[1][1]
+    first = next(d for k, d in events if k == "first_estimate")
+    assert first.startswith("ring 0")
+    assert result.success

@@ -331,3 +331,31 @@ def test_point_to_line_steps_pin_the_position_along_shallow_corners_where_point_
     _, p2p, _ = closest_point_fit(line, points, weights, 0.0, start, 8)
     assert np.hypot(*p2l) < 0.01 and residual < 0.005
     assert np.hypot(*p2p) > 0.05  # what left the poses on garden maps 0.12 m behind
+
+
+def test_a_path_round_an_elliptic_bed_is_ambiguous_between_its_halves():
+    # garden_edge-0's bed: a 4.7 m ellipse, its twin half a lap (23.5 cells) on. The posterior's hill around
+    # the best place spans most of a half lap; counted within place_radius only (and half-cell shifts
+    # rounded to even), the twin's mass fell short and the halves became two hypotheses, whose mixture lay
+    # inside the bed.
+    nav = matcher(load_map("family:garden_edge-0"))
+    hole = nav.rings[1]
+    assert any(t.ring == t.other == 1 for t in nav.twins)
+    for laps in (1.2, 2.5):
+        match = nav.match(odometry_path(hole, 1.0, 1.0 + laps * hole.circumference, drift=0.02))
+        assert match.status == MatchStatus.AMBIGUOUS
+        assert {p.ring for p in match.places} == {1}
+        assert match.best.probability + match.twin_probability >= 0.999
+
+
+def test_a_nearly_symmetric_pond_has_twins_half_a_lap_apart_and_a_round_lawn_has_none():
+    # The pond's halves differ by 0.19 rad^2 m over a lap, less than the 0.35 a decision at 0.999 needs:
+    # its posterior stayed at 0.8-0.98 for 1200 s. The lawn's differ by 0.65.
+    pond = matcher(load_map("family:curved-0"))
+    assert pond.config.twin_cost == pytest.approx(0.05 * math.log(999.0))
+    shifts = [t.shift for t in pond.twins]
+    assert len(shifts) == 1 and shifts[0] == pytest.approx(0.5 * pond.rings[0].circumference, abs=0.2)
+    assert not matcher(load_map("family:curved-1")).symmetric
+    ring = pond.rings[0]
+    match = pond.match(odometry_path(ring, 3.0, 3.0 + 0.95 * ring.circumference, drift=0.01))
+    assert match.status == MatchStatus.AMBIGUOUS

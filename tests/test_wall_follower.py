@@ -190,3 +190,23 @@ def test_one_counter_clockwise_lap_with_the_boundary_on_the_right():
     assert progress >= field.circumference, "the robot must lap the field counter-clockwise"
     assert max(sensor_dist) < 0.5 and np.mean(np.square(sensor_dist)) < 0.01
     assert wf.losses == 0
+
+
+def test_leaving_turns_left_on_the_spot_blind_to_the_readings_then_searches_straight():
+    wf = WallFollower(FIXED, PERIOD)
+    for _ in range(4):
+        wf.step(False)
+    assert wf.mode == Mode.FOLLOW
+    wf.leave(0.5 * math.pi)
+    turn = 0.0
+    while True:
+        command = wf.step(False)  # the sensor sweeps back over the line: no contact while turning
+        if command.omega == 0.0:
+            break
+        assert command == Command(0.0, FIXED.omega0) and wf.mode == Mode.SEARCH
+        turn += command.omega * PERIOD
+    assert turn == pytest.approx(0.5 * math.pi, abs=FIXED.omega0 * PERIOD)
+    assert command == Command(FIXED.v0, 0.0)
+    for _ in range(3):
+        wf.step(False)
+    assert wf.mode == Mode.FOLLOW and wf.episode == 2  # the next boundary
