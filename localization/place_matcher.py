@@ -346,7 +346,7 @@ class PlaceMatcher:
         every twin, and the hills of the other modes that are its twins, each cell counted once and none of
         the best's own. On a small symmetric bed (an ellipse of 4.7 m) the hill spans most of a half lap,
         and on a nearly symmetric pond the twin's hill lies up to a metre off the shifted one (a mode whose
-        hill touches the shifted one is a twin): a twin counted only within place_radius left mass out, and
+        peak lies in the shifted one is a twin): a twin counted only within place_radius left mass out, and
         the twins became hypotheses instead of an ambiguity."""
         best, hill = places[0], hills[0]
         arcs = hill * self.rings[best.ring].step
@@ -358,7 +358,9 @@ class PlaceMatcher:
                 counted[twin.other][cells % other.cells] = True  # shifts would round every other cell to the same
         twins = []
         for place, cells in zip(places[1:], hills[1:], strict=True):
-            if self._twins(best, place) or counted[place.ring][cells].any():
+            ring = self.rings[place.ring]
+            peak = math.floor(place.arc / ring.step + 0.5) % ring.cells
+            if self._twins(best, place) or counted[place.ring][peak]:
                 counted[place.ring][cells] = True
                 twins.append(place)
         counted[best.ring][hill] = False
