@@ -455,18 +455,21 @@ class Localizer:
     ) -> None:
         """Seed the filter around the poses. With ``places`` (one per pose), their posterior spread along the
         boundary widens the seed (a smooth curve pins the position along it down less than a corner) and
-        their fitted drift and turn scale centre the particles' guesses of the remaining odometry error.
-        The guesses of the distance error stay centred on none: the fit's stretch measures the wall
-        follower's corners more than the wheels (see PlaceMatcher.estimate), and particles that took a
-        +3 % stretch for the odometry's fell behind the robot by 3 % of every metre after seeding."""
+        their fitted drift, turn scale and stretch centre the particles' guesses of the remaining odometry
+        error. The stretch mixes the wheels' distance error with the wall follower's corners (see
+        PlaceMatcher.estimate, which therefore does not apply it), but a Create 2's slip makes its odometry
+        2 % long (bench --world create2: effective distance scale 0.979), and particles seeded without it
+        ran ahead along the edges (paper-map-1: 2 of 40 runs declared 0.3-0.4 m off, none with it); where
+        it is the corners', resampling at the next corner takes it out."""
         base = np.asarray(self.config.search.seed_sigma, dtype=float)
         sigma = np.tile(base, (len(poses), 1))
-        drift = scale = np.zeros(len(poses))
+        drift = scale = length = np.zeros(len(poses))
         if places:
             sigma[:, :2] = np.maximum(sigma[:, :2], np.array([p.spread for p in places])[:, None])
             drift = -np.array([p.drift for p in places])  # a backward-arc drift a' is a forward drift -a'
             scale = np.array([p.scale for p in places])
-        self.filter.seed_gaussian(np.array(poses), sigma, drift=drift, scale=scale)
+            length = np.array([p.stretch for p in places])
+        self.filter.seed_gaussian(np.array(poses), sigma, drift=drift, scale=scale, length=length)
         self._confirmed = confirmed
         self._far_since = math.inf
         self.filter_active = True

@@ -112,7 +112,8 @@ class Place:
     scale: float  # fitted turn scale error there
     cost: float  # fit cost (rad^2 m)
     spread: float = 0.0  # standard deviation (m) of the posterior along the ring around the place
-    #: The path's arc length is (1 + stretch) times the ring's there (a diagnostic: estimate does not apply it).
+    #: The path's arc length is (1 + stretch) times the ring's there (estimate does not apply it; the filter's
+    #: distance guesses start from it).
     stretch: float = 0.0
 
 
@@ -379,10 +380,10 @@ class PlaceMatcher:
         oldest first); both end at the current sensor point."""
         cfg = self.config
         ring = self.rings[place.ring]
-        # Drift and turn scale, not the stretch: the fitted stretch is mostly the wall follower's, not the
+        # Drift and turn scale, not the stretch: the fitted stretch is partly the wall follower's, not the
         # odometry's. Its path runs long around convex corners and short across concave ones, so a garden
         # of 20-45 degree corners fits +2-3 % where the odometry's distance scale was 1.000; shrinking the
-        # path by it shrank the newest straight leg too and put the pose 0.1-0.25 m behind along the edge.
+        # path by it shrank the newest straight leg too and put the pose 0.1-0.2 m further behind.
         path = undistort(points, place.drift, place.scale)
         length = min(path_length(path), ring.circumference)
         s = np.arange(0.0, length, cfg.fit_spacing)
