@@ -92,7 +92,7 @@ class Event:
     """A milestone of the run (for benches, logs and the status line)."""
 
     time: float
-    kind: str  # contact, first_estimate, seeded, localized, diverged, ambiguous, work, return
+    kind: str  # contact, first_estimate, seeded, localized, diverged, ambiguous, leave, work, return
     pose: tuple[float, float, float] | None = None
     detail: str = ""
 
@@ -432,6 +432,11 @@ class Localizer:
         detail = ", ".join(f"ring {p.ring} at {p.arc:.1f} m ({p.probability:.3f})" for p in match.places)
         if match.status == MatchStatus.AMBIGUOUS:
             self._note_ambiguous(poses, f"places look the same: {detail}")
+            if match.places[0].ring != 0:
+                # A hole that looks the same all round (an elliptic bed) never tells where the robot is, however
+                # often it goes round: leave it for another boundary, which the outer one at least is.
+                self.wall_follower.leave()
+                self._event("leave", detail=f"ring {match.places[0].ring} looks the same all round")
             return
         self.ambiguous = False
         self.hypotheses = poses
@@ -450,7 +455,12 @@ class Localizer:
     ) -> None:
         """Seed the filter around the poses. With ``places`` (one per pose), their posterior spread along the
         boundary widens the seed (a smooth curve pins the position along it down less than a corner) and
-        their fitted drift and turn scale centre the particles' guesses of the remaining odometry error."""
+        their fitted drift, turn scale and stretch centre the particles' guesses of the remaining odometry
+        error. The stretch mixes the wheels' distance error with the wall follower's corners (see
+        PlaceMatcher.estimate, which therefore does not apply it), but a Create 2's slip makes its odometry
+        2 % long (bench --world create2: effective distance scale 0.979), and particles seeded without it
+        ran ahead along the edges (paper-map-1: 2 of 40 runs declared 0.3-0.4 m off, none with it); where
+        it is the corners', resampling at the next corner takes it out."""
         base = np.asarray(self.config.search.seed_sigma, dtype=float)
         sigma = np.tile(base, (len(poses), 1))
         drift = scale = length = np.zeros(len(poses))

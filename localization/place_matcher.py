@@ -13,8 +13,8 @@ from the rings' own turning functions compared with themselves (*twins*). Mass s
 *ambiguous* answer, reported as such instead of guessed.
 
 The pose of a matched place comes from a rigid fit of the path, first undistorted with the fit's own
-drift and turn scale, onto the ring around that place: arc-length correspondences, then closest-point
-iterations on the raw sensor trace (which wiggles evenly about the boundary).
+drift and turn scale, onto the ring around that place: arc-length correspondences, then point-to-line
+iterations on the path and on the raw sensor trace (which wiggles evenly about the boundary).
 """
 
 from __future__ import annotations
@@ -79,8 +79,6 @@ class PlaceMatchConfig:
     #: each with at least ``hypothesis_probability`` of the mass.
     max_hypotheses: int = 3
     hypothesis_probability: float = 0.02
-    #: Two places whose whole laps differ by less than this (rad^2 m) are twins (symmetry).
-    twin_tolerance: float = 0.05
     #: Rigid fit: a path point s metres back weighs exp(-s / path_decay); the sensor trace refines it with
     #: weights exp(-s / trace_decay); trace points farther than trace_outlier from the ring are ignored.
     path_decay: float = 20.0
@@ -92,6 +90,15 @@ class PlaceMatchConfig:
     @property
     def priors(self) -> Priors:
         return Priors(self.drift_sigma, self.scale_sigma, self.temperature)
+
+    @property
+    def twin_cost(self) -> float:
+        """Two places whose whole laps differ by less than this (rad^2 m) are twins: the cost a place must
+        beat its look-alike by to pass ``decide_probability`` against it (temperature times the log odds).
+        The matcher compares at most one lap, so however long the robot follows, such places are never
+        told apart: a rectangle's corners (a lap cost of 0), and a pond whose halves differ by an RMS
+        heading of 0.08 rad (0.19 rad^2 m, where the decision needs 0.35: its posterior stayed at 0.95)."""
+        return self.temperature * math.log(self.decide_probability / (1.0 - self.decide_probability))
 
 
 @dataclass(frozen=True)
@@ -105,7 +112,9 @@ class Place:
     scale: float  # fitted turn scale error there
     cost: float  # fit cost (rad^2 m)
     spread: float = 0.0  # standard deviation (m) of the posterior along the ring around the place
-    stretch: float = 0.0  # the path's arc length is (1 + stretch) times the ring's there
+    #: The path's arc length is (1 + stretch) times the ring's there (estimate does not apply it; the filter's
+    #: distance guesses start from it).
+    stretch: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -170,7 +179,7 @@ class PlaceMatcher:
         self.rings = [
             make_ring(v, i, 1 if i == 0 else -1, config.cell, config.blur) for i, v in enumerate(rings_vertices)
         ]
-        self.twins = find_twins(self.rings, config.twin_tolerance, config.place_radius)
+        self.twins = find_twins(self.rings, config.twin_cost, config.place_radius)
         self.circumference = sum(r.circumference for r in self.rings)
 
     @property
@@ -233,19 +242,19 @@ class PlaceMatcher:
         if length < cfg.min_length:
             return PlaceMatch(MatchStatus.TOO_SHORT, path_length=length)
         fits, probability = self.posterior(points)
-        places = self._modes(fits, probability)
+        places, hills = self._modes(fits, probability)
         best = places[0]
         if best.cost > cfg.max_cost_rate * length:  # not a boundary, or not all of it
             if length >= 2.0 * cfg.min_length:
                 return self.match(newest_part(points, 0.5 * length))
             return PlaceMatch(MatchStatus.NO_MATCH, tuple(places), length, 0.0, tuple(probability))
-        twin_mass = self._twin_mass(best, probability)
+        twin_mass, twins = self._twin_mass(places, hills, probability)
         status, kept = MatchStatus.NO_MATCH, places
         held = [p for p in places if p.probability >= cfg.hypothesis_probability]
         if best.probability >= cfg.decide_probability:
             status, kept = MatchStatus.MATCHED, [best]
         elif best.probability + twin_mass >= cfg.decide_probability:
-            status, kept = MatchStatus.AMBIGUOUS, [best, *(p for p in places[1:] if self._twins(best, p))]
+            status, kept = MatchStatus.AMBIGUOUS, [best, *twins]
         elif 2 <= len(held) <= cfg.max_hypotheses and sum(p.probability for p in held) >= cfg.decide_probability:
             status, kept = MatchStatus.MULTIPLE, held
         return PlaceMatch(status, tuple(kept), length, twin_mass, tuple(probability))
@@ -268,11 +277,15 @@ class PlaceMatcher:
         arcs = np.arange(ring.cells) * ring.step
         return float(probability[_cyclic_distance(arcs, arc, ring.circumference) <= self.config.place_radius].sum())
 
-    def _modes(self, fits: list[RingFit], probability: list[NDArray[np.float64]]) -> list[Place]:
-        """The best places, best first (up to max_hypotheses + 1), each with the mass of its hill."""
+    def _modes(
+        self, fits: list[RingFit], probability: list[NDArray[np.float64]]
+    ) -> tuple[list[Place], list[NDArray[np.intp]]]:
+        """The best places, best first (up to max_hypotheses + 1), each with the mass of its hill, and the
+        cells of each hill (on the place's ring)."""
         cfg = self.config
         remaining = [p.copy() for p in probability]
         places: list[Place] = []
+        hills: list[NDArray[np.intp]] = []
         for _ in range(cfg.max_hypotheses + 1):
             ring_index = int(np.argmax([r.max() for r in remaining]))
             cell = int(np.argmax(remaining[ring_index]))
@@ -284,6 +297,7 @@ class PlaceMatcher:
             offsets = (hill - cell + ring.cells // 2) % ring.cells - ring.cells // 2
             spread = float(np.sqrt(mass @ (offsets * ring.step) ** 2 / mass.sum())) if mass.sum() > 0 else 0.0
             remaining[ring_index][hill] = 0.0
+            hills.append(hill)
             places.append(
                 Place(
                     ring_index,
@@ -296,7 +310,7 @@ class PlaceMatcher:
                     float(fit.stretch[cell]),
                 )
             )
-        return places
+        return places, hills
 
     def _hill(self, ring: Ring, probability: NDArray[np.float64], peak: int) -> NDArray[np.intp]:
         """The cells of the posterior's hill around ``peak``: within place_radius, and on along the ring while
@@ -325,14 +339,33 @@ class PlaceMatcher:
             for t in self.twins
         )
 
-    def _twin_mass(self, best: Place, probability: list[NDArray[np.float64]]) -> float:
-        """Posterior mass at the places that look exactly like ``best``."""
-        mass = 0.0
+    def _twin_mass(
+        self, places: list[Place], hills: list[NDArray[np.intp]], probability: list[NDArray[np.float64]]
+    ) -> tuple[float, list[Place]]:
+        """Posterior mass at the places that look like the best one (``places[0]``), and those of the other
+        places that are its twins: its hill carried over to
+        every twin, and the hills of the other modes that are its twins, each cell counted once and none of
+        the best's own. On a small symmetric bed (an ellipse of 4.7 m) the hill spans most of a half lap,
+        and on a nearly symmetric pond the twin's hill lies up to a metre off the shifted one (a mode whose
+        peak lies in the shifted one is a twin): a twin counted only within place_radius left mass out, and
+        the twins became hypotheses instead of an ambiguity."""
+        best, hill = places[0], hills[0]
+        arcs = hill * self.rings[best.ring].step
+        counted = [np.zeros(r.cells, dtype=bool) for r in self.rings]
         for twin in self.twins:
             if twin.ring == best.ring:
                 other = self.rings[twin.other]
-                mass += self._mass_near(other, probability[twin.other], best.arc + twin.shift)
-        return mass
+                cells = np.floor((arcs + twin.shift) / other.step + 0.5).astype(np.intp)  # not np.round: half-cell
+                counted[twin.other][cells % other.cells] = True  # shifts would round every other cell to the same
+        twins = []
+        for place, cells in zip(places[1:], hills[1:], strict=True):
+            ring = self.rings[place.ring]
+            peak = math.floor(place.arc / ring.step + 0.5) % ring.cells
+            if self._twins(best, place) or counted[place.ring][peak]:
+                counted[place.ring][cells] = True
+                twins.append(place)
+        counted[best.ring][hill] = False
+        return float(sum(p[c].sum() for p, c in zip(probability, counted, strict=True))), twins
 
     # -- the pose of a place -------------------------------------------------------------------------------
     def estimate(
@@ -347,7 +380,11 @@ class PlaceMatcher:
         oldest first); both end at the current sensor point."""
         cfg = self.config
         ring = self.rings[place.ring]
-        path = undistort(points, place.drift, place.scale, place.stretch)
+        # Drift and turn scale, not the stretch: the fitted stretch is partly the wall follower's, not the
+        # odometry's. Its path runs long around convex corners and short across concave ones, so a garden
+        # of 20-45 degree corners fits +2-3 % where the odometry's distance scale was 1.000; shrinking the
+        # path by it shrank the newest straight leg too and put the pose 0.1-0.2 m further behind.
+        path = undistort(points, place.drift, place.scale)
         length = min(path_length(path), ring.circumference)
         s = np.arange(0.0, length, cfg.fit_spacing)
         source = _points_back(path, s)
@@ -357,15 +394,15 @@ class PlaceMatcher:
             lead = float(np.hypot(*(trace[-1] - points[-1])))
         target_ring = ring.window(place.arc - length - 2.0, place.arc + lead + 2.0)
         angle, translation = weighted_rigid_transform(source, ring.point_at(place.arc - s), weights)
-        angle, translation, residual = closest_point_fit(
+        angle, translation, residual = point_to_line_fit(
             target_ring, source, weights, angle, translation, cfg.fit_iterations
         )
         if trace is not None and len(trace) >= 3:
-            straight = undistort(trace, place.drift, place.scale, place.stretch)
+            straight = undistort(trace, place.drift, place.scale)
             arc = _arc_back(straight)
             wanted = np.arange(0.0, min(length, float(arc[0])), cfg.fit_spacing)
             pick = np.unique(len(arc) - 1 - np.searchsorted(arc[::-1], wanted, side="left"))
-            angle, translation, residual = closest_point_fit(
+            angle, translation, residual = point_to_line_fit(
                 target_ring,
                 straight[pick],
                 np.exp(-arc[pick] / cfg.trace_decay),
@@ -415,15 +452,14 @@ def _points_back(points: NDArray[np.float64], s: NDArray[np.float64]) -> NDArray
     return np.stack([np.interp(s, knots, rev[:, 0]), np.interp(s, knots, rev[:, 1])], axis=-1)
 
 
-def undistort(points: NDArray[np.float64], drift: float, scale: float, stretch: float = 0.0) -> NDArray[np.float64]:
+def undistort(points: NDArray[np.float64], drift: float, scale: float) -> NDArray[np.float64]:
     """The polyline (oldest first) with the fitted odometry distortion taken out, newest point and heading kept.
 
     Relative to its newest segment, a segment u metres back turned by (1 + scale) times the truth plus
-    ``drift`` * u, and every length is (1 + stretch) times the truth; the inverse is applied to every
-    segment and the polyline rebuilt backwards.
+    ``drift`` * u; the inverse is applied to every segment and the polyline rebuilt backwards (lengths kept).
     """
     p = np.asarray(points, dtype=float)
-    if len(p) < 2 or (drift == 0.0 and scale == 0.0 and stretch == 0.0):
+    if len(p) < 2 or (drift == 0.0 and scale == 0.0):
         return p
     segments = np.diff(p, axis=0)[::-1]  # newest first
     lengths = np.hypot(segments[:, 0], segments[:, 1])
@@ -431,7 +467,7 @@ def undistort(points: NDArray[np.float64], drift: float, scale: float, stretch: 
     relative = np.concatenate([[0.0], np.cumsum(wrap_angle(np.diff(heading)))])
     u = np.cumsum(lengths) - 0.5 * lengths
     corrected = heading[0] + (relative - drift * u) / (1.0 + scale)
-    steps = np.stack([np.cos(corrected), np.sin(corrected)], axis=1) * (lengths / (1.0 + stretch))[:, None]
+    steps = np.stack([np.cos(corrected), np.sin(corrected)], axis=1) * lengths[:, None]
     rebuilt = p[-1] - np.concatenate([[[0.0, 0.0]], np.cumsum(steps, axis=0)])
     return rebuilt[::-1]
 
@@ -440,6 +476,8 @@ def undistort(points: NDArray[np.float64], drift: float, scale: float, stretch: 
 
 #: A closest-point iteration that moves the fit by less than this (rad or m) ends the refinement.
 FIT_TOLERANCE = 1e-4
+#: Ridge of a point-to-line step, relative to the total weight (m^2 per m^2 of squared distance).
+RIDGE = 1e-4
 
 
 def weighted_rigid_transform(
@@ -463,6 +501,13 @@ def closest_points_on_polyline(polyline: NDArray[np.float64], points: NDArray[np
     Works on (M, K-1) arrays of x and y separately: a few microseconds per operation instead of the
     (M, K, 2) temporaries of the obvious formulation (this runs in every closest-point iteration).
     """
+    return _closest_on_polyline(polyline, points)[0]
+
+
+def _closest_on_polyline(
+    polyline: NDArray[np.float64], points: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """The closest points on the polyline and the index of the segment each lies on."""
     start = polyline[:-1]
     edge = np.diff(polyline, axis=0)
     inv_len2 = 1.0 / np.maximum((edge * edge).sum(axis=1), 1e-18)
@@ -473,7 +518,46 @@ def closest_points_on_polyline(polyline: NDArray[np.float64], points: NDArray[np
     ry = dy - t * edge[:, 1]
     k = np.argmin(rx * rx + ry * ry, axis=1)
     tk = t[np.arange(len(points)), k]
-    return start[k] + tk[:, None] * edge[k]
+    return start[k] + tk[:, None] * edge[k], k
+
+
+def point_to_line_fit(
+    polyline: NDArray[np.float64],
+    source: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    angle: float,
+    translation: NDArray[np.float64],
+    iterations: int,
+    outlier: float = np.inf,
+) -> tuple[float, NDArray[np.float64], float]:
+    """:func:`closest_point_fit` with point-to-line steps: each iteration minimises the distances of the points
+    to the lines of their closest segments (Gauss-Newton on the rotation about the points' centroid and the
+    translation), not to the closest points themselves. Along an edge a point-to-point step moves the fit
+    only by a fraction of the way the corners ask for (the closest points slide with it): eight of them left
+    the pose on a garden of shallow corners 0.12 m behind along the edge, a hundred 0.04 m. A point-to-line
+    step goes the whole way; a small ridge keeps a direction no segment constrains (a straight edge's own)
+    where the previous fit had it."""
+    for _ in range(iterations):
+        moved = source @ rotation(angle).T + translation
+        target, segment = _closest_on_polyline(polyline, moved)
+        w = weights * (np.hypot(*(moved - target).T) < outlier)
+        if w.sum() <= 0.0:
+            break
+        edge = np.diff(polyline, axis=0)[segment]
+        normal = np.stack([-edge[:, 1], edge[:, 0]], axis=1) / np.maximum(np.hypot(*edge.T), 1e-12)[:, None]
+        centre = (w @ moved) / w.sum()
+        arm = moved - centre
+        jacobian = np.stack([arm[:, 0] * normal[:, 1] - arm[:, 1] * normal[:, 0], normal[:, 0], normal[:, 1]], axis=1)
+        error = ((moved - target) * normal).sum(axis=1)
+        normal_matrix = (jacobian * w[:, None]).T @ jacobian + RIDGE * w.sum() * np.eye(3)
+        d_angle, dx, dy = np.linalg.solve(normal_matrix, -(jacobian * w[:, None]).T @ error)
+        angle = float(wrap_angle(angle + d_angle))
+        translation = rotation(d_angle) @ (translation - centre) + centre + np.array([dx, dy])
+        if max(abs(d_angle), abs(dx), abs(dy)) < FIT_TOLERANCE:
+            break
+    moved = source @ rotation(angle).T + translation
+    d2 = ((moved - closest_points_on_polyline(polyline, moved)) ** 2).sum(axis=1)
+    return angle, translation, float(np.sqrt(weights @ d2 / weights.sum()))
 
 
 def closest_point_fit(
