@@ -199,6 +199,8 @@ def localization_run(
     result.step_us = (np.asarray(monitor.step_ns, dtype=np.float64) / 1e3).astype(np.float32)
     if result.world:
         result.odometry_truth = monitor.odometry.factors()
+        following = monitor.following.factors()
+        result.odometry_truth.update({f"following_{k.removeprefix('effective_')}": v for k, v in following.items()})
     if localizer.config.odometry.learn:  # a calibration it only applies says nothing about its estimate
         calibration = localizer.odometry_calibration
         result.odometry_calibration = {k: float(calibration[k]) for k in ("wheel_base_scale", "wheel_ratio")}
@@ -348,6 +350,8 @@ class RunMonitor:
         self._track: dict[str, list[Any]] = {"truth": [], "odom": [], "estimate": []}
         self._continues = run.work > 0.0 or run.track_time > 0.0
         self.odometry = OdometryVsTruth()
+        #: ... and only while the wall follower follows the boundary, the motion the calibration learns from.
+        self.following = OdometryVsTruth()
         self._previous: tuple[NDArray[np.float64], NDArray[np.float64]] | None = (
             world.pose.copy(),
             localizer.odometry_pose,
@@ -361,6 +365,10 @@ class RunMonitor:
         if self._previous is not None:
             true_before, odometry_before = self._previous
             self.odometry.add(odometry_pose - odometry_before, world.pose - true_before)
+            if localizer.wall_follower.mode == Mode.FOLLOW:
+                self.following.add(odometry_pose - odometry_before, world.pose - true_before)
+            else:
+                self.following.flush()  # a window never spans a stretch off the boundary
         self._previous = (world.pose.copy(), odometry_pose)
         if run.keep_trajectory:
             self._track["truth"].append(world.pose.copy())
@@ -417,6 +425,7 @@ class RunMonitor:
         self.world.pose = pose
         self._previous = None  # the teleport is no step of the odometry
         self.odometry.flush()
+        self.following.flush()
         self.result.kidnap = KidnapScore(
             now, (float(pose[0]), float(pose[1]), float(pose[2])), window=self.end_time - now
         )
@@ -596,7 +605,9 @@ def summarize_calibration(results: Sequence[LocalizationResult]) -> dict[str, An
     """Estimate / truth - 1 of the localizer's ``odometry_calibration`` at the end of each run (None when
     the localizer has none). ``KEY_error``: against the world's drawn value (1 in the paper world: no
     error); ``KEY_error_vs_effective`` (create2): against what the run's odometry really did, slip
-    included (OdometryVsTruth), the best any calibration could find."""
+    included (OdometryVsTruth), the best any calibration could find; ``KEY_error_vs_following``: the same
+    over the steps the wall follower followed the boundary only (the motion the calibration learns from
+    and mostly corrects: turning on the spot to search slips about twice as much)."""
     calibrated = [r for r in results if r.odometry_calibration is not None]
     if not calibrated:
         return None
@@ -606,12 +617,15 @@ def summarize_calibration(results: Sequence[LocalizationResult]) -> dict[str, An
         estimates = np.array([r.odometry_calibration[key] for r in calibrated])  # type: ignore[index]
         truths = np.array([r.world.get(key, 1.0) for r in calibrated])
         out[f"{key}_error"] = _relative_errors(estimates, truths)
-        effective = np.array([r.odometry_truth.get(f"effective_{key}", math.nan) for r in calibrated])
-        known = np.isfinite(effective)
-        if known.any():
-            out[f"{key}_error_vs_effective"] = _relative_errors(estimates[known], effective[known])
-        for row, estimate, truth, actual in zip(per_run, estimates, truths, effective, strict=True):
-            row.update({key: float(estimate), f"{key}_true": float(truth), f"{key}_effective": float(actual)})
+        for kind in ("effective", "following"):
+            actual = np.array([r.odometry_truth.get(f"{kind}_{key}", math.nan) for r in calibrated])
+            known = np.isfinite(actual)
+            if known.any():
+                out[f"{key}_error_vs_{kind}"] = _relative_errors(estimates[known], actual[known])
+            for row, value in zip(per_run, actual, strict=True):
+                row[f"{key}_{kind}"] = float(value)
+        for row, estimate, truth in zip(per_run, estimates, truths, strict=True):
+            row.update({key: float(estimate), f"{key}_true": float(truth)})
     out["per_run"] = per_run
     return out
 

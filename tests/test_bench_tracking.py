@@ -130,3 +130,22 @@ def test_the_effective_odometry_errors_of_a_run_recover_the_drawn_ones_without_s
     slipping = run("slip=0.04", "turn_slip=0")
     assert slipping["effective_distance_scale"] == pytest.approx(0.96, abs=0.005)
     assert slipping["effective_wheel_base_scale"] > 1.03 * 1.02  # a slipping wheel turns the robot less
+
+
+def test_the_odometry_is_also_compared_with_the_truth_while_following_only():
+    """The effective wheel-base scale over the steps the follower follows the boundary, next to the whole
+    run's (which also holds the search's turns on the spot, where the tyres slip about twice as much)."""
+    run = LocalizationRun(
+        "paper-map-2", "antnav", 0.1, 0, 0, sensor_offset=FRONT_RIGHT, world=world_profile("create2"), track=60.0
+    )
+    result = localization_run(run)
+    truth = result.odometry_truth
+    drawn = result.world["wheel_base_scale"]
+    for kind in ("effective", "following"):
+        # slip makes every turn read more than the geometric wheel base alone would, by percents
+        assert 1.0 < truth[f"{kind}_wheel_base_scale"] / drawn < 1.08
+    assert truth["following_wheel_base_scale"] != truth["effective_wheel_base_scale"]
+    summary = summarize_calibration([result])
+    assert summary["per_run"][0]["wheel_base_scale_following"] == truth["following_wheel_base_scale"]
+    error = result.odometry_calibration["wheel_base_scale"] / truth["following_wheel_base_scale"] - 1.0
+    assert summary["wheel_base_scale_error_vs_following"]["median"] == pytest.approx(error)
