@@ -45,7 +45,7 @@ from antnav.localization.land_navigation import LandNavigator, Match, MatchStatu
 from antnav.localization.odometry_calibration import OdometryCalibration
 from antnav.localization.particle_filter import ParticleFilter
 from antnav.localization.place_matcher import Place, PlaceMatch, PlaceMatcher, newest_part, path_length
-from antnav.localization.tape_side import TapeSideConfig, TapeSides, least_turning
+from antnav.localization.tape_side import CORNER_STRETCH, TapeSideConfig, TapeSides, least_turning
 from antnav.localization.turning import Priors
 from antnav.localization.wall_follower import Command, Mode, WallFollower
 from antnav.localization.work import RandomWaypoints, boundary_approach
@@ -56,6 +56,13 @@ __all__ = ["LOCALIZED_PHASES", "Command", "Estimate", "Event", "Localizer", "Pha
 TRACE_SPACING = 0.05
 
 
+def _log_evidence(navigator: PlaceMatcher, points: NDArray[np.float64]) -> float:
+    """Log of the path's evidence summed over every cell of every ring (uniform prior over places)."""
+    fits, _ = navigator.posterior(points)
+    top = max(float(f.log_evidence.max()) for f in fits)
+    return top + math.log(sum(float(np.exp(f.log_evidence - top).sum()) for f in fits))
+
+
 def path_length_after(trace: NDArray[np.float64], path: NDArray[np.float64]) -> float:
     """How far the sensor has come since the path's newest point (0 when the path ends at the trace's end)."""
     return float(np.hypot(*(trace[-1] - path[-1]))) if len(trace) and len(path) else 0.0
@@ -63,8 +70,6 @@ def path_length_after(trace: NDArray[np.float64], path: NDArray[np.float64]) -> 
 
 #: Check whether the estimate left the field every this many steps (a shapely call; 0.5 s at 20 Hz).
 OUTSIDE_CHECK_STEPS = 10
-#: On tape, a filter whose cloud is narrower than this (m) corrects the wall follower's side memory.
-TAPE_SIDE_POSITION_STD = 0.2
 
 
 class Phase(StrEnum):
@@ -120,7 +125,12 @@ class Localizer:
         #: The follower's side memory on a tape boundary (None: a region boundary).
         self.tape: TapeSides | None = None
         if cfg.tape_width > 0.0:
-            self.tape = TapeSides(TapeSideConfig(cfg.tape_width, least_turning=least_turning(boundary)), cfg.period)
+            sides = TapeSideConfig(
+                cfg.tape_width,
+                corner_turning=least_turning(boundary, CORNER_STRETCH),
+                least_turning=least_turning(boundary),
+            )
+            self.tape = TapeSides(sides, cfg.period)
         #: Where the traced boundary point sits in base_link: the sensor, or width/2 to its right on tape.
         self.trace_offset = (self.sensor_offset[0], self.sensor_offset[1] - 0.5 * cfg.tape_width)
         self.dominant_points = DominantPoints(cfg.dominant_points)
@@ -299,18 +309,12 @@ class Localizer:
         tape = self.tape
         if tape is None:
             return floor
-        if self.filter_active and self.steps % OUTSIDE_CHECK_STEPS == 0:
-            self._correct_tape_side(tape)
         x, y, th = self._odom
-        return tape.step(floor, body_point(x, y, th, self.sensor_offset), th, self.wall_follower.mode == Mode.FOLLOW)
-
-    def _correct_tape_side(self, tape: TapeSides) -> None:
-        """A narrow cloud knows which side of the tape the sensor is on, unless it is near the tape."""
-        if self.filter.position_std > TAPE_SIDE_POSITION_STD:
-            return
-        point = sensor_points(self.filter.estimate()[0], self.sensor_offset)
-        if float(self.boundary.distance_to_boundary(point)) > self.config.tape_width:
-            tape.set_beyond(not bool(self.boundary.contains(point)))
+        reading = tape.step(floor, body_point(x, y, th, self.sensor_offset), (x, y, th), self.wall_follower.mode)
+        if tape.left_field_at is not None:
+            self.wall_follower.set_last_inside(tape.left_field_at)
+            tape.left_field_at = None
+        return reading
 
     def _control(self, inside: bool) -> Command:
         """The wall follower on the boundary, the work pattern or the way back away from it."""
@@ -428,6 +432,8 @@ class Localizer:
         self.match = match
         if match.status not in (MatchStatus.MATCHED, MatchStatus.MULTIPLE, MatchStatus.AMBIGUOUS):
             return
+        if self.tape is not None and self._traced_backwards(navigator, path, match):
+            return
         poses = self._place_poses(navigator, path, match)
         detail = ", ".join(f"ring {p.ring} at {p.arc:.1f} m ({p.probability:.3f})" for p in match.places)
         if match.status == MatchStatus.AMBIGUOUS:
@@ -438,6 +444,25 @@ class Localizer:
         if self._first_estimate_pending() and match.status == MatchStatus.MATCHED:
             self._event("first_estimate", pose=poses[0], detail=detail)
         self._seed(poses, confirmed=match.status == MatchStatus.MATCHED, detail=detail, places=match.places)
+
+    def _traced_backwards(self, navigator: PlaceMatcher, path: NDArray[np.float64], match: PlaceMatch) -> bool:
+        """On tape: could the path be the rings traced backwards? A follower that misjudged a crossing follows
+        the tape's outer edge the wrong way round (clockwise around the field), and such a path can fit the
+        map forwards uniquely (on paper-map-1 any right turn along the outside looks like the one reflex
+        corner), while read backwards it fits several places as well. Both orientations get the same prior:
+        unless the forward one holds ``decide_probability`` of the evidence, the match is not used; if the
+        backward one does, the sensor is beyond the tape and the side memory is told."""
+        used = newest_part(path, match.path_length)
+        forward = _log_evidence(navigator, used)
+        backward = _log_evidence(navigator, used[::-1].copy())
+        share = 1.0 / (1.0 + math.exp(min(backward - forward, 700.0)))
+        decide = self.config.places.decide_probability
+        if share >= decide:
+            return False
+        if 1.0 - share >= decide:
+            assert self.tape is not None
+            self.tape.set_beyond(True)
+        return True
 
     def _note_ambiguous(self, poses: list[NDArray[np.float64]], detail: str) -> None:
         if not self.ambiguous:

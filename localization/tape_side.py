@@ -56,38 +56,39 @@ import numpy as np
 from numpy.typing import NDArray
 
 from antnav.localization.boundary_map import BoundaryMap, polygon_turning_angles
+from antnav.localization.wall_follower import Mode
 
 
 @dataclass(frozen=True)
 class TapeSideConfig:
-    """How visits to the tape are delimited and judged (see the module docstring)."""
+    """How visits to the tape are delimited and judged, and the turning checks (see the module docstring)."""
 
     #: Tape width (m).
     width: float
     #: Consecutive readings that start (tape) or end (floor) a visit.
     debounce: int = 2
-    #: Time constant (s) of the heading average that estimates the tape's direction while following.
-    direction_time: float = 2.5
-    #: Following for this long (s) before the heading average counts as the tape's direction.
-    settle_time: float = 3.0
     #: A crossing's chord is at least this fraction of the width long ...
     crossing_chord: float = 0.9
-    #: ... its path bulges less than this fraction of the width to the right of the chord (while following:
-    #: the second) ...
+    #: ... and, searching, its path bulges less than this fraction of the width to the right of the chord.
     bounce_depth: float = 0.1
-    following_bounce_depth: float = 0.2
-    #: ... and, while following, it moved across the tape's direction by at least this fraction of the width,
-    #: plus this much per metre along it (the heading average is a few degrees off the tape's direction, and
-    #: a long visit along the edge drifts across it by as much).
-    crossing_across: float = 0.4
-    direction_error: float = 0.1
+    #: The most negative turn (rad) along any stretch of the rings at most :data:`CORNER_STRETCH` long
+    #: (least_turning with ``within``): the most a corner makes the follower turn right between two visits;
+    #: -inf: no check.
+    corner_turning: float = -math.inf
+    #: Allowance (rad) for the wiggle in that check.
+    corner_margin: float = 0.35
+    #: Believed beyond, turning left this much (rad) between two visits means over the field.
+    spin_turn: float = 2.0 * math.pi
     #: The most negative turn (rad) along any stretch of the rings the follower follows (least_turning);
     #: -inf: no check.
     least_turning: float = -math.inf
     #: Allowance (rad) for the wiggle and odometry in that check.
-    turn_margin: float = 0.75
-    #: Believed beyond, turning left this much (rad) without crossing back means over the field.
-    spin_turn: float = 2.0 * math.pi
+    turn_margin: float = 1.2
+
+
+#: The longest stretch of ring (m) whose turning the follower may turn between two visits to the tape: it
+#: meets the tape again within a few decimetres of sensor travel after every bounce, also round a corner.
+CORNER_STRETCH = 0.5
 
 
 class TapeSides:
@@ -105,23 +106,34 @@ class TapeSides:
         self._run = 0  # consecutive readings disagreeing with on_tape
         self._path: list[tuple[float, float]] = []  # sensor points of the current visit (odom frame)
         self._candidate: tuple[float, float] | None = None  # first point of the current disagreeing run
-        self._entered_following = False
-        self._direction = (1.0, 0.0)  # unit vector: the heading averaged while following
-        self._following_for = 0.0
+        self._entered_searching = False
         #: Heading change (rad) while following since the side last changed, and the previous heading.
         self._turned = 0.0
+        self._peak = 0.0
         self._heading: float | None = None
+        #: Heading change (rad) since the last visit ended or the side last changed, and whether a turning
+        #: check already flipped the side since the last visit (it may once: a follower that meets no tape
+        #: while turning either way is far from it, and flipping back and forth would keep it spinning).
+        self._gap_turn = 0.0
+        self._gap_flipped = False
+        self._candidate_pose: tuple[float, float, float] | None = None
+        self._entry_pose: tuple[float, float, float] | None = None  # robot pose at the visit's first tape reading
+        #: Set when a turning check finds that the last visit crossed the tape: the robot's odometry pose at
+        #: that visit's first tape reading, where the sensor was last over the field (the wall follower homes
+        #: there, localization.wall_follower); the caller takes it and sets it back to None.
+        self.left_field_at: tuple[float, float, float] | None = None
 
     def set_beyond(self, beyond: bool) -> None:
         """Correct the side from outside knowledge (a narrow filter cloud's estimate)."""
         if self.beyond != bool(beyond):
             self._flip()
 
-    def step(self, floor: bool, sensor: tuple[float, float], heading: float, following: bool) -> bool:
-        """One raw reading (True: floor, False: tape), the sensor's odometry position, the robot's odometry
-        heading and whether the wall follower follows; returns True when the sensor is over the field."""
-        self._track_direction(heading, following)
-        self._track_turning(heading, following)
+    def step(
+        self, floor: bool, sensor: tuple[float, float], pose: tuple[float, float, float], mode: Mode
+    ) -> bool:
+        """One raw reading (True: floor, False: tape), the sensor's and the robot's odometry positions and the
+        wall follower's mode; returns True when the sensor is over the field."""
+        self._track_turning(pose[2], mode == Mode.FOLLOW)
         point = (float(sensor[0]), float(sensor[1]))
         sees_tape = not floor
         if sees_tape == self.on_tape:
@@ -130,6 +142,7 @@ class TapeSides:
         else:
             if self._run == 0:
                 self._candidate = point
+                self._candidate_pose = (float(pose[0]), float(pose[1]), float(pose[2]))
             self._run += 1
         if self.on_tape:
             self._path.append(point)
@@ -138,46 +151,46 @@ class TapeSides:
             if self.on_tape:
                 self._leave(self._candidate or point)
             else:
-                self._enter(self._candidate or point, point, following)
+                self._entry_pose = self._candidate_pose
+                self._enter(self._candidate or point, point, mode == Mode.SEARCH)
             self._candidate = None
         if sees_tape:
             return False
         return not self.beyond
 
-    def _track_direction(self, heading: float, following: bool) -> None:
-        """The heading averaged over ``direction_time`` of following (restarting whenever following does)."""
-        if not following:
-            self._following_for = 0.0
-            return
-        gain = 1.0 if self._following_for == 0.0 else self.period / self.config.direction_time
-        dx, dy = self._direction
-        dx += gain * (math.cos(heading) - dx)
-        dy += gain * (math.sin(heading) - dy)
-        self._direction = _unit((dx, dy))
-        self._following_for += self.period
-
     def _track_turning(self, heading: float, following: bool) -> None:
         """The turning checks of the module docstring."""
         previous, self._heading = self._heading, heading
-        if not following or previous is None:
-            self._turned = 0.0
+        turn = 0.0 if previous is None else math.remainder(heading - previous, 2.0 * math.pi)
+        if not following:
+            self._turned = self._peak = 0.0
             return
-        self._turned += math.remainder(heading - previous, 2.0 * math.pi)
+        self._turned += turn
         cfg = self.config
-        wrong_way = not self.beyond and self._turned < cfg.least_turning - cfg.turn_margin
-        spun = self.beyond and self._turned > cfg.spin_turn
-        if wrong_way or spun:
+        if not self.on_tape:
+            self._gap_turn += turn
+            rounded_no_corner = not self.beyond and self._gap_turn < cfg.corner_turning - cfg.corner_margin
+            spun = self.beyond and self._gap_turn > cfg.spin_turn
+            if (rounded_no_corner or spun) and not self._gap_flipped:
+                if rounded_no_corner:
+                    self.left_field_at = self._entry_pose
+                self._flip()
+                self._gap_flipped = True
+                return
+        self._peak = max(self._peak, self._turned)
+        if not self.beyond and self._turned - self._peak < cfg.least_turning - cfg.turn_margin:
             self._flip()
 
     def _flip(self) -> None:
         self.beyond = not self.beyond
-        self._turned = 0.0
+        self._turned = self._peak = 0.0
+        self._gap_turn = 0.0
 
-    def _enter(self, point: tuple[float, float], current: tuple[float, float], following: bool) -> None:
+    def _enter(self, point: tuple[float, float], current: tuple[float, float], searching: bool) -> None:
         """A visit began at ``point``, the first of the tape readings in a row; ``current`` is the latest."""
         self.on_tape = True
         self._path = [point] if current == point else [point, current]
-        self._entered_following = following and self._following_for >= self.config.settle_time
+        self._entered_searching = searching
 
     def _leave(self, point: tuple[float, float]) -> None:
         self.on_tape = False
@@ -188,39 +201,62 @@ class TapeSides:
         if path[-1] != point:
             path.append(point)
         self._path = []
+        self._gap_turn = 0.0
+        self._gap_flipped = False
         if self._crossed(path):
             self._flip()
             self.crossings += 1
 
     def _crossed(self, path: list[tuple[float, float]]) -> bool:
+        """Searching: a long straight visit; otherwise: believed beyond, a visit as long as the width (the
+        follower turns left over the tape, back towards the field), never while believed over the field."""
         cfg = self.config
         (ex, ey), (xx, xy) = path[0], path[-1]
-        chord = (xx - ex, xy - ey)
         step = max(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(path)) if len(path) > 1 else 0.0
-        if math.hypot(*chord) < cfg.crossing_chord * cfg.width - 0.5 * step:
+        if math.hypot(xx - ex, xy - ey) < cfg.crossing_chord * cfg.width - 0.5 * step:
             return False
-        bulge = _bulge(path)
-        if not self._entered_following:
-            return bulge < cfg.bounce_depth * cfg.width
-        dx, dy = self._direction
-        across = abs(chord[0] * dy - chord[1] * dx)
-        along = abs(chord[0] * dx + chord[1] * dy)
-        needed = cfg.crossing_across * cfg.width + cfg.direction_error * along
-        return bulge < cfg.following_bounce_depth * cfg.width and across >= needed
+        if self._entered_searching:
+            return _bulge(path) < cfg.bounce_depth * cfg.width
+        return self.beyond
 
 
-def least_turning(boundary: BoundaryMap) -> float:
+def least_turning(boundary: BoundaryMap, within: float = math.inf) -> float:
     """The most negative heading change (rad) along any stretch of a ring, in the direction the follower
-    travels it (the outer ring counter-clockwise, holes clockwise: their stored orders). Vectorised: the
-    minimum subarray sum of each ring's turning angles, cyclic (the complement of the maximum one)."""
+    travels it (the outer ring counter-clockwise, holes clockwise: their stored orders); with ``within``
+    (m), along stretches whose first and last corners are at most that far apart. Vectorised: the minimum
+    subarray sum of each ring's turning angles, cyclic (the complement of the maximum one); within a
+    length, each stretch's end against the highest prefix sum in its window (a sparse table of maxima)."""
 
-    def least(angles: NDArray[np.float64]) -> float:
-        prefix = np.concatenate([[0.0], np.cumsum(angles)])
-        lowest = float(np.min(prefix[1:] - np.maximum.accumulate(prefix[:-1])))
-        highest = float(np.max(prefix[1:] - np.minimum.accumulate(prefix[:-1])))
-        return min(lowest, float(prefix[-1]) - highest)
+    def least(ring: NDArray[np.float64]) -> float:
+        angles = polygon_turning_angles(ring)
+        if math.isinf(within):
+            prefix = np.concatenate([[0.0], np.cumsum(angles)])
+            lowest = float(np.min(prefix[1:] - np.maximum.accumulate(prefix[:-1])))
+            highest = float(np.max(prefix[1:] - np.minimum.accumulate(prefix[:-1])))
+            return min(lowest, float(prefix[-1]) - highest)
+        return _least_within(angles, ring, within)
 
-    return min(least(polygon_turning_angles(ring)) for ring in (boundary.vertices, *boundary.holes))
+    return min(least(ring) for ring in (boundary.vertices, *boundary.holes))
+
+
+def _least_within(angles: NDArray[np.float64], ring: NDArray[np.float64], within: float) -> float:
+    """Most negative sum of consecutive turning angles whose vertices lie within ``within`` of arc."""
+    n = len(angles)
+    edges = np.linalg.norm(np.roll(ring, -1, axis=0) - ring, axis=1)
+    at = np.concatenate([[0.0], np.cumsum(edges)[:-1]])
+    at = np.concatenate([at, at + edges.sum()])  # the ring twice: stretches across vertex 0
+    prefix = np.concatenate([[0.0], np.cumsum(np.concatenate([angles, angles]))])
+    ends = np.arange(2 * n)
+    starts = np.maximum(np.searchsorted(at, at - within, side="left"), ends - n + 1)
+    table = [prefix[:-1]]  # table[k][i]: the highest prefix[i .. i + 2**k - 1]
+    while 2 ** len(table) <= n:
+        half = 2 ** (len(table) - 1)
+        previous = table[-1]
+        table.append(np.maximum(previous, np.concatenate([previous[half:], np.full(half, -np.inf)])))
+    levels = np.stack(table)
+    k = np.floor(np.log2(ends - starts + 1)).astype(int)
+    highest = np.maximum(levels[k, starts], levels[k, ends - 2**k + 1])
+    return float(np.min(prefix[1:] - highest))
 
 
 def _unit(v: tuple[float, float]) -> tuple[float, float]:

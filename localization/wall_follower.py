@@ -146,6 +146,11 @@ class WallFollower:
         self.mean = 1.0
         self._sure_steps = 0
 
+    def set_last_inside(self, pose: tuple[float, float, float]) -> None:
+        """Correct the pose where the sensor was last surely over the field: on tape the side memory learns
+        only after a while that a visit crossed the tape, and the poses since were not over the field."""
+        self._last_inside = (float(pose[0]), float(pose[1]), float(pose[2]))
+
     def step(self, inside: bool, pose: tuple[float, float, float] | list[float] | None = None) -> Command:
         """One control step with the latest binary reading (True: sensor over the field) and, if known, the
         robot's odometry pose (x, y, theta), which the recovery outside the field uses to head back."""

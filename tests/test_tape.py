@@ -20,7 +20,8 @@ from antnav.localization.boundary_map import BoundaryMap, load_map
 from antnav.localization.geometry import rotation, sensor_points
 from antnav.localization.marking import REGION, MarkingError, parse_marking
 from antnav.localization.particle_filter import ParticleFilter, ParticleFilterConfig
-from antnav.localization.tape_side import TapeSideConfig, TapeSides, least_turning
+from antnav.localization.tape_side import CORNER_STRETCH, TapeSideConfig, TapeSides, least_turning
+from antnav.localization.wall_follower import Mode
 
 TAPE = parse_marking("line:0.05")
 FRONT_RIGHT = CLIFF_SENSOR_POSITIONS["front-right"]
@@ -149,11 +150,12 @@ def test_the_filter_asks_the_same_question_as_the_world(holed):
 
 
 # -- the wall follower's side memory ------------------------------------------------------------------------
-def feed(sides, path, floors, headings, following):
-    """Step ``sides`` along sensor points with their raw readings and robot headings; the last field reading."""
+def feed(sides, path, floors, headings, mode):
+    """Step ``sides`` along sensor points with their raw readings and robot headings (the robot's position is
+    the sensor's: the side memory uses it only as the pose to home to); the last field reading."""
     out = None
     for point, floor, heading in zip(path, floors, headings, strict=True):
-        out = sides.step(floor, tuple(point), heading, following)
+        out = sides.step(floor, tuple(point), (point[0], point[1], heading), mode)
     return out
 
 
@@ -166,10 +168,10 @@ def test_driving_straight_through_the_tape_is_a_crossing_both_ways():
     # the tape is y in [-0.025, 0.025]; searching downwards from y = 0.2 at 1.5 cm per reading
     path = straight((0.0, 0.2), -math.pi / 2, 0.015, 40)
     floors = np.abs(path[:, 1]) > 0.025
-    assert feed(sides, path, floors, [-math.pi / 2] * 40, following=False) is False
+    assert feed(sides, path, floors, [-math.pi / 2] * 40, Mode.SEARCH) is False
     assert sides.beyond and sides.crossings == 1
     back = straight(path[-1], math.pi / 2, 0.015, 40)
-    assert feed(sides, back, np.abs(back[:, 1]) > 0.025, [math.pi / 2] * 40, following=False) is True
+    assert feed(sides, back, np.abs(back[:, 1]) > 0.025, [math.pi / 2] * 40, Mode.SEARCH) is True
     assert not sides.beyond and sides.crossings == 2
 
 
@@ -177,7 +179,7 @@ def test_two_noisy_tape_readings_are_no_crossing():
     sides = TapeSides(TapeSideConfig(0.05), 0.05)
     path = straight((0.0, 1.0), -math.pi / 2, 0.015, 10)
     floors = [True, True, False, False, True, True, True, True, True, True]
-    assert feed(sides, path, floors, [-math.pi / 2] * 10, following=False) is True
+    assert feed(sides, path, floors, [-math.pi / 2] * 10, Mode.SEARCH) is True
     assert not sides.beyond and sides.crossings == 0
 
 
@@ -185,26 +187,94 @@ def test_a_visit_that_turns_back_out_of_the_tape_while_following_is_a_bounce():
     sides = TapeSides(TapeSideConfig(0.05), 0.05)
     # following along +x just inside the tape (y = 0.035) long enough for the heading average to settle
     run_in = straight((-1.2, 0.035), 0.0, 0.015, 80)
-    feed(sides, run_in, [True] * 80, [0.0] * 80, following=True)
+    feed(sides, run_in, [True] * 80, [0.0] * 80, Mode.FOLLOW)
     # an arc of radius 0.5 m that dips 1.5 cm into the tape and comes back out over the same edge
     angles = np.linspace(-0.35, 0.35, 40)  # the heading along the arc: it turns left
     arc = np.c_[0.5 * np.sin(angles), 0.51 - 0.5 * np.cos(angles)]  # lowest at y = 0.01, ends at y = 0.04
     floors = np.abs(arc[:, 1]) > 0.025
     assert not floors.all() and floors[0] and floors[-1]
-    assert feed(sides, arc, floors, angles, following=True) is True
+    assert feed(sides, arc, floors, angles, Mode.FOLLOW) is True
     assert not sides.beyond and sides.crossings == 0
 
 
-def test_turning_right_more_than_the_map_ever_does_means_following_the_tapes_outer_edge(field):
+def test_the_least_turning_within_a_stretch_is_the_sharpest_corner_there(field):
     assert least_turning(field) == pytest.approx(-math.pi / 2)  # paper-map-1's one reflex corner
-    assert least_turning(load_map("paper-map-2")) == pytest.approx(-math.pi)
-    sides = TapeSides(TapeSideConfig(0.05, least_turning=least_turning(field)), 0.05)
-    headings = np.linspace(0.0, -2.5, 200)  # a slow right turn of 2.5 rad while following on the floor
-    path = np.zeros((200, 2))
-    results = [sides.step(True, tuple(p), h, True) for p, h in zip(path, headings, strict=True)]
-    turned_at = results.index(False)  # the floor is now "outside": the side flipped
-    assert headings[turned_at] < -math.pi / 2 - 0.75 + 0.02
+    assert least_turning(field, CORNER_STRETCH) == pytest.approx(-math.pi / 2)
+    two_reflex = load_map("paper-map-2")  # reflex corners 1 m apart (at (4, 4) and (3, 4)) and 2 m apart
+    assert least_turning(two_reflex) == pytest.approx(-math.pi)
+    assert least_turning(two_reflex, CORNER_STRETCH) == pytest.approx(-math.pi / 2)
+    assert least_turning(two_reflex, 1.0) == pytest.approx(-math.pi)
+    assert least_turning(field, 0.0) == pytest.approx(-math.pi / 2)
+
+
+def test_turning_right_past_any_corner_without_meeting_the_tape_means_the_last_visit_crossed(field):
+    """Believed over the field the follower turns right towards the tape after a visit; it meets it again
+    within the sharpest corner's turn, unless the visit went through the tape and it is turning away."""
+    corner = least_turning(field, CORNER_STRETCH)
+    sides = TapeSides(TapeSideConfig(0.05, corner_turning=corner), 0.05)
+    # following along +x, then a visit straight through the tape (believed over the field: taken for a bounce)
+    run_in = straight((-1.0, 0.06), 0.0, 0.015, 40)
+    feed(sides, run_in, [True] * 40, [0.0] * 40, Mode.FOLLOW)
+    visit = straight((-0.4, 0.04), -0.5, 0.015, 16)
+    floors = np.abs(visit[:, 1]) > 0.025
+    assert floors[-3:].all() and visit[-1, 1] < -0.025
+    first = int(np.argmin(floors))
+    entry_pose = (float(visit[first][0]), float(visit[first][1]), -0.5)  # the first tape reading
+    assert feed(sides, visit, floors, [-0.5] * 16, Mode.FOLLOW) is True and not sides.beyond
+    # then turning right on the spot on the floor: the side flips once the turn exceeds the corner's
+    headings = np.linspace(-0.5, -3.0, 200)
+    spot = np.repeat(visit[-1:], 200, axis=0)
+    results = [sides.step(True, tuple(p), (p[0], p[1], h), Mode.FOLLOW) for p, h in zip(spot, headings, strict=True)]
+    turned_at = results.index(False)
+    assert headings[turned_at] - (-0.5) == pytest.approx(corner - TapeSideConfig(0.05).corner_margin, abs=0.02)
+    assert sides.beyond and sides.left_field_at == pytest.approx(entry_pose)
+
+
+def test_a_right_turn_as_sharp_as_a_corner_keeps_the_side():
+    sides = TapeSides(TapeSideConfig(0.05, corner_turning=-math.pi / 2), 0.05)
+    headings = np.linspace(0.0, -math.pi / 2 - 0.2, 100)
+    assert all(sides.step(True, (0.0, 0.0), (0.0, 0.0, h), Mode.FOLLOW) for h in headings)
+    assert not sides.beyond and sides.left_field_at is None
+
+
+def test_believed_beyond_a_visit_as_wide_as_the_tape_brings_the_sensor_back_over_the_field():
+    """Beyond the tape every reading is "outside" and the follower turns left, back over the tape: a visit
+    that spans the width ends over the field, however it curved; two noisy tape readings do not."""
+    sides = TapeSides(TapeSideConfig(0.05), 0.05)
+    sides.set_beyond(True)
+    noise = straight((0.0, -0.1), 0.0, 0.015, 6)
+    assert feed(sides, noise, [True, False, False, True, True, True], [0.0] * 6, Mode.FOLLOW) is False
     assert sides.beyond
+    angles = np.linspace(0.3, 2.0, 30)  # turning left on an arc from below the tape up through it
+    arc = np.c_[0.3 * np.sin(angles), -0.2 + 0.3 * (1 - np.cos(angles))]
+    floors = np.abs(arc[:, 1]) > 0.025
+    assert arc[0, 1] < -0.025 and arc[-1, 1] > 0.025
+    assert feed(sides, arc, floors, angles, Mode.FOLLOW) is True
+    assert not sides.beyond
+
+
+def test_a_path_with_one_right_turn_is_no_place_on_tape_but_the_whole_l_is(field):
+    """Along the tape's outer edge the follower goes round the field clockwise: one of its right turns at a
+    convex corner fits paper-map-1 forwards only at the reflex corner (a unique, wrong place), but read
+    backwards it fits every convex corner as well, so on tape the match is not used; a path with both
+    kinds of corner fits forwards only."""
+    from antnav.localization.config import make_config
+    from antnav.localization.localizer import Localizer
+    from antnav.localization.turning import points_at_arc
+
+    localizer = Localizer(field, make_config("antnav", ["tape_width=0.05"]), np.random.default_rng(0), FRONT_RIGHT)
+    navigator = localizer.navigator
+    closed = np.vstack([field.vertices, field.vertices[:1]])
+    outer_cw = points_at_arc(closed, np.arange(8.0, 12.4, 0.1))[::-1]  # (10, 2) down to (10, 0), west to (8, 0)
+    match = navigator.match(outer_cw)
+    # the newest point, 2 m past the turn, is put 2 m past the reflex corner (arc 18 m)
+    assert match.status.value == "matched" and match.places[0].arc == pytest.approx(20.0, abs=0.3)
+    assert localizer._traced_backwards(navigator, outer_cw, match)
+    inner_ccw = points_at_arc(closed, np.arange(12.0, 26.0, 0.1))  # over (10, 4), (6, 4) and (6, 10)
+    match = navigator.match(inner_ccw)
+    assert match.status.value == "matched"
+    assert not localizer._traced_backwards(navigator, inner_ccw, match)
+    assert not localizer.tape.beyond
 
 
 def test_after_a_forced_crossing_of_the_whole_tape_the_follower_comes_back_to_the_inner_edge(field):
