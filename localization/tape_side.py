@@ -70,7 +70,7 @@ class TapeSideConfig:
     #: A crossing's chord is at least this fraction of the width long ...
     crossing_chord: float = 0.9
     #: ... and, searching, its path bulges less than this fraction of the width to the right of the chord.
-    bounce_depth: float = 0.1
+    bounce_depth: float = 0.2
     #: The most negative turn (rad) along any stretch of the rings at most :data:`CORNER_STRETCH` long
     #: (least_turning with ``within``): the most a corner makes the follower turn right between two visits;
     #: -inf: no check.
@@ -128,9 +128,7 @@ class TapeSides:
         if self.beyond != bool(beyond):
             self._flip()
 
-    def step(
-        self, floor: bool, sensor: tuple[float, float], pose: tuple[float, float, float], mode: Mode
-    ) -> bool:
+    def step(self, floor: bool, sensor: tuple[float, float], pose: tuple[float, float, float], mode: Mode) -> bool:
         """One raw reading (True: floor, False: tape), the sensor's and the robot's odometry positions and the
         wall follower's mode; returns True when the sensor is over the field."""
         self._track_turning(pose[2], mode == Mode.FOLLOW)

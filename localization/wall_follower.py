@@ -68,6 +68,9 @@ class WallFollowerConfig:
     #: row: 3 steps (about 6 outside readings) cost 0.1 m of overshoot and make a fake contact rare even at
     #: 40 % noise (and a burst of wrong readings outside rarely fakes the field).
     contact_steps: int = 1
+    #: Searching speed as a fraction of v0: on tape the sensor must read the tape several times on its way
+    #: through, or a noisy reading makes the crossing look like two flipped readings (localization.tape_side).
+    search_speed: float = 1.0
     #: Update mu_d once on the switch step (True) or twice like the reference code (False).
     single_mean_update: bool = False
     #: Relative velocity when following starts: 1 continues at v0, 0 is the reference code's hard brake.
@@ -182,7 +185,7 @@ class WallFollower:
         if pose is not None and self.mean > 1.0 - cfg.contact_threshold:
             self._last_inside = (float(pose[0]), float(pose[1]), float(pose[2]))
         if self.mode == Mode.SEARCH:
-            command = Command(cfg.v0, 0.0)
+            command = Command(cfg.search_speed * cfg.v0, 0.0)
         elif self.mode == Mode.FOLLOW:
             command = self._follow()
         elif self._homing and pose is not None:
