@@ -21,7 +21,9 @@ filter weighs them as they are (tape iff the sensor point is within width/2 of a
 gets them through :class:`~antnav.localization.tape_side.TapeSides`, which turns floor beyond the tape into
 "outside", so that it follows the tape's inner edge. That edge lies width/2 inside the map's rings: the
 path land navigation matches is traced at a point width/2 to the right of the sensor (towards the ring the
-robot keeps on its right), so that it lies on the rings again and the rigid fit is not biased inwards.
+robot keeps on its right), so that it lies on the rings again and the rigid fit is not biased inwards. On
+tape the follower runs slower (``TAPE_SPEED``, ``TAPE_SEARCH_SPEED``), and a place match is used only if the
+path does not fit the map as well read backwards (the tape's outer edge followed clockwise).
 
 Pure code: no clocks (time advances one ``config.period`` per step), randomness from the Generator given.
 """

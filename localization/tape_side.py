@@ -9,39 +9,36 @@ edge* on its right, as it keeps a region boundary, and after the sensor crossed 
 over it instead of running away.
 
 A *visit* to the tape runs from the first of ``debounce`` tape readings in a row to the first of
-``debounce`` floor readings in a row (single flipped readings neither start nor end one). When it ends, the
-sensor's odometry path over it decides whether it came back out where it went in (a *bounce*) or went
-through to the other side (a *crossing*, which flips the side). A crossing needs all of:
+``debounce`` floor readings in a row (single flipped readings neither start nor end one). One visit's
+odometry path does not tell a bounce (back out where it went in) from a crossing while following: at a
+corner the robot runs straight over the next edge's tape as it runs straight along an edge in a long
+grazing visit (an earlier rule set on the path's chord, bulge and displacement across the averaged heading
+missed 20 of 75 crossings and took 7 of 1,140 bounces for crossings; on the bench with the front-right
+sensor its side was wrong 40-60 % of the following time). The follower's own turning tells them apart:
 
-* a chord (entry to exit) at least ``crossing_chord`` of the width long, less half the longest step
-  between two readings (entry and exit are the first readings on and off the tape, each up to a step past
-  an edge): going through takes the width, two noise readings in a row do not;
-* a straight path, bulging less than ``bounce_depth`` of the width to the right of its chord: coming back
-  out over the same edge needs a turn, and the follower turns left on the tape, so a bounce bulges right
-  by the depth it reached;
-* while following (for ``settle_time``, so that the direction means something), a displacement across the
-  tape of at least ``crossing_across`` of the width (plus ``direction_error`` times the displacement along
-  it), the tape's direction being the robot's heading averaged over ``direction_time`` seconds of following
-  (the wiggle averages out). A long shallow visit along the edge is straight too, but runs along the tape.
-  The follower turns on the tape, so a crossing while following may bulge up to ``following_bounce_depth``
-  of the width.
+* searching, the robot drives straight, and a visit with a chord (entry to exit) at least
+  ``crossing_chord`` of the width long, less half the longest step between two readings, and bulging less
+  than ``bounce_depth`` of the width to the right of its chord (a contact on the tape turns it a little)
+  is a crossing; two noise readings in a row are not;
+* believed over the field, a visit while following or recovering is a bounce, and the follower turns right
+  towards the tape again. After a bounce it meets the tape within the turn of the sharpest corner
+  (``corner_turning``, :func:`least_turning` within :data:`CORNER_STRETCH`: a quarter turn on the paper
+  maps); after a crossing it is turning away from the tape, and a right turn past ``corner_turning`` less
+  ``corner_margin`` without meeting the tape flips the side. The follower is told where to home to: the
+  robot's pose at that visit's first tape reading (``left_field_at``), the last pose over the field;
+* believed beyond, every reading is "outside" and the follower turns left, back over the tape: a visit as
+  long as the chord rule asks ends over the field. A whole ``spin_turn`` left without meeting the tape
+  means the sensor was over the field all along;
+* over a longer stretch, believed over the field, the follower may not turn right by more than the map ever
+  does (``least_turning``: the most negative turn along any stretch of a ring) plus ``turn_margin``, or it is
+  following the tape's *outer* edge the wrong way round (clockwise around the field).
 
-Two checks on the follower's turning catch a misjudged visit that the next visits do not put right:
-
-* believed over the field, the robot follows the tape's inner edge with the boundary on its right, around
-  the field counter-clockwise (around a hole clockwise), so while following its heading never turns right
-  by more than the map allows (:func:`least_turning`: the most negative turn along any stretch of a ring)
-  plus ``turn_margin`` for the wiggle. Turning right by more, it is following the tape's *outer* edge the
-  wrong way round (floor beyond the tape taken for the field): it is beyond;
-* believed beyond, the follower turns left back over the tape; a whole ``spin_turn`` without a crossing
-  back means it was over the field all along.
-
-Measured on paper-map-1 and paper-map-2 (5 cm tape, 10 % noise, 16 runs of 250 s with the side fed from
-the truth after every visit, so that the follower behaved as intended): of 1,215 visits, 75 crossed the
-tape; these rules missed 20 of them and took 7 of the 1,140 bounces for crossings. The misses are mostly
-at convex corners, where the robot runs straight over the next edge's tape just as it runs straight along
-the edge in a long grazing visit. Once the filter's cloud is narrow, the localizer corrects the side from its
-estimate (:meth:`TapeSides.set_beyond`), so a misjudged visit does not last then.
+Measured on paper-map-1 (the front-right sensor, 5 cm tape, 10 % noise): feeding the follower the true
+side localizes 12 runs of 12 (median 176 s), so the side is what tape costs. The earlier rules flipped the
+side right 142 times and wrong 81 times in 10 runs; these (before the localizer slowed the follower on
+tape) 294 and 76 in 20 runs, most wrong ones visits that end a recovery. The localizer
+adds a check the side memory cannot make: a path that fits the map also when read backwards may be the
+outer edge traced clockwise (localization.localizer).
 
 Pure code on plain floats, called once per reading (numpy only for the map's turning, once).
 """
