@@ -97,6 +97,7 @@ FIELD_RULES: dict[str, Bound] = {
     "wall_follower.lost_window": POSITIVE,
     "wall_follower.lost_level": Bound(0.5, 1.0, low_open=True),
     "wall_follower.spiral_speed": Bound(0.0, 1.0, low_open=True),
+    "wall_follower.search_speed": Bound(0.0, 1.0, low_open=True),
     "wall_follower.spiral_radius": POSITIVE,
     "wall_follower.spiral_growth": NON_NEGATIVE,
     "wall_follower.recover_turn": NON_NEGATIVE,
