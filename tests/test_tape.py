@@ -330,13 +330,14 @@ def test_a_settings_file_marks_the_field_and_run_tells_the_localizer(tmp_path):
 
 @pytest.mark.slow
 def test_the_bench_localizes_on_taped_paper_map_2():
-    """Runs 0-4 of seed 0 (the bench's defaults), 10 % noise: some localize correctly (far from issue 15's
-    target: see README, "Fields marked by tape")."""
+    """Runs 0-4 of seed 0 (the bench's defaults), 10 % noise: some localize correctly, and none says localized
+    at a wrong place (short of issue 15's target on success: see README, "Fields marked by tape")."""
     results = [
         localization_run(LocalizationRun("paper-map-2", "antnav", 0.1, 0, i, sensor_offset=FRONT_RIGHT, marking=TAPE))
         for i in range(5)
     ]
     assert any(r.success for r in results)
+    assert all(r.success for r in results if r.localized)
 
 
 def test_run_on_a_taped_field_says_that_its_localization_is_experimental(capsys):
