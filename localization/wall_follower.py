@@ -68,6 +68,9 @@ class WallFollowerConfig:
     #: row: 3 steps (about 6 outside readings) cost 0.1 m of overshoot and make a fake contact rare even at
     #: 40 % noise (and a burst of wrong readings outside rarely fakes the field).
     contact_steps: int = 1
+    #: Searching speed as a fraction of v0: on tape the sensor must read the tape several times on its way
+    #: through, or a noisy reading makes the crossing look like two flipped readings (localization.tape_side).
+    search_speed: float = 1.0
     #: Update mu_d once on the switch step (True) or twice like the reference code (False).
     single_mean_update: bool = False
     #: Relative velocity when following starts: 1 continues at v0, 0 is the reference code's hard brake.
@@ -164,6 +167,11 @@ class WallFollower:
         self.search()
         self._leave_steps = math.ceil(abs(turn) / (self.config.omega0 * self.period))
 
+    def set_last_inside(self, pose: tuple[float, float, float]) -> None:
+        """Correct the pose where the sensor was last surely over the field: on tape the side memory learns
+        only after a while that a visit crossed the tape, and the poses since were not over the field."""
+        self._last_inside = (float(pose[0]), float(pose[1]), float(pose[2]))
+
     def step(self, inside: bool, pose: tuple[float, float, float] | list[float] | None = None) -> Command:
         """One control step with the latest binary reading (True: sensor over the field) and, if known, the
         robot's odometry pose (x, y, theta), which the recovery outside the field uses to head back."""
@@ -201,7 +209,7 @@ class WallFollower:
             # ends no recovery (that takes contact_steps of it), and would move home to where the field was not.
             self._last_inside = (float(pose[0]), float(pose[1]), float(pose[2]))
         if self.mode == Mode.SEARCH:
-            command = Command(cfg.v0, 0.0)
+            command = Command(cfg.search_speed * cfg.v0, 0.0)
         elif self.mode == Mode.FOLLOW:
             command = self._follow()
         elif self._homing and pose is not None:
