@@ -93,16 +93,18 @@ class ReplayResult:
     @property
     def identical(self) -> bool:
         """Every recorded estimate before the first loss reproduced; a cut log may lack its last state."""
-        missing = self.ticks - self.uncompared - self.compared
-        return self.ticks > 0 and self.mismatches == 0 and missing <= (1 if self.truncated else 0)
+        return self._all_compared and self.mismatches == 0
 
     @property
     def reproduced(self) -> bool:
         """Identical, or different only by floating-point rounding (:data:`ROUNDING`: another machine)."""
-        if self.identical:
-            return True
+        return self._all_compared and self.max_difference <= ROUNDING
+
+    @property
+    def _all_compared(self) -> bool:
+        """Every tick before the first loss had its recorded state to compare with (a cut log may lack its last)."""
         missing = self.ticks - self.uncompared - self.compared
-        return self.ticks > 0 and self.max_difference <= ROUNDING and missing <= (1 if self.truncated else 0)
+        return self.ticks > 0 and missing <= (1 if self.truncated else 0)
 
 
 def _outputs(localizer: Any, command: Any, estimate: Any) -> dict[str, Any]:
