@@ -118,7 +118,7 @@ FIELD_RULES: dict[str, Bound] = {
     "places.stretches": Bound(-0.2, 0.2),
     "places.min_length": POSITIVE,
     "places.interval": POSITIVE,
-    "places.straight_tail": NON_NEGATIVE,
+    "places.straight_heading": NON_NEGATIVE,
     "places.max_cost_rate": POSITIVE_OR_INF,
     "places.drift_sigma": POSITIVE,
     "places.scale_sigma": POSITIVE,

@@ -30,6 +30,7 @@ Pure code: no clocks (time advances one ``config.period`` per step), randomness 
 
 from __future__ import annotations
 
+import cmath
 import math
 from collections import deque
 from dataclasses import dataclass, replace
@@ -158,6 +159,7 @@ class Localizer:
         self.time = 0.0
         self.steps = 0
         self._odom = [0.0, 0.0, 0.0]
+        self._mean_heading: complex | None = None
         self._trace: deque[tuple[float, float, float]] = deque()  # (x, y, cumulative arc) of sensor points
         self._episode = 0
         self._contact_time = 0.0
@@ -360,6 +362,12 @@ class Localizer:
             return
         sx, sy = body_point(*self._odom, self.trace_offset)
         self._record_trace(sx, sy)
+        heading = complex(math.cos(self._odom[2]), math.sin(self._odom[2]))
+        if self._mean_heading is None:
+            self._mean_heading = heading
+        else:
+            keep = math.exp(-1.0 / self.config.wall_follower.K)
+            self._mean_heading = keep * self._mean_heading + (1.0 - keep) * heading
         new_dp = self.dominant_points.add((sx, sy))
         if self.config.odometry.learn:
             self.calibration.observe_sensor(self.trace_offset)
@@ -378,7 +386,7 @@ class Localizer:
             return
         self._matched_at_arc = arc
         path = self.dominant_points.points
-        straight = self.dominant_points.tail_error <= self._straight_tail
+        straight = self._runs_straight(sx, sy)
         if straight:
             path = np.vstack([path, [[sx, sy]]])
         if self.phase == Phase.FOLLOW_MATCH:
@@ -386,14 +394,20 @@ class Localizer:
         elif self.filter_active and self.config.search.cross_check:
             self._cross_check(navigator, path, compare_pose=straight)
 
-    @property
-    def _straight_tail(self) -> float:
-        """errorLineFit (m^2) below which the points since the newest DP still lie on a line."""
-        return self.config.places.straight_tail * self.config.dominant_points.e_max
+    def _runs_straight(self, sx: float, sy: float) -> bool:
+        """Does the robot still run straight on from the newest DP (see PlaceMatchConfig.straight_heading)?
+        A chord shorter than L_min cuts nothing that matters."""
+        newest = self.dominant_points.points[-1]
+        chord = complex(sx - newest[0], sy - newest[1])
+        if abs(chord) < self.config.dominant_points.l_min or self._mean_heading is None:
+            return True
+        turned = math.remainder(cmath.phase(self._mean_heading) - cmath.phase(chord), math.tau)
+        return abs(turned) <= self.config.places.straight_heading
 
     def _forget_path(self) -> None:
         """Drop the DP chain and the trace: they no longer describe the boundary the robot is on."""
         self.dominant_points.reset()
+        self._mean_heading = None
         self.calibration.forget_path()
         self._trace.clear()
         self._matched_at_arc = -math.inf
@@ -566,13 +580,13 @@ class Localizer:
         corner and the fit would explain the misalignment with a wrong turn scale.
         """
         ring = navigator.rings[ring_index]
-        raw, behind = self.calibration.raw_points(self._straight_tail)
+        raw = self.calibration.raw_points()
         length = path_length(raw)
         if length < min(self.config.odometry.min_path, ring.circumference):
             return
         free = Priors(drift_sigma=1.0, scale_sigma=1.0, temperature=self.config.places.temperature)
         fit = navigator.fit(raw, ring, free)
-        near = ring.cells_near(arc - behind, self.config.places.place_radius)
+        near = ring.cells_near(arc, self.config.places.place_radius)
         best = near[int(np.argmin(fit.cost[near]))]
         if fit.cost[best] > self.config.odometry.max_cost_rate * length:
             return  # the path does not look like the boundary there: a slip, a detour, a corner cut

@@ -111,16 +111,10 @@ class OdometryCalibration:
     def forget_path(self) -> None:
         self.raw_path.reset()
 
-    def raw_points(self, straight_tail: float) -> tuple[NDArray[np.float64], float]:
-        """The raw path for a fit, and how far (m) its end lies behind the current sensor point.
-
-        The current point ends the path while the points since the newest dominant point lie on a line
-        (errorLineFit below ``straight_tail`` m^2), as for matching.
-        """
-        points = self.raw_path.points
-        if self.raw_path.tail_error <= straight_tail:
-            return np.vstack([points, [self._raw_sensor]]), 0.0
-        return points, float(np.hypot(points[-1, 0] - self._raw_sensor[0], points[-1, 1] - self._raw_sensor[1]))
+    def raw_points(self) -> NDArray[np.float64]:
+        """The raw path for a fit, ending at the current sensor point (fits are taken only while the robot
+        runs straight on from its newest corner, when that point lies on the boundary's last edge)."""
+        return np.vstack([self.raw_path.points, [self._raw_sensor]])
 
     def update(self, scale_error: float, backward_drift: float) -> tuple[float, float] | None:
         """Take in a fit of the raw odometry path: its turns were (1 + scale_error) times the map's and its

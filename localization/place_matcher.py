@@ -58,10 +58,15 @@ class PlaceMatchConfig:
     #: A path whose best fit costs more than this per metre (rad^2 m / m) does not look like any boundary
     #: (along the boundary it costs 0.001-0.02): its newest half is compared instead.
     max_cost_rate: float = 0.02
-    #: The current sensor point ends the compared path only while the points since the newest dominant
-    #: point still lie on a line (their errorLineFit below this fraction of e_max); while the robot turns
-    #: a corner that has no DP yet, the chord to the current point would cut the corner.
-    straight_tail: float = 0.25
+    #: The current sensor point ends the compared path only while the robot still runs straight on from the
+    #: newest dominant point: while it turns a corner that has no DP yet, the chord to the current point
+    #: would cut the corner. Straight: the robot's heading, averaged over a wiggle period of the wall
+    #: follower, points along that chord within this angle (rad). (The DP fit error told it before, below a
+    #: quarter of e_max; the wiggle alone kept it there only half the time along an edge with the
+    #: front-right cliff sensor, 0.0022 m^2 median, 0.0069 p99, and the path ended at the newest corner, so
+    #: the matcher could not see an edge run on past where a look-alike place turns: one run waited 73 s
+    #: on a 10 m edge.)
+    straight_heading: float = 0.2
     #: Prior of the odometry's heading drift (rad/m): a 1 % wheel-radius ratio on a Create 2 is 0.043.
     drift_sigma: float = 0.05
     #: Prior of the odometry's turn scale error (the wheel-base error, a few percent).

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from antnav.driver.odometry import encoder_delta, wheel_increment
+from antnav.driver.robot_model import CLIFF_SENSOR_POSITIONS
 from antnav.evaluation.bench import LocalizationRun, localization_run, pose_errors
-from antnav.firmware_mock.sim_robot import SimulatedRobot
+from antnav.firmware_mock.sim_robot import PAPER_SENSOR_OFFSET, SimulatedRobot
 from antnav.firmware_mock.world import SimulatedWorld, WorldConfig, random_start_pose
 from antnav.localization.boundary_map import load_map, map_from_geojson
 from antnav.localization.config import make_config
@@ -208,3 +209,37 @@ def test_work_away_from_the_boundary_and_come_back():
     assert max(outside, default=0.0) < 0.3  # a boundary contact while working ends the excursion
     pos_err, _ = pose_errors(sim.localizer.estimate.pose, sim.world.pose)
     assert pos_err < 0.5 and math.isfinite(pos_err)
+
+
+@pytest.mark.parametrize("sensor", ["front-right", "paper"])
+def test_along_a_straight_edge_the_compared_path_ends_at_the_sensor(sensor):
+    """Land navigation compares the path up to the current sensor point while the robot runs straight on from
+    the newest corner: only then can it see an edge go on past where a look-alike place turns. The wall
+    follower's wiggle must not read as a corner being turned (judged by the DP fit error, the path of the
+    front-right cliff sensor ended at the newest corner half the time along an edge, and a run waited 73 s
+    on a 10 m edge)."""
+    offset = PAPER_SENSOR_OFFSET if sensor == "paper" else CLIFF_SENSOR_POSITIONS[sensor]
+    boundary = load_map("paper-map-1")
+    on_edge: list[bool] = []
+
+    def instrument(localizer, world):
+        matcher = localizer.navigator
+        compare = matcher.match
+        corner = {"newest": None, "at": None}
+
+        def match(points):
+            dps = localizer.dominant_points.points
+            here = world.sensor_position(offset)
+            if corner["newest"] is None or not np.array_equal(dps[-1], corner["newest"]):
+                corner.update(newest=dps[-1].copy(), at=here)
+            far_from_vertices = np.hypot(*(boundary.vertices - here).T).min() > 1.5
+            if far_from_vertices and math.dist(corner["at"], here) > 2.0:
+                on_edge.append(not np.allclose(points[-1], dps[-1]))
+            return compare(points)
+
+        matcher.match = match
+
+    # On through the cross-checks after localized: more than a lap of boundary.
+    localization_run(LocalizationRun("paper-map-1", "antnav", 0.1, 0, 0, sensor_offset=offset, track=400.0), instrument)
+    assert len(on_edge) > 20, len(on_edge)
+    assert np.mean(on_edge) > 0.9, (np.mean(on_edge), len(on_edge))
