@@ -395,6 +395,10 @@ class Localizer:
         """Drop the DP chain and the trace: they no longer describe the boundary the robot is on."""
         self.dominant_points.reset()
         self.calibration.forget_path()
+        # The match that confirmed the filter was of the path dropped here; after the boundary was lost the
+        # filter has come back by odometry alone (create2: a reseeded filter drifted 0.35 m off while it
+        # recovered) and waits for land navigation to be sure on the new path.
+        self._confirmed = False
         self._trace.clear()
         self._matched_at_arc = -math.inf
         self._far_since = math.inf
@@ -523,6 +527,10 @@ class Localizer:
         match = navigator.match(path)
         self.match = match
         if match.status != MatchStatus.MATCHED:
+            # Not (or no longer) sure of the place on the path the robot is on: a searching filter waits until
+            # it is again. A unique match that a longer path no longer holds was a fake boundary's shape (the
+            # rim of a shadow followed 0.6 m inside the field, matched with a pose 0.9 m off).
+            self._confirmed = False
             return
         best = match.places[0]
         detail = f"ring {best.ring} at {best.arc:.1f} m ({best.probability:.3f})"

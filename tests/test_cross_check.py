@@ -1,0 +1,94 @@
+"""Land navigation's cross-checks of a running filter: when they reseed it and when they confirm it.
+
+Land navigation is replaced by a stub that reports a chosen outcome, so that each rule is seen on its own;
+the localizer, its filter and its supervision are the real ones.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from antnav.localization.boundary_map import map_from_geojson
+from antnav.localization.config import make_config
+from antnav.localization.land_navigation import MatchStatus
+from antnav.localization.localizer import Localizer, Phase
+from antnav.localization.place_matcher import Place, PlaceMatch
+
+SIDE = 6.0
+#: The filter's (and the truth's) pose: on the square's bottom edge, heading along it.
+POSE = np.array([3.0, 0.2, 0.0])
+
+
+class StubNavigator:
+    """Land navigation that is sure (or not) of the filter's place and fits ``pose`` there."""
+
+    def __init__(self, status: MatchStatus, pose: np.ndarray) -> None:
+        self.status = status
+        self.pose = np.asarray(pose, dtype=float)
+
+    def match(self, path: np.ndarray) -> PlaceMatch:
+        place = Place(ring=0, arc=3.0, probability=1.0, drift=0.0, scale=0.0, cost=0.0)
+        places = (place,) if self.status == MatchStatus.MATCHED else (place, place)
+        return PlaceMatch(self.status, places, path_length=5.0)
+
+    def place_of(self, point: np.ndarray) -> tuple[int, float]:
+        return 0, 3.0
+
+    def mass_near(self, match: PlaceMatch, ring: int, arc: float) -> float:
+        return 1.0  # the filter's place is land navigation's
+
+    def estimate(self, points, place, odom, trace):
+        return self.pose.copy(), np.eye(3)
+
+
+def _localizer(phase: Phase) -> Localizer:
+    """A localizer whose filter sits tight on POSE, in ``phase``, on a 6 m square, after 20 s of search (no
+    odometry learning: the stub has no rings to fit the path on)."""
+    ring = [[0, 0], [SIDE, 0], [SIDE, SIDE], [0, SIDE], [0, 0]]
+    boundary = map_from_geojson({"type": "Polygon", "coordinates": [ring]}, name="square")
+    config = make_config("antnav", ["odometry.learn=false"])
+    loc = Localizer(boundary, config, np.random.default_rng(0), sensor_offset=(0.15, -0.04))
+    loc.filter.seed_gaussian(POSE, np.array([0.02, 0.02, 0.01]))
+    loc.filter_active = True
+    loc.phase = phase
+    loc.time = 20.0
+    loc._seeded_at = 0.0
+    loc._trace.append((0.0, 0.0, 0.0))
+    return loc
+
+
+def _walk(loc: Localizer, metres: float) -> None:
+    """The sensor trace grows by ``metres`` along the boundary (the cross-check's odometer)."""
+    x, y, arc = loc._trace[-1]
+    loc._trace.append((x + metres, y, arc + metres))
+
+
+def _reseeds(loc: Localizer) -> int:
+    return sum(e.kind == "diverged" for e in loc.events)
+
+
+def _declares(loc: Localizer) -> bool:
+    """Would the supervision declare the converged, tight filter localized now (a corner just passed)?"""
+    loc._last_corner = loc.time
+    loc._converged_for = 60.0
+    loc._supervise_filter()
+    return loc.localized
+
+
+def test_a_filter_waits_for_land_navigation_to_be_sure_again_on_the_current_path():
+    """A confirmed filter whose place land navigation, given more path, is no longer sure of does not
+    declare "localized" until land navigation is sure (and agrees) again."""
+    loc = _localizer(Phase.SYSTEMATIC_SEARCH)
+    loc._confirmed = True
+    path = np.zeros((3, 2))
+    loc._cross_check(StubNavigator(MatchStatus.NO_MATCH, POSE), path, compare_pose=True)
+    assert not _declares(loc)
+    loc._cross_check(StubNavigator(MatchStatus.MATCHED, POSE), path, compare_pose=True)
+    assert _declares(loc) and _reseeds(loc) == 0
+
+
+def test_a_new_contact_withdraws_the_confirmation_of_the_path_it_drops():
+    loc = _localizer(Phase.SYSTEMATIC_SEARCH)
+    loc._confirmed = True
+    loc._forget_path()  # the boundary was lost and found again: the matched path is gone
+    assert not _declares(loc)
