@@ -175,7 +175,8 @@ class Localizer:
         self._seed_position_std = 0.0
         self._converged_for = 0.0
         self._last_corner = -math.inf  # time of the newest DP (the robot just passed a corner)
-        self._confirmed = True  # the filter's hypothesis was confirmed by a unique land-navigation match
+        self._confirmed = True  # the filter's hypothesis was confirmed by a unique land-navigation match ...
+        self._confirmed_episode = 0  # ... of the path of this boundary contact (WallFollower.episode)
         #: (time, land navigation's pose, odometry pose) of its last close agreement with the filter ...
         self._agreed: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
         self._disagreed_at = -math.inf  # ... and the last time it did not agree
@@ -395,10 +396,6 @@ class Localizer:
         """Drop the DP chain and the trace: they no longer describe the boundary the robot is on."""
         self.dominant_points.reset()
         self.calibration.forget_path()
-        # The match that confirmed the filter was of the path dropped here; after the boundary was lost the
-        # filter has come back by odometry alone (create2: a reseeded filter drifted 0.35 m off while it
-        # recovered) and waits for land navigation to be sure on the new path.
-        self._confirmed = False
         self._trace.clear()
         self._matched_at_arc = -math.inf
         self._far_since = math.inf
@@ -511,6 +508,7 @@ class Localizer:
             length = np.array([p.stretch for p in places])
         self.filter.seed_gaussian(np.array(poses), sigma, drift=drift, scale=scale, length=length)
         self._confirmed = confirmed
+        self._confirmed_episode = self._episode
         self._far_since = math.inf
         self.filter_active = True
         self._seeded_at = self.time
@@ -527,10 +525,14 @@ class Localizer:
         match = navigator.match(path)
         self.match = match
         if match.status != MatchStatus.MATCHED:
-            # Not (or no longer) sure of the place on the path the robot is on: a searching filter waits until
-            # it is again. A unique match that a longer path no longer holds was a fake boundary's shape (the
-            # rim of a shadow followed 0.6 m inside the field, matched with a pose 0.9 m off).
-            self._confirmed = False
+            if match.status != MatchStatus.TOO_SHORT and self._episode == self._confirmed_episode:
+                # The path that confirmed the filter, grown longer, no longer makes land navigation sure of the
+                # place: that match was a fake boundary's shape (create2: the rim of a shadow followed 0.6 m
+                # inside the field, matched with a pose 0.9 m off). A searching filter waits until land
+                # navigation is sure again. A path begun at a later contact is short and unsure for a while
+                # without saying anything against the filter (withdrawing then cost kidnapped runs their
+                # relocalization within 600 s).
+                self._confirmed = False
             return
         best = match.places[0]
         detail = f"ring {best.ring} at {best.arc:.1f} m ({best.probability:.3f})"
@@ -558,6 +560,7 @@ class Localizer:
             self._seed([pose], confirmed=True, detail=f"{detail} (cross-check)", places=(best,))
             return
         self._confirmed = True
+        self._confirmed_episode = self._episode
         if compare_pose and self._close(pose, mean):
             self._agreed = (self.time, pose, np.array(self._odom))
         elif compare_pose:

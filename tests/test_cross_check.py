@@ -76,8 +76,8 @@ def _declares(loc: Localizer) -> bool:
 
 
 def test_a_filter_waits_for_land_navigation_to_be_sure_again_on_the_current_path():
-    """A confirmed filter whose place land navigation, given more path, is no longer sure of does not
-    declare "localized" until land navigation is sure (and agrees) again."""
+    """A filter confirmed by a match of the current path, whose place land navigation is no longer sure of
+    as that path grows, does not declare "localized" until land navigation is sure (and agrees) again."""
     loc = _localizer(Phase.SYSTEMATIC_SEARCH)
     loc._confirmed = True
     path = np.zeros((3, 2))
@@ -87,8 +87,11 @@ def test_a_filter_waits_for_land_navigation_to_be_sure_again_on_the_current_path
     assert _declares(loc) and _reseeds(loc) == 0
 
 
-def test_a_new_contact_withdraws_the_confirmation_of_the_path_it_drops():
+def test_a_path_begun_at_a_later_contact_is_unsure_without_withdrawing_the_confirmation():
+    """After the boundary was lost and found again the new path is short and unsure for a while: that says
+    nothing against the filter (withdrawing then cost kidnapped runs their relocalization)."""
     loc = _localizer(Phase.SYSTEMATIC_SEARCH)
     loc._confirmed = True
-    loc._forget_path()  # the boundary was lost and found again: the matched path is gone
-    assert not _declares(loc)
+    loc._episode += 1  # a new contact (Localizer._observe_boundary follows the wall follower's episodes)
+    loc._cross_check(StubNavigator(MatchStatus.NO_MATCH, POSE), np.zeros((3, 2)), compare_pose=True)
+    assert _declares(loc)
