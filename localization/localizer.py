@@ -30,6 +30,7 @@ Pure code: no clocks (time advances one ``config.period`` per step), randomness 
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import deque
 from dataclasses import dataclass, replace
@@ -62,6 +63,22 @@ TAPE_SPEED = 2.0 / 3.0
 TAPE_SEARCH_SPEED = 0.5
 #: Spacing (m) of the stored odometry sensor trace used by the rigid fit.
 TRACE_SPACING = 0.05
+#: On tape, a path kept from before a crossing is taken up again only if the new contact lies this close
+#: (m, by odometry) to where the sensor left the field: homing brings the robot back there within
+#: HOME_REACHED, a recovery that ended elsewhere (the spiral) met another stretch of boundary.
+REJOIN_DISTANCE = 0.5
+
+
+@dataclass(frozen=True)
+class _PathSnapshot:
+    """The traced path as it was when the sensor went onto the tape from the field (a tape boundary)."""
+
+    episode: int
+    dominant_points: DominantPoints
+    raw_path: DominantPoints
+    #: The trace's newest arc (m) then, and its newest point (the sensor, odom frame).
+    arc: float
+    point: tuple[float, float]
 
 
 def _log_evidence(navigator: PlaceMatcher, points: NDArray[np.float64]) -> float:
@@ -161,6 +178,15 @@ class Localizer:
         self._trace: deque[tuple[float, float, float]] = deque()  # (x, y, cumulative arc) of sensor points
         self._episode = 0
         self._contact_time = 0.0
+        #: On tape: the path when the sensor last went onto the tape from the field while following, and the
+        #: one to take up again at the next contact because the side memory found that visit crossed the tape.
+        self._before_visit: _PathSnapshot | None = None
+        self._rejoin: _PathSnapshot | None = None
+        #: On tape: the robot's odometry position when the follower last started searching straight, and the
+        #: farthest a search can drive inside the field (the field's widest span plus the sensor's reach).
+        self._search_from: tuple[float, float] | None = None
+        xmin, ymin, xmax, ymax = boundary.bounds
+        self._longest_search = math.hypot(xmax - xmin, ymax - ymin) + math.hypot(*self.sensor_offset)
         #: The latest land-navigation comparison (diagnostics), None before the first.
         self.match: Match | PlaceMatch | None = None
         self._matched_at_arc = -math.inf  # trace arc of the latest place comparison
@@ -321,11 +347,48 @@ class Localizer:
         if tape is None:
             return floor
         x, y, th = self._odom
+        was_on_tape = tape.on_tape
         reading = tape.step(floor, body_point(x, y, th, self.sensor_offset), (x, y, th), self.wall_follower.mode)
+        if tape.on_tape and not was_on_tape and not tape.beyond and self.wall_follower.mode == Mode.FOLLOW:
+            self._before_visit = self._snapshot()
         if tape.left_field_at is not None:
             self.wall_follower.set_last_inside(tape.left_field_at)
             tape.left_field_at = None
+            self._rejoin = self._before_visit
+        self._bound_search(tape)
         return reading
+
+    def _bound_search(self, tape: TapeSides) -> None:
+        """A straight search inside the field meets the tape within the field's widest span; one that drove
+        farther went through the tape unnoticed (noisy readings, or the follower lost the tape beyond it
+        while the side memory believed it over the field) and would drive on for ever. Then the sensor is
+        beyond the tape, and the follower recovers, homing to where the sensor last met the tape."""
+        wf = self.wall_follower
+        if wf.mode != Mode.SEARCH or tape.beyond or tape.tape_pose is None:
+            self._search_from = None
+            return
+        x, y, _ = self._odom
+        if self._search_from is None:
+            self._search_from = (x, y)
+        elif math.hypot(x - self._search_from[0], y - self._search_from[1]) > self._longest_search:
+            self._search_from = None
+            tape.set_beyond(True)
+            wf.recover(tape.tape_pose)
+            self._event("search_bounded", detail="searched farther than the field is wide: beyond the tape")
+
+    def _snapshot(self) -> _PathSnapshot | None:
+        """The path so far, to take up again if the visit to the tape starting now turns out to be a crossing:
+        what the follower traces beyond the tape (the outer edge the wrong way round, a turn away from it, the
+        way home) is no boundary the map has, but the robot homes to where the sensor left the field, and the
+        path from there on continues the one before (the same odometry frame). Without it every crossing
+        started the path over (paper-map-1: a crossing every two to three minutes, a unique match wants about
+        a lap)."""
+        if not self._trace:
+            return None
+        sx, sy, arc = self._trace[-1]
+        return _PathSnapshot(
+            self._episode, copy.deepcopy(self.dominant_points), copy.deepcopy(self.calibration.raw_path), arc, (sx, sy)
+        )
 
     def _control(self, inside: bool) -> Command:
         """The wall follower on the boundary, the work pattern or the way back away from it."""
@@ -352,10 +415,15 @@ class Localizer:
         """While following: DPs and the sensor trace from odometry, and comparisons with the map."""
         wf = self.wall_follower
         if wf.episode != self._episode:  # a new contact: the path since a lost boundary is worthless
-            self._episode = wf.episode
+            rejoin, self._rejoin = self._rejoin, None
             self._contact_time = self.time
-            self._forget_path()
-            self._event("contact")
+            if rejoin is not None and rejoin.episode == self._episode and self._near_trace_end(rejoin):
+                self._take_up(rejoin)
+                self._event("contact", detail="back where the sensor left the field: the path goes on")
+            else:
+                self._forget_path()
+                self._event("contact")
+            self._episode = wf.episode
         if wf.mode != Mode.FOLLOW or self.time - self._contact_time < self.config.dominant_points.start_delay:
             return
         sx, sy = body_point(*self._odom, self.trace_offset)
@@ -396,6 +464,20 @@ class Localizer:
         self.dominant_points.reset()
         self.calibration.forget_path()
         self._trace.clear()
+        self._matched_at_arc = -math.inf
+        self._far_since = math.inf
+
+    def _near_trace_end(self, snapshot: _PathSnapshot) -> bool:
+        sx, sy = body_point(*self._odom, self.trace_offset)
+        return math.hypot(sx - snapshot.point[0], sy - snapshot.point[1]) <= REJOIN_DISTANCE
+
+    def _take_up(self, snapshot: _PathSnapshot) -> None:
+        """Go on with the path as it was before the visit that crossed the tape (see _snapshot)."""
+        self.dominant_points = snapshot.dominant_points
+        self.calibration.raw_path = snapshot.raw_path
+        while self._trace and self._trace[-1][2] > snapshot.arc:
+            self._trace.pop()
+        self._before_visit = None  # its chain is the path now
         self._matched_at_arc = -math.inf
         self._far_since = math.inf
 

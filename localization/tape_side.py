@@ -68,6 +68,12 @@ class TapeSideConfig:
     crossing_chord: float = 0.9
     #: ... and, searching, its path bulges less than this fraction of the width to the right of the chord.
     bounce_depth: float = 0.2
+    #: Searching, a visit is also a crossing if both its chord and the extent of its tape readings (their
+    #: count less one, times the mean step between two readings) are at least this fraction of the width: a
+    #: flipped reading at either end of a crossing (the first tape reading late, the first floor one early)
+    #: shortens its chord by a step or two, about once in four crossings at 10 % noise, while two noisy
+    #: readings in a row span one step.
+    search_chord: float = 0.5
     #: The most negative turn (rad) along any stretch of the rings at most :data:`CORNER_STRETCH` long
     #: (least_turning with ``within``): the most a corner makes the follower turn right between two visits;
     #: -inf: no check.
@@ -104,6 +110,7 @@ class TapeSides:
         self._path: list[tuple[float, float]] = []  # sensor points of the current visit (odom frame)
         self._candidate: tuple[float, float] | None = None  # first point of the current disagreeing run
         self._entered_searching = False
+        self._tape_readings = 0  # tape readings since the current visit began
         #: Heading change (rad) while following since the side last changed, and the previous heading.
         self._turned = 0.0
         self._peak = 0.0
@@ -115,6 +122,9 @@ class TapeSides:
         self._gap_flipped = False
         self._candidate_pose: tuple[float, float, float] | None = None
         self._entry_pose: tuple[float, float, float] | None = None  # robot pose at the visit's first tape reading
+        #: The robot's odometry pose at the first tape reading of the latest visit long enough to be the tape,
+        #: not two noisy readings (its tape readings span ``search_chord`` of the width; None before one).
+        self.tape_pose: tuple[float, float, float] | None = None
         #: Set when a turning check finds that the last visit crossed the tape: the robot's odometry pose at
         #: that visit's first tape reading, where the sensor was last over the field (the wall follower homes
         #: there, localization.wall_follower); the caller takes it and sets it back to None.
@@ -141,6 +151,7 @@ class TapeSides:
             self._run += 1
         if self.on_tape:
             self._path.append(point)
+            self._tape_readings += sees_tape
         if self._run >= self.config.debounce:
             self._run = 0
             if self.on_tape:
@@ -186,6 +197,7 @@ class TapeSides:
         self.on_tape = True
         self._path = [point] if current == point else [point, current]
         self._entered_searching = searching
+        self._tape_readings = self.config.debounce
 
     def _leave(self, point: tuple[float, float]) -> None:
         self.on_tape = False
@@ -198,20 +210,27 @@ class TapeSides:
         self._path = []
         self._gap_turn = 0.0
         self._gap_flipped = False
-        if self._crossed(path):
+        steps = [math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(path)]
+        through = sum(steps) / max(len(steps), 1) * (self._tape_readings - 1)  # the tape readings' extent (m)
+        if through >= self.config.search_chord * self.config.width:
+            self.tape_pose = self._entry_pose
+        if self._crossed(path, max(steps, default=0.0), through):
             self._flip()
             self.crossings += 1
 
-    def _crossed(self, path: list[tuple[float, float]]) -> bool:
+    def _crossed(self, path: list[tuple[float, float]], step: float, through: float) -> bool:
         """Searching: a long straight visit; otherwise: believed beyond, a visit as long as the width (the
-        follower turns left over the tape, back towards the field), never while believed over the field."""
+        follower turns left over the tape, back towards the field), never while believed over the field.
+        ``step`` is the longest step between two readings, ``through`` the tape readings' extent (m)."""
         cfg = self.config
         (ex, ey), (xx, xy) = path[0], path[-1]
-        step = max(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(path)) if len(path) > 1 else 0.0
-        if math.hypot(xx - ex, xy - ey) < cfg.crossing_chord * cfg.width - 0.5 * step:
-            return False
+        chord = math.hypot(xx - ex, xy - ey)
         if self._entered_searching:
-            return _bulge(path) < cfg.bounce_depth * cfg.width
+            noisy_ends = chord >= cfg.search_chord * cfg.width and through >= cfg.search_chord * cfg.width
+            long_enough = chord >= cfg.crossing_chord * cfg.width - 0.5 * step or noisy_ends
+            return long_enough and _bulge(path) < cfg.bounce_depth * cfg.width
+        if chord < cfg.crossing_chord * cfg.width - 0.5 * step:
+            return False
         return self.beyond
 
 

@@ -167,6 +167,17 @@ class WallFollower:
         self.search()
         self._leave_steps = math.ceil(abs(turn) / (self.config.omega0 * self.period))
 
+    def recover(self, home: tuple[float, float, float]) -> None:
+        """Recover as if the boundary had been lost outside the field, homing to ``home`` (an odometry pose):
+        on tape a search that drove farther than the field is wide has gone beyond the tape unnoticed."""
+        self.mode = Mode.RECOVER
+        self._sure_steps = 0
+        self._leave_steps = 0
+        self._recover_time = 0.0
+        self._last_inside = (float(home[0]), float(home[1]), float(home[2]))
+        self._homing = True
+        self._turning_home = False
+
     def set_last_inside(self, pose: tuple[float, float, float]) -> None:
         """Correct the pose where the sensor was last surely over the field: on tape the side memory learns
         only after a while that a visit crossed the tape, and the poses since were not over the field."""
