@@ -19,7 +19,9 @@ sensor its side was wrong 40-60 % of the following time). The follower's own tur
 * searching, the robot drives straight, and a visit with a chord (entry to exit) at least
   ``crossing_chord`` of the width long, less half the longest step between two readings, and bulging less
   than ``bounce_depth`` of the width to the right of its chord (a contact on the tape turns it a little)
-  is a crossing; two noise readings in a row are not;
+  is a crossing; so is one whose chord and tape readings both span ``search_chord`` of the width (a
+  flipped reading at each end shortens a crossing's chord by two steps, and a search that missed the
+  crossing drove away from the field for the rest of the run); two noise readings in a row are not;
 * believed over the field, a visit while following or recovering is a bounce, and the follower turns right
   towards the tape again. After a bounce it meets the tape within the turn of the sharpest corner
   (``corner_turning``, :func:`least_turning` within :data:`CORNER_STRETCH`: a quarter turn on the paper

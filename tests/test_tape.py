@@ -183,6 +183,30 @@ def test_two_noisy_tape_readings_are_no_crossing():
     assert not sides.beyond and sides.crossings == 0
 
 
+def test_a_crossing_with_a_flipped_reading_at_each_end_is_still_a_crossing():
+    """Searching at 5 mm per reading (the tape search speed), the first tape reading comes a step late and
+    the first floor reading beyond a step early: the chord is short of 90 % of the width, but the visit's
+    tape readings span more than half of it."""
+    sides = TapeSides(TapeSideConfig(0.05), 0.05)
+    path = straight((0.0, 0.1), -math.pi / 2, 0.005, 50)
+    floors = np.abs(path[:, 1]) > 0.025
+    on = np.flatnonzero(~floors)
+    floors[on[0]] = floors[on[-1]] = True  # the readings at both edges of the tape flipped
+    chord = abs(path[on[-1], 1] - path[on[0] + 1, 1])
+    assert chord < 0.9 * 0.05 - 0.0025
+    assert feed(sides, path, floors, [-math.pi / 2] * 50, Mode.SEARCH) is False
+    assert sides.beyond and sides.crossings == 1
+    assert sides.tape_pose == pytest.approx((*path[on[0] + 1], -math.pi / 2))
+
+
+def test_noisy_readings_at_the_search_speed_neither_cross_nor_mark_the_tape():
+    sides = TapeSides(TapeSideConfig(0.05), 0.05)
+    path = straight((0.0, 1.0), -math.pi / 2, 0.005, 12)
+    floors = [True, True, False, False, True, True, False, True, False, True, True, True]
+    assert feed(sides, path, floors, [-math.pi / 2] * 12, Mode.SEARCH) is True
+    assert not sides.beyond and sides.crossings == 0 and sides.tape_pose is None
+
+
 def test_a_visit_that_turns_back_out_of_the_tape_while_following_is_a_bounce():
     sides = TapeSides(TapeSideConfig(0.05), 0.05)
     # following along +x just inside the tape (y = 0.035) long enough for the heading average to settle
@@ -304,6 +328,75 @@ def test_after_a_forced_crossing_of_the_whole_tape_the_follower_comes_back_to_th
     late = times > 15.0
     assert not beyond[late].any()
     assert np.all(ys[late] > -0.03) and np.median(ys[late]) == pytest.approx(0.025, abs=0.03)
+
+
+def test_a_search_that_drives_farther_than_the_field_is_wide_recovers_towards_the_tape(field):
+    """The sensor went through the tape unnoticed and the follower searches straight on, away from the field:
+    once it has driven farther than any straight line inside the field, the localizer puts the sensor beyond
+    the tape and the follower homes to where it last met the tape."""
+    from antnav.localization.config import make_config
+    from antnav.localization.localizer import Localizer
+
+    localizer = Localizer(field, make_config("antnav", ["tape_width=0.05"]), np.random.default_rng(0), FRONT_RIGHT)
+    met = (-0.5, 0.2, 1.0)
+    localizer.tape.tape_pose = met  # the last real visit to the tape (a visit as in the test above)
+    xmin, ymin, xmax, ymax = field.bounds
+    widest = math.hypot(xmax - xmin, ymax - ymin)
+    command = None
+    for _ in range(20 * 600):
+        command, _ = localizer.step((command.v * localizer.period if command else 0.0, 0.0, 0.0), True)
+        if localizer.wall_follower.mode != Mode.SEARCH:
+            break
+    assert localizer.wall_follower.mode == Mode.RECOVER and localizer.tape.beyond
+    assert [e.kind for e in localizer.events] == ["search_bounded"]
+    assert widest < localizer.odometry_pose[0] < widest + 0.3
+    assert localizer.wall_follower.last_inside == pytest.approx(met)
+    command, _ = localizer.step((command.v * localizer.period, 0.0, 0.0), True)
+    assert command.omega > 0.0  # homing: turning back towards the tape, on the left behind it
+
+
+def test_on_a_region_boundary_a_long_search_goes_on(field):
+    from antnav.localization.config import make_config
+    from antnav.localization.localizer import Localizer
+
+    localizer = Localizer(field, make_config("antnav"), np.random.default_rng(0), FRONT_RIGHT)
+    command = None
+    for _ in range(20 * 400):
+        command, _ = localizer.step((command.v * localizer.period if command else 0.0, 0.0, 0.0), True)
+    assert localizer.wall_follower.mode == Mode.SEARCH and math.hypot(*localizer.odometry_pose[:2]) > 30.0
+
+
+def test_after_a_crossing_found_by_turning_the_path_goes_on_from_where_the_sensor_left_the_field():
+    """paper-map-2, run 5 of seed 0 (the bench's defaults) with tape: the follower goes through the tape at
+    80 s without noticing, turns away, finds out by turning, loses the tape beyond it and homes back. The
+    new contact takes the path up where it was before that visit instead of starting it over."""
+    run = LocalizationRun("paper-map-2", "antnav", 0.1, 0, 5, timeout=90.0, sensor_offset=FRONT_RIGHT, marking=TAPE)
+    lengths = []
+
+    def instrument(localizer, world):
+        step = localizer.step
+
+        def observed(delta, reading):
+            out = step(delta, reading)
+            trace = localizer._trace
+            lengths.append((localizer.time, trace[-1][2] if trace else 0.0))
+            return out
+
+        localizer.step = observed
+        seen.append(localizer)
+
+    seen = []
+    localization_run(run, instrument)
+    events = seen[0].events
+    contacts = [e for e in events if e.kind == "contact"]
+    rejoined = [e for e in contacts if e.detail]
+    assert len(rejoined) == 1 and len(contacts) >= 2
+    at = rejoined[0].time
+    before = [arc for t, arc in lengths if t < at]
+    after = [arc for t, arc in lengths if t >= at]
+    assert after[0] > 0.3  # the path before the crossing visit (forgotten, it would start at 0) ...
+    assert before[-1] > after[0]  # ... without what was traced beyond the tape and on the way back
+    assert after[-1] > after[0]  # and it goes on
 
 
 # -- the bench and the CLI ---------------------------------------------------------------------------------
