@@ -255,7 +255,7 @@ def _save_calibration(path: Path, localizer: Any, map_name: str) -> None:
 #: Said on every run on a taped field while the bench measures it as unreliable (README, "Fields marked by tape").
 TAPE_WARNING = (
     "antnav: warning: localization on a field marked by tape is experimental: with 5 cm tape the bench "
-    "localizes about 3 runs in 4 within 20 minutes (median 7-10 minutes) and said localized at a wrong place "
+    "localizes 94 runs in 100 within 20 minutes (median 4-7 minutes) and said localized at a wrong place "
     "in 1 run of 200; check the pose before trusting it"
 )
 
