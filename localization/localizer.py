@@ -23,7 +23,9 @@ gets them through :class:`~antnav.localization.tape_side.TapeSides`, which turns
 path land navigation matches is traced at a point width/2 to the right of the sensor (towards the ring the
 robot keeps on its right), so that it lies on the rings again and the rigid fit is not biased inwards. On
 tape the follower runs slower (``TAPE_SPEED``, ``TAPE_SEARCH_SPEED``), and a place match is used only if the
-path does not fit the map as well read backwards (the tape's outer edge followed clockwise).
+path does not fit the map as well read backwards (the tape's outer edge followed clockwise). A crossing the
+side memory finds by turning does not start the path over when the follower homes back to where the sensor
+left the field (``_snapshot``), and a search longer than the field is wide recovers beyond the tape.
 
 Pure code: no clocks (time advances one ``config.period`` per step), randomness from the Generator given.
 """
