@@ -354,14 +354,16 @@ class RunMonitor:
         self.following = OdometryVsTruth()
         self._previous: tuple[NDArray[np.float64], NDArray[np.float64]] | None = (
             world.pose.copy(),
-            localizer.odometry_pose,
+            localizer.raw_odometry_pose,
         )
 
     def after_step(self, estimate: NDArray[np.float64] | None) -> bool:
         """Account for the step just taken (world and localizer after it); True when the run is over."""
         run, result, world, localizer = self.run, self.result, self.world, self.localizer
         now = world.time
-        odometry_pose = localizer.odometry_pose
+        # The odometry as it came, before the calibration: comparing the corrected odometry with the truth
+        # measures only what the calibration has not corrected yet.
+        odometry_pose = localizer.raw_odometry_pose
         if self._previous is not None:
             true_before, odometry_before = self._previous
             self.odometry.add(odometry_pose - odometry_before, world.pose - true_before)

@@ -250,6 +250,12 @@ class Localizer:
         return np.array(self._odom)
 
     @property
+    def raw_odometry_pose(self) -> NDArray[np.float64]:
+        """Pose integrated from the odometry increments as they came, before the calibration corrected them
+        (odom frame, heading not wrapped): what a calibration is compared with."""
+        return np.array(self.calibration.raw_pose)
+
+    @property
     def trace(self) -> NDArray[np.float64]:
         """Odometry sensor points since the current boundary contact (odom frame), oldest first, (M, 2)."""
         return np.array([(p[0], p[1]) for p in self._trace]).reshape(-1, 2)

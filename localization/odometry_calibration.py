@@ -85,6 +85,12 @@ class OdometryCalibration:
         self._raw_sensor = (0.0, 0.0)
 
     @property
+    def raw_pose(self) -> tuple[float, float, float]:
+        """The pose integrated from the uncorrected increments (odom frame, heading not wrapped)."""
+        x, y, th = self._raw_pose
+        return x, y, th
+
+    @property
     def wheel_base_scale(self) -> float:
         return self.turn_scale
 
@@ -94,11 +100,10 @@ class OdometryCalibration:
 
     def correct(self, dx: float, dy: float, dtheta: float) -> tuple[float, float, float]:
         """An odometry increment (previous robot frame) with the calibration applied; the raw one is
-        integrated too (when learning), for the raw path."""
-        if self.config.learn:
-            x, y, th = self._raw_pose
-            c, s = math.cos(th), math.sin(th)
-            self._raw_pose = [x + c * dx - s * dy, y + s * dx + c * dy, th + dtheta]
+        integrated too, for the raw path and for comparing the raw odometry with the truth."""
+        x, y, th = self._raw_pose
+        c, s = math.cos(th), math.sin(th)
+        self._raw_pose = [x + c * dx - s * dy, y + s * dx + c * dy, th + dtheta]
         if self.turn_scale == 1.0 and self.drift == 0.0:
             return dx, dy, dtheta
         return dx, dy, (dtheta - self.drift * dx) / self.turn_scale

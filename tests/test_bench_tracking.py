@@ -132,6 +132,26 @@ def test_the_effective_odometry_errors_of_a_run_recover_the_drawn_ones_without_s
     assert slipping["effective_wheel_base_scale"] > 1.03 * 1.02  # a slipping wheel turns the robot less
 
 
+def test_the_effective_odometry_errors_are_those_of_the_raw_odometry_whatever_calibration_corrects_it():
+    """The truth a calibration is compared with is what the encoders' odometry did: measured on the corrected
+    odometry it would say only what the calibration has not corrected yet (1.03 / 1.1 here)."""
+    profile = world_profile("create2", ["wheel_base_scale=1.03", "wheel_ratio=1.008", "slip=0"])
+    spec = LocalizationRun(
+        "paper-map-1",
+        "antnav",
+        0.1,
+        0,
+        1,
+        timeout=150.0,
+        sensor_offset=FRONT_RIGHT,
+        world=profile,
+        overrides=("odometry.learn=false", "odometry.wheel_base_scale=1.1"),
+    )
+    truth = localization_run(spec).odometry_truth
+    assert truth["effective_wheel_base_scale"] == pytest.approx(1.03, abs=0.002)
+    assert truth["effective_wheel_ratio"] == pytest.approx(1.008, abs=0.0005)
+
+
 def test_the_odometry_is_also_compared_with_the_truth_while_following_only():
     """The effective wheel-base scale over the steps the follower follows the boundary, next to the whole
     run's (which also holds the search's turns on the spot, where the tyres slip about twice as much)."""
