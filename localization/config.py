@@ -137,7 +137,7 @@ FIELD_RULES: dict[str, Bound] = {
     "odometry.wheel_base_scale": Bound(0.5, 1.5),
     "odometry.wheel_ratio": Bound(0.5, 1.5),
     "odometry.min_path": POSITIVE,
-    "odometry.gain": Bound(0.0, 1.0, low_open=True),
+    "odometry.max_window": POSITIVE,
     "odometry.max_step": POSITIVE,
     "odometry.max_error": Bound(0.0, 0.5, low_open=True),
     "odometry.max_cost_rate": POSITIVE,

@@ -44,7 +44,7 @@ from antnav.localization.config import LocalizerConfig, Method, make_config
 from antnav.localization.dominant_points import DominantPoints
 from antnav.localization.geometry import body_point, compose, relative, sensor_points, wrap_angle
 from antnav.localization.land_navigation import LandNavigator, Match, MatchStatus
-from antnav.localization.odometry_calibration import OdometryCalibration
+from antnav.localization.odometry_calibration import OdometryCalibration, turning_content
 from antnav.localization.particle_filter import ParticleFilter
 from antnav.localization.place_matcher import Place, PlaceMatch, PlaceMatcher, newest_part, path_length
 from antnav.localization.tape_side import CORNER_STRETCH, TapeSideConfig, TapeSides, least_turning
@@ -572,17 +572,24 @@ class Localizer:
         corner and the fit would explain the misalignment with a wrong turn scale.
         """
         ring = navigator.rings[ring_index]
+        cfg = self.config.odometry
         raw, behind = self.calibration.raw_points(self._straight_tail)
         length = path_length(raw)
-        if length < min(self.config.odometry.min_path, ring.circumference):
+        if length < min(cfg.min_path, ring.circumference):
             return
         free = Priors(drift_sigma=1.0, scale_sigma=1.0, temperature=self.config.places.temperature)
         fit = navigator.fit(raw, ring, free)
         near = ring.cells_near(arc - behind, self.config.places.place_radius)
-        best = near[int(np.argmin(fit.cost[near]))]
-        if fit.cost[best] > self.config.odometry.max_cost_rate * length:
+        best = int(near[int(np.argmin(fit.cost[near]))])
+        if fit.cost[best] > cfg.max_cost_rate * length:
+            if length >= cfg.max_window:  # too long to look like the boundary: start the next window
+                self.calibration.next_window()
             return  # the path does not look like the boundary there: a slip, a detour, a corner cut
-        change = self.calibration.update(float(fit.scale[best]), float(fit.drift[best]))
+        cells = navigator.path_cells(raw, ring)
+        # Path cell j lies in ring cell best - 1 - j (turning.fit_ring_batch).
+        residual = ring.residual[(best - 1 - np.arange(len(cells.arcs))) % ring.cells]
+        information = turning_content(residual, cells.arcs, ring.step)
+        change = self.calibration.update(float(fit.scale[best]), float(fit.drift[best]), information, length)
         if change is not None:  # the odometry the filter gets is corrected more now: its guesses less
             self.filter.shift_odometry_error(*change)
 

@@ -15,6 +15,15 @@ the localizer's): fitting the corrected path would measure only what the latest 
 the same residual, taken in at every update along a path built before the update, would be applied
 again and again.
 
+Evidence accumulates over disjoint windows of path. Slip random-walks the raw heading (about 0.03 rad per
+square-root metre on a Create 2 lawn), so one 20 m window knows the turn scale to a few percent, and fits
+whose paths overlap repeat the same error: averaging them never gets better than one window. Each window
+(``min_path`` to ``max_window`` m of one boundary contact) contributes its latest accepted fit once, when the
+contact ends or the window is full, and the next window starts at the newest corner; the estimate is the
+mean of the windows weighted by their turning content (the map's turning along the path, squared, per
+metre: a straight edge says nothing about the turn scale), so its error shrinks as 1 / sqrt(windows). The
+window being filled counts at once, at its weight, so that the odometry is corrected from the first fit on.
+
 The mean wheel radius (a distance scale) is not learned: it does not bend the path, and the particle
 filter's motion noise absorbs a percent of it.
 """
@@ -31,6 +40,10 @@ from numpy.typing import NDArray
 from antnav.localization.dominant_points import DominantPointConfig, DominantPoints
 from antnav.localization.geometry import body_point
 
+#: Fits are compared with the estimate (``max_step``) once this many windows make it: one window is only
+#: good to a few percent, and a gate around a first window that was off would turn the right ones away.
+GATED_AFTER = 3
+
 
 @dataclass(frozen=True)
 class OdometryConfig:
@@ -46,10 +59,11 @@ class OdometryConfig:
     #: Fit only paths at least this long (m, or the whole circumference if shorter): a short path holds
     #: too few corners to tell a turn-scale error from noise.
     min_path: float = 20.0
-    #: Fraction of each new estimate taken in (successive fits share most of their path).
-    gain: float = 0.2
-    #: A fit asking for more than this relative error (either quantity) is not a calibration but a wrong
-    #: place or a slip; it is ignored.
+    #: A window of path is complete at this length (m): its fit joins the estimate and the next window
+    #: starts at the newest corner (fits of one window share their path: their errors are one error).
+    max_window: float = 40.0
+    #: A fit asking for more than this relative error (either quantity) from the estimate so far is not a
+    #: calibration but a wrong place or a slip; it is ignored.
     max_step: float = 0.05
     #: The calibration stays within these bounds of nominal (a Create 2 with 20 % error is broken).
     max_error: float = 0.15
@@ -80,6 +94,15 @@ class OdometryCalibration:
         self.drift = ratio_to_drift(config.wheel_ratio, config.wheel_base)
         #: Number of fits taken in so far.
         self.updates = 0
+        #: Completed windows: their weights' sum, the weighted sums of their turn scales and drifts, and the
+        #: sum of the drifts' weights (path length).
+        self.windows = 0
+        self._weight = 0.0
+        self._scale_sum = 0.0
+        self._drift_weight = 0.0
+        self._drift_sum = 0.0
+        #: The latest accepted fit of the window being filled: (turn scale, drift, weight, length), or None.
+        self._pending: tuple[float, float, float, float] | None = None
         self._raw_pose = [0.0, 0.0, 0.0]
         self.raw_path = DominantPoints(dominant_points)
         self._raw_sensor = (0.0, 0.0)
@@ -114,6 +137,8 @@ class OdometryCalibration:
         self.raw_path.add(self._raw_sensor)
 
     def forget_path(self) -> None:
+        """The boundary contact ended: its window's fit joins the estimate and the path starts anew."""
+        self._complete_window()
         self.raw_path.reset()
 
     def raw_points(self, straight_tail: float) -> tuple[NDArray[np.float64], float]:
@@ -127,15 +152,21 @@ class OdometryCalibration:
             return np.vstack([points, [self._raw_sensor]]), 0.0
         return points, float(np.hypot(points[-1, 0] - self._raw_sensor[0], points[-1, 1] - self._raw_sensor[1]))
 
-    def update(self, scale_error: float, backward_drift: float) -> tuple[float, float] | None:
-        """Take in a fit of the raw odometry path: its turns were (1 + scale_error) times the map's and its
-        heading drifted by ``backward_drift`` rad per metre of backward arc.
+    def update(
+        self, scale_error: float, backward_drift: float, information: float, length: float
+    ) -> tuple[float, float] | None:
+        """Take in a fit of the raw odometry path of the current window: its turns were (1 + scale_error)
+        times the map's and its heading drifted by ``backward_drift`` rad per metre of backward arc;
+        ``information`` is the map's turning content along the path (rad^2 m, see :func:`turning_content`)
+        and ``length`` the path's (m).
 
         Returns how the correction of *corrected* increments changed (drift in rad/m of the corrected
         odometry, relative turn scale), or None when the fit was ignored.
         """
         cfg = self.config
-        if not (math.isfinite(scale_error) and math.isfinite(backward_drift)):
+        if not all(math.isfinite(v) for v in (scale_error, backward_drift, information, length)):
+            return None
+        if information <= 0.0 or length <= 0.0:
             return None
         turn_scale = 1.0 + scale_error
         drift = -backward_drift  # the raw heading gains kappa per forward metre: -kappa per backward metre
@@ -143,19 +174,58 @@ class OdometryCalibration:
         limit_drift = ratio_to_drift(1.0 + limit, cfg.wheel_base)
         if abs(turn_scale - 1.0) > limit or abs(drift) > limit_drift:
             return None
-        if self.updates and (
+        if self.windows >= GATED_AFTER and (
             abs(turn_scale - self.turn_scale) > cfg.max_step or abs(drift - self.drift) * cfg.wheel_base > cfg.max_step
         ):
             return None  # far from what the boundary said so far: a slip or a wrong place, not the robot
         old_scale, old_drift = self.turn_scale, self.drift
-        self.turn_scale += cfg.gain * (turn_scale - self.turn_scale)
-        self.drift += cfg.gain * (drift - self.drift)
+        # Weight: turning content per metre. The heading error a window's fit must explain grows with its
+        # length (a random walk) as its information about the turn scale grows with the corners it holds.
+        self._pending = (turn_scale, drift, information / length, length)
         self.updates += 1
+        self._estimate()
+        if length >= cfg.max_window:
+            self.next_window()
         return (self.drift - old_drift) / old_scale, self.turn_scale / old_scale - 1.0
+
+    def next_window(self) -> None:
+        """The window is full (or its path too long to fit the boundary any more): its latest accepted fit,
+        if any, joins the completed ones and the next window starts at the newest corner."""
+        self._complete_window()
+        self.raw_path.drop_oldest(0.0)
+
+    def _complete_window(self) -> None:
+        if self._pending is None:
+            return
+        turn_scale, drift, weight, length = self._pending
+        self.windows += 1
+        self._weight += weight
+        self._scale_sum += weight * turn_scale
+        self._drift_weight += length
+        self._drift_sum += length * drift
+        self._pending = None
+        self._estimate()
+
+    def _estimate(self) -> None:
+        """The weighted mean of the completed windows and the one being filled."""
+        weight, scale_sum = self._weight, self._scale_sum
+        drift_weight, drift_sum = self._drift_weight, self._drift_sum
+        if self._pending is not None:
+            turn_scale, drift, w, length = self._pending
+            weight, scale_sum = weight + w, scale_sum + w * turn_scale
+            drift_weight, drift_sum = drift_weight + length, drift_sum + length * drift
+        if weight > 0.0:
+            self.turn_scale = scale_sum / weight
+            self.drift = drift_sum / drift_weight
 
     def as_dict(self) -> dict[str, Any]:
         """The fields of ``odometry_calibration`` in state messages, run JSON and logs."""
-        return {"wheel_base_scale": self.wheel_base_scale, "wheel_ratio": self.wheel_ratio, "updates": self.updates}
+        return {
+            "wheel_base_scale": self.wheel_base_scale,
+            "wheel_ratio": self.wheel_ratio,
+            "updates": self.updates,
+            "windows": self.windows,
+        }
 
 
 def ratio_to_drift(ratio: float, wheel_base: float) -> float:
@@ -172,3 +242,15 @@ def drift_to_ratio(drift: float, wheel_base: float) -> float:
     """The inverse of :func:`ratio_to_drift`."""
     e = drift * wheel_base
     return (2.0 + e) / (2.0 - e)
+
+
+def turning_content(residual: NDArray[np.float64], arcs: NDArray[np.float64], step: float) -> float:
+    """How much a path says about the turn scale (rad^2 m): the map's heading along it (``residual``, the
+    detrended heading at each path cell, backward arc ``arcs``) with a constant and a linear drift taken
+    out, squared and summed over the cells of ``step`` m. It is the scale's precision in the fit up to the
+    heading noise: a straight edge has none, every corner adds its angle squared times the arc it is
+    seen over."""
+    design = np.column_stack([np.ones_like(arcs), arcs])
+    coefficients, *_ = np.linalg.lstsq(design, residual, rcond=None)
+    left = residual - design @ coefficients
+    return float(step * (left @ left))

@@ -113,7 +113,7 @@ def test_phases_and_state_for_streaming():
     assert state["phase"] == "localized" and state["localized"] is True and state["ambiguous"] is False
     assert set(state["pose"]) == {"x", "y", "theta"} and np.array(state["cov"]).shape == (3, 3)
     assert state["match"]["status"] == "matched" and state["match"]["places"][0]["probability"] >= 0.999
-    assert set(state["odometry_calibration"]) == {"wheel_base_scale", "wheel_ratio", "updates"}
+    assert set(state["odometry_calibration"]) == {"wheel_base_scale", "wheel_ratio", "updates", "windows"}
     assert loc.particles.shape == (1000, 3) and loc.weights.sum() == pytest.approx(1.0)
     kinds = [e.kind for e in loc.events]
     assert kinds.index("contact") < kinds.index("first_estimate") < kinds.index("localized")

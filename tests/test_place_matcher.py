@@ -16,16 +16,19 @@ from antnav.localization.dominant_points import DominantPointConfig
 from antnav.localization.geometry import rotation, wrap_angle
 from antnav.localization.land_navigation import MatchStatus
 from antnav.localization.odometry_calibration import (
+    GATED_AFTER,
     OdometryCalibration,
     OdometryConfig,
     drift_to_ratio,
     ratio_to_drift,
+    turning_content,
 )
 from antnav.localization.place_matcher import (
     PlaceMatchConfig,
     PlaceMatcher,
     closest_point_fit,
     newest_part,
+    path_length,
     point_to_line_fit,
     undistort,
 )
@@ -284,12 +287,92 @@ def test_the_calibration_corrects_increments_and_learns_from_fits():
     )
     dtheta = cal.correct(0.1, 0.0, 0.05)[2]
     assert dtheta == pytest.approx((0.05 - ratio_to_drift(1.01, 0.235) * 0.1) / 1.03)
-    learner = OdometryCalibration(OdometryConfig(learn=True, gain=0.5), DominantPointConfig())
-    assert learner.update(0.02, -0.04) is not None  # the raw path turned 2 % too much and gained 0.04 rad/m
-    assert learner.wheel_base_scale == pytest.approx(1.01) and learner.drift == pytest.approx(0.02)
-    assert learner.update(0.2, 0.0) is None  # 20 %: not this robot
-    assert learner.update(0.02 + 0.06, -0.04) is None  # far from what the boundary said so far
-    assert learner.updates == 1
+    assert cal.raw_pose[2] == pytest.approx(0.05)  # the raw odometry is kept as it came
+    learner = OdometryCalibration(OdometryConfig(learn=True), DominantPointConfig())
+    # the raw path turned 2 % too much and gained 0.04 rad/m: taken at once, before its window is complete
+    assert learner.update(0.02, -0.04, information=5.0, length=25.0) is not None
+    assert learner.wheel_base_scale == pytest.approx(1.02) and learner.drift == pytest.approx(0.04)
+    assert learner.update(0.2, 0.0, 5.0, 25.0) is None  # 20 %: not this robot
+    assert learner.update(math.nan, 0.0, 5.0, 25.0) is None and learner.update(0.02, 0.0, 0.0, 25.0) is None
+    assert learner.updates == 1 and learner.windows == 0
+    for _ in range(GATED_AFTER):
+        learner.next_window()
+        assert learner.update(0.02, -0.04, 5.0, 25.0) is not None
+    learner.next_window()
+    # once a few windows agree, a fit far from them is a slip or a wrong place, not the robot
+    assert learner.update(0.02 + 0.06, -0.04, 5.0, 25.0) is None
+    assert learner.update(0.02, -0.04 - 0.25, 5.0, 25.0) is None
+    assert learner.wheel_base_scale == pytest.approx(1.02) and learner.windows == GATED_AFTER + 1
+
+
+def _windowed_estimate(scale: float, sigma: float, windows: int, fits_per_window: int, seed: int) -> tuple[float, int]:
+    """The estimate after ``windows`` disjoint windows, each fitted ``fits_per_window`` times (the fits of a
+    window share its path, so they share its error, plus a little of their own), and how many it took in."""
+    rng = np.random.default_rng(seed)
+    cal = OdometryCalibration(OdometryConfig(learn=True), DominantPointConfig())
+    for _ in range(windows):
+        window_error = rng.normal(0.0, sigma)
+        for _ in range(fits_per_window):
+            cal.update(scale - 1.0 + window_error + rng.normal(0.0, 0.1 * sigma), 0.0, 4.0, 30.0)
+        cal.next_window()
+    return cal.wheel_base_scale, cal.windows
+
+
+def test_the_estimate_of_disjoint_windows_converges_as_one_over_the_square_root_of_their_number():
+    sigma = 0.02  # one 20-40 m window of a Create 2 on a lawn knows the scale to about 2 %
+    spread = {}
+    for n in (1, 4, 16):
+        estimates, taken = np.array([_windowed_estimate(1.03, sigma, n, 5, seed) for seed in range(300)]).T
+        assert taken.sum() >= 0.97 * n * 300  # the gate turns away only the odd window 2.5 sigma off
+        errors = estimates - 1.03
+        assert abs(errors.mean()) < 3 * sigma / math.sqrt(n * 300)  # unbiased
+        spread[n] = float(np.sqrt(np.mean(errors**2)))
+        # many fits of one window are worth one window, not five
+        assert spread[n] == pytest.approx(sigma / math.sqrt(n), rel=0.15)
+    assert spread[16] < 0.3 * spread[1]
+
+
+def test_windows_that_say_more_about_the_turn_scale_weigh_more():
+    cal = OdometryCalibration(OdometryConfig(learn=True), DominantPointConfig())
+    cal.update(0.04, 0.0, information=1.0, length=20.0)  # a window along straight edges: few corners
+    cal.next_window()
+    cal.update(0.01, 0.0, information=9.0, length=20.0)  # a window round several corners
+    cal.next_window()
+    assert cal.wheel_base_scale == pytest.approx(1.0 + (0.04 * 1.0 + 0.01 * 9.0) / 10.0)
+
+
+def test_a_window_ends_with_its_contact_or_when_full_and_the_next_starts_at_the_newest_corner():
+    def walk_an_l(cal: OdometryCalibration) -> float:
+        """30 m along an L (a quarter turn halfway): the raw path's length."""
+        for step in range(600):
+            cal.correct(0.05, 0.0, math.pi / 2 if step == 300 else 0.0)
+            cal.observe_sensor((0.0, 0.0))
+        return path_length(cal.raw_points(1.0)[0])
+
+    cal = OdometryCalibration(OdometryConfig(learn=True, max_window=40.0), DominantPointConfig())
+    assert walk_an_l(cal) == pytest.approx(30.0, abs=0.3)
+    cal.update(0.01, 0.0, 4.0, 30.0)
+    assert cal.windows == 0  # not full yet: later fits of the same window replace this one
+    cal.update(0.02, 0.0, 4.0, 30.0)
+    assert cal.windows == 0 and cal.wheel_base_scale == pytest.approx(1.02)
+    cal.forget_path()  # the contact ended: the window's latest fit counts, once
+    assert cal.windows == 1 and cal.wheel_base_scale == pytest.approx(1.02)
+    assert path_length(cal.raw_points(1.0)[0]) == 0.0
+    assert walk_an_l(cal) == pytest.approx(30.0, abs=0.3)
+    cal.update(0.0, 0.0, 4.0 * 40.0 / 30.0, 40.0)  # a full window joins at once (as much turning per metre)
+    assert cal.windows == 2 and cal.wheel_base_scale == pytest.approx(1.01)
+    # the next window starts at the newest corner: the L's second leg
+    assert path_length(cal.raw_points(1.0)[0]) == pytest.approx(15.0, abs=0.3)
+
+
+def test_turning_content_counts_corners_not_straight_edges():
+    arcs = np.arange(0.0, 20.0, 0.1) + 0.05
+    straight = turning_content(np.zeros_like(arcs), arcs, 0.1)
+    drifting = turning_content(0.01 * arcs + 0.3, arcs, 0.1)  # a steady turn is what the drift explains
+    corner = turning_content(np.where(arcs < 10.0, 0.0, math.pi / 2), arcs, 0.1)
+    corners = turning_content(np.where((arcs > 5.0) & (arcs < 15.0), math.pi / 2, 0.0), arcs, 0.1)
+    assert straight == pytest.approx(0.0, abs=1e-12) and drifting == pytest.approx(0.0, abs=1e-12)
+    assert corner > 0.0 and corners > corner
 
 
 def test_a_path_whose_old_part_is_from_elsewhere_is_matched_on_its_newest_part():
