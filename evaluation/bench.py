@@ -203,7 +203,7 @@ def localization_run(
         result.odometry_truth.update({f"following_{k.removeprefix('effective_')}": v for k, v in following.items()})
     if localizer.config.odometry.learn:  # a calibration it only applies says nothing about its estimate
         calibration = localizer.odometry_calibration
-        result.odometry_calibration = {k: float(calibration[k]) for k in ("wheel_base_scale", "wheel_ratio")}
+        result.odometry_calibration = {k: float(calibration[k]) for k in ("wheel_base_scale", "wheel_ratio", "windows")}
     if run.keep_trajectory:
         result.trajectory = monitor.trajectory()
     return result
@@ -614,7 +614,10 @@ def summarize_calibration(results: Sequence[LocalizationResult]) -> dict[str, An
     if not calibrated:
         return None
     out: dict[str, Any] = {"runs": len(calibrated), "tolerance": CALIBRATION_TOLERANCE}
-    per_run: list[dict[str, Any]] = [{"index": r.index, "localized": r.localized} for r in calibrated]
+    per_run: list[dict[str, Any]] = [
+        {"index": r.index, "localized": r.localized, "windows": r.odometry_calibration["windows"]}  # type: ignore[index]
+        for r in calibrated
+    ]
     for key in ("wheel_base_scale", "wheel_ratio"):
         estimates = np.array([r.odometry_calibration[key] for r in calibrated])  # type: ignore[index]
         truths = np.array([r.world.get(key, 1.0) for r in calibrated])

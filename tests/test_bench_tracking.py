@@ -91,7 +91,7 @@ def test_the_create2_world_reports_its_draws_per_run(bench):
 
 
 def test_odometry_calibration_is_compared_with_the_drawn_truth(monkeypatch):
-    estimate = {"wheel_base_scale": 1.01, "wheel_ratio": 1.0}
+    estimate = {"wheel_base_scale": 1.01, "wheel_ratio": 1.0, "windows": 3.0}
     monkeypatch.setattr(Localizer, "odometry_calibration", estimate, raising=False)
     profile = world_profile("create2", ["wheel_base_scale=1.02", "wheel_ratio=1.004"])
     results = [
@@ -107,6 +107,7 @@ def test_odometry_calibration_is_compared_with_the_drawn_truth(monkeypatch):
     assert summary["wheel_ratio_error"]["abs_max"] == pytest.approx(1.0 - 1.0 / 1.004)
     assert summary["wheel_base_scale_error"]["within_tolerance_rate"] == 0.0
     assert summary["per_run"][1]["wheel_base_scale_true"] == 1.02
+    assert summary["per_run"][1]["windows"] == 3  # how many windows of path the estimate holds
 
 
 def test_a_localizer_that_does_not_learn_its_odometry_gives_no_calibration_report():
