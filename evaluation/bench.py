@@ -203,7 +203,7 @@ def localization_run(
         result.odometry_truth.update({f"following_{k.removeprefix('effective_')}": v for k, v in following.items()})
     if localizer.config.odometry.learn:  # a calibration it only applies says nothing about its estimate
         calibration = localizer.odometry_calibration
-        result.odometry_calibration = {k: float(calibration[k]) for k in ("wheel_base_scale", "wheel_ratio")}
+        result.odometry_calibration = {k: float(calibration[k]) for k in ("wheel_base_scale", "wheel_ratio", "windows")}
     if run.keep_trajectory:
         result.trajectory = monitor.trajectory()
     return result
@@ -354,14 +354,16 @@ class RunMonitor:
         self.following = OdometryVsTruth()
         self._previous: tuple[NDArray[np.float64], NDArray[np.float64]] | None = (
             world.pose.copy(),
-            localizer.odometry_pose,
+            localizer.raw_odometry_pose,
         )
 
     def after_step(self, estimate: NDArray[np.float64] | None) -> bool:
         """Account for the step just taken (world and localizer after it); True when the run is over."""
         run, result, world, localizer = self.run, self.result, self.world, self.localizer
         now = world.time
-        odometry_pose = localizer.odometry_pose
+        # The odometry as it came, before the calibration: comparing the corrected odometry with the truth
+        # measures only what the calibration has not corrected yet.
+        odometry_pose = localizer.raw_odometry_pose
         if self._previous is not None:
             true_before, odometry_before = self._previous
             self.odometry.add(odometry_pose - odometry_before, world.pose - true_before)
@@ -612,7 +614,10 @@ def summarize_calibration(results: Sequence[LocalizationResult]) -> dict[str, An
     if not calibrated:
         return None
     out: dict[str, Any] = {"runs": len(calibrated), "tolerance": CALIBRATION_TOLERANCE}
-    per_run: list[dict[str, Any]] = [{"index": r.index, "localized": r.localized} for r in calibrated]
+    per_run: list[dict[str, Any]] = [
+        {"index": r.index, "localized": r.localized, "windows": r.odometry_calibration["windows"]}  # type: ignore[index]
+        for r in calibrated
+    ]
     for key in ("wheel_base_scale", "wheel_ratio"):
         estimates = np.array([r.odometry_calibration[key] for r in calibrated])  # type: ignore[index]
         truths = np.array([r.world.get(key, 1.0) for r in calibrated])

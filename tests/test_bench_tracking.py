@@ -91,7 +91,7 @@ def test_the_create2_world_reports_its_draws_per_run(bench):
 
 
 def test_odometry_calibration_is_compared_with_the_drawn_truth(monkeypatch):
-    estimate = {"wheel_base_scale": 1.01, "wheel_ratio": 1.0}
+    estimate = {"wheel_base_scale": 1.01, "wheel_ratio": 1.0, "windows": 3.0}
     monkeypatch.setattr(Localizer, "odometry_calibration", estimate, raising=False)
     profile = world_profile("create2", ["wheel_base_scale=1.02", "wheel_ratio=1.004"])
     results = [
@@ -107,6 +107,7 @@ def test_odometry_calibration_is_compared_with_the_drawn_truth(monkeypatch):
     assert summary["wheel_ratio_error"]["abs_max"] == pytest.approx(1.0 - 1.0 / 1.004)
     assert summary["wheel_base_scale_error"]["within_tolerance_rate"] == 0.0
     assert summary["per_run"][1]["wheel_base_scale_true"] == 1.02
+    assert summary["per_run"][1]["windows"] == 3  # how many windows of path the estimate holds
 
 
 def test_a_localizer_that_does_not_learn_its_odometry_gives_no_calibration_report():
@@ -130,6 +131,26 @@ def test_the_effective_odometry_errors_of_a_run_recover_the_drawn_ones_without_s
     slipping = run("slip=0.04", "turn_slip=0")
     assert slipping["effective_distance_scale"] == pytest.approx(0.96, abs=0.005)
     assert slipping["effective_wheel_base_scale"] > 1.03 * 1.02  # a slipping wheel turns the robot less
+
+
+def test_the_effective_odometry_errors_are_those_of_the_raw_odometry_whatever_calibration_corrects_it():
+    """The truth a calibration is compared with is what the encoders' odometry did: measured on the corrected
+    odometry it would say only what the calibration has not corrected yet (1.03 / 1.1 here)."""
+    profile = world_profile("create2", ["wheel_base_scale=1.03", "wheel_ratio=1.008", "slip=0"])
+    spec = LocalizationRun(
+        "paper-map-1",
+        "antnav",
+        0.1,
+        0,
+        1,
+        timeout=150.0,
+        sensor_offset=FRONT_RIGHT,
+        world=profile,
+        overrides=("odometry.learn=false", "odometry.wheel_base_scale=1.1"),
+    )
+    truth = localization_run(spec).odometry_truth
+    assert truth["effective_wheel_base_scale"] == pytest.approx(1.03, abs=0.002)
+    assert truth["effective_wheel_ratio"] == pytest.approx(1.008, abs=0.0005)
 
 
 def test_the_odometry_is_also_compared_with_the_truth_while_following_only():
