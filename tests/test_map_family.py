@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import shapely
 import shapely.affinity
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import LinearRing, Polygon
 
@@ -51,6 +51,7 @@ def maps_onto_itself(boundary, angle, tolerance):
 @pytest.mark.parametrize("kind", list(KINDS))
 @settings(deadline=None, max_examples=15)
 @given(seed=SEEDS)
+@example(seed=22)  # garden_edge: 12 corners, no edge had room for the drawn bed
 def test_every_kind_gives_a_valid_map_of_garden_or_room_size(kind, seed):
     m = generate(kind, seed)
     boundary = m.boundary

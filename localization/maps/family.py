@@ -434,22 +434,9 @@ def garden_edge(seed: int, *, corners: int | None = None, gap: float | None = No
     beds = drawn[2] if beds is None else beds
     outer = _star_polygon(outline, corners, float(p.uniform(8.0, 11.0)) + 1.5 * beds)
     field_polygon = Polygon(outer)
-    ring = field_polygon.exterior
-    edges = np.roll(outer, -1, axis=0) - outer
-    lengths = np.hypot(*edges.T)
     a = float(edge_choice.uniform(0.8, 1.2))  # semi-axis along the edge
     b = float(edge_choice.uniform(0.5, 0.8))  # semi-axis towards the field
-    for i in edge_choice.permutation(np.flatnonzero(lengths >= 2.0 * a + 2.0)):
-        direction = edges[i] / lengths[i]
-        inward = np.array([-direction[1], direction[0]])  # the field is on the left of a CCW ring
-        foot = outer[i] + edges[i] * edge_choice.uniform(0.35, 0.65)
-        bed = _ellipse(foot + inward * (gap + b), a, b, math.atan2(direction[1], direction[0]), 32)
-        bed_polygon = Polygon(bed)
-        # The gap must be the one to this edge: no other part of the boundary may come closer.
-        if field_polygon.contains(bed_polygon) and ring.distance(bed_polygon) >= gap - 1e-9:
-            break
-    else:
-        raise AssertionError("no edge for a bed near the boundary")  # every outline has long enough edges
+    bed = _bed_near_edge(outer, edge_choice, gap, a, b)
     holes = [bed, *_place_beds(planting, field_polygon, beds, 1.6, placed=[bed])]
     return Shape(
         outer,
@@ -457,6 +444,28 @@ def garden_edge(seed: int, *, corners: int | None = None, gap: float | None = No
         f"garden_edge: {corners}-corner polygon, a flower bed {gap:.1f} m from the boundary"
         + (f" and {beds} more" if beds else ""),
     )
+
+
+def _bed_near_edge(outer: Points, edge_choice: np.random.Generator, gap: float, a: float, b: float) -> Points:
+    """An elliptic bed with semi-axes ``a`` along an edge and ``b`` towards the field, ``gap`` from that edge
+    and from no other part of the boundary closer. Between concave corners of a many-cornered outline no
+    edge may have room for the drawn bed: then it is made shorter along the edge (garden_edge seed 22, 12
+    corners: no edge took a 2.3 m bed)."""
+    field_polygon = Polygon(outer)
+    ring = field_polygon.exterior
+    edges = np.roll(outer, -1, axis=0) - outer
+    lengths = np.hypot(*edges.T)
+    for along in (a, 0.75 * a, 0.5 * a):
+        for i in edge_choice.permutation(np.flatnonzero(lengths >= 2.0 * along + 2.0)):
+            direction = edges[i] / lengths[i]
+            inward = np.array([-direction[1], direction[0]])  # the field is on the left of a CCW ring
+            foot = outer[i] + edges[i] * edge_choice.uniform(0.35, 0.65)
+            bed = _ellipse(foot + inward * (gap + b), along, b, math.atan2(direction[1], direction[0]), 32)
+            bed_polygon = Polygon(bed)
+            # The gap must be the one to this edge: no other part of the boundary may come closer.
+            if field_polygon.contains(bed_polygon) and ring.distance(bed_polygon) >= gap - 1e-9:
+                return bed
+    raise AssertionError("no edge for a bed near the boundary")  # none in garden_edge seeds 0-4999
 
 
 def _comb_layout(p: np.random.Generator, teeth: int) -> tuple[Points, Points, Points, float, float]:
