@@ -603,13 +603,23 @@ def _relative_errors(estimates: NDArray[np.float64], truths: NDArray[np.float64]
     }
 
 
+def in_calibration_terms(key: str, world_values: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A world quantity as the odometry calibration states it: the world's wheel ratio is right / left,
+    the calibration's left / right; the wheel-base scale means the same to both."""
+    return 1.0 / world_values if key == "wheel_ratio" else world_values
+
+
 def summarize_calibration(results: Sequence[LocalizationResult]) -> dict[str, Any] | None:
     """Estimate / truth - 1 of the localizer's ``odometry_calibration`` at the end of each run (None when
     the localizer has none). ``KEY_error``: against the world's drawn value (1 in the paper world: no
     error); ``KEY_error_vs_effective`` (create2): against what the run's odometry really did, slip
     included (OdometryVsTruth), the best any calibration could find; ``KEY_error_vs_following``: the same
     over the steps the wall follower followed the boundary only (the motion the calibration learns from
-    and mostly corrects: turning on the spot to search slips about twice as much)."""
+    and mostly corrects: turning on the spot to search slips about twice as much).
+
+    Every truth is given in the calibration's terms: the world's ``wheel_ratio`` is the right / left radius
+    (UMBmark's E_d), the calibration's the left / right one (what ``[odometry]`` files hold), so the world's
+    ratios are inverted before they are compared (``wheel_ratio_true``, ``_effective``, ``_following``)."""
     calibrated = [r for r in results if r.odometry_calibration is not None]
     if not calibrated:
         return None
@@ -620,10 +630,12 @@ def summarize_calibration(results: Sequence[LocalizationResult]) -> dict[str, An
     ]
     for key in ("wheel_base_scale", "wheel_ratio"):
         estimates = np.array([r.odometry_calibration[key] for r in calibrated])  # type: ignore[index]
-        truths = np.array([r.world.get(key, 1.0) for r in calibrated])
+        truths = in_calibration_terms(key, np.array([r.world.get(key, 1.0) for r in calibrated]))
         out[f"{key}_error"] = _relative_errors(estimates, truths)
         for kind in ("effective", "following"):
-            actual = np.array([r.odometry_truth.get(f"{kind}_{key}", math.nan) for r in calibrated])
+            actual = in_calibration_terms(
+                key, np.array([r.odometry_truth.get(f"{kind}_{key}", math.nan) for r in calibrated])
+            )
             known = np.isfinite(actual)
             if known.any():
                 out[f"{key}_error_vs_{kind}"] = _relative_errors(estimates[known], actual[known])

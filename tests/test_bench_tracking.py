@@ -91,7 +91,9 @@ def test_the_create2_world_reports_its_draws_per_run(bench):
 
 
 def test_odometry_calibration_is_compared_with_the_drawn_truth(monkeypatch):
-    estimate = {"wheel_base_scale": 1.01, "wheel_ratio": 1.0, "windows": 3.0}
+    # The world's wheel ratio is right / left, the calibration's left / right: a robot drawn with 1.004 is
+    # calibrated right at 1 / 1.004.
+    estimate = {"wheel_base_scale": 1.01, "wheel_ratio": 1.0 / 1.004, "windows": 3.0}
     monkeypatch.setattr(Localizer, "odometry_calibration", estimate, raising=False)
     profile = world_profile("create2", ["wheel_base_scale=1.02", "wheel_ratio=1.004"])
     results = [
@@ -104,7 +106,8 @@ def test_odometry_calibration_is_compared_with_the_drawn_truth(monkeypatch):
     summary = summarize_calibration(results)
     assert summary["runs"] == 2
     assert summary["wheel_base_scale_error"]["median"] == pytest.approx(1.01 / 1.02 - 1.0)
-    assert summary["wheel_ratio_error"]["abs_max"] == pytest.approx(1.0 - 1.0 / 1.004)
+    assert summary["wheel_ratio_error"]["abs_max"] == pytest.approx(0.0, abs=1e-12)
+    assert summary["per_run"][0]["wheel_ratio_true"] == pytest.approx(1.0 / 1.004)
     assert summary["wheel_base_scale_error"]["within_tolerance_rate"] == 0.0
     assert summary["per_run"][1]["wheel_base_scale_true"] == 1.02
     assert summary["per_run"][1]["windows"] == 3  # how many windows of path the estimate holds
