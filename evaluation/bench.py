@@ -203,7 +203,9 @@ def localization_run(
         result.odometry_truth.update({f"following_{k.removeprefix('effective_')}": v for k, v in following.items()})
     if localizer.config.odometry.learn:  # a calibration it only applies says nothing about its estimate
         calibration = localizer.odometry_calibration
-        result.odometry_calibration = {k: float(calibration[k]) for k in ("wheel_base_scale", "wheel_ratio", "windows")}
+        result.odometry_calibration = {
+            k: float(calibration[k]) for k in ("wheel_base_scale", "wheel_ratio", "updates", "windows")
+        }
     if run.keep_trajectory:
         result.trajectory = monitor.trajectory()
     return result
@@ -623,9 +625,21 @@ def summarize_calibration(results: Sequence[LocalizationResult]) -> dict[str, An
     calibrated = [r for r in results if r.odometry_calibration is not None]
     if not calibrated:
         return None
-    out: dict[str, Any] = {"runs": len(calibrated), "tolerance": CALIBRATION_TOLERANCE}
+    # A run that never took a fit ends at the nominal robot (or the --config start): its "error" is the
+    # robot's own, not the estimator's.
+    learned = sum(1 for r in calibrated if r.odometry_calibration["updates"] > 0)  # type: ignore[index]
+    out: dict[str, Any] = {
+        "runs": len(calibrated),
+        "learned_rate": learned / len(calibrated),
+        "tolerance": CALIBRATION_TOLERANCE,
+    }
     per_run: list[dict[str, Any]] = [
-        {"index": r.index, "localized": r.localized, "windows": r.odometry_calibration["windows"]}  # type: ignore[index]
+        {
+            "index": r.index,
+            "localized": r.localized,
+            "updates": r.odometry_calibration["updates"],  # type: ignore[index]
+            "windows": r.odometry_calibration["windows"],  # type: ignore[index]
+        }
         for r in calibrated
     ]
     for key in ("wheel_base_scale", "wheel_ratio"):

@@ -87,13 +87,15 @@ def test_the_create2_world_reports_its_draws_per_run(bench):
     assert all(r["sensor_mount_error"] <= 0.01 for r in world["per_run"])
     calibration = doc["odometry_calibration"]  # what antnav learned, against each run's drawn truth
     assert calibration["runs"] == 2 and [r["wheel_base_scale_true"] for r in calibration["per_run"]] == scales
+    # 60 s is too short to localize, let alone to fit a calibration: both runs end at the nominal robot
+    assert calibration["learned_rate"] == 0.0 and [r["updates"] for r in calibration["per_run"]] == [0, 0]
     assert doc["sensor"] == {"name": "front-right", "position": list(CLIFF_SENSOR_POSITIONS["front-right"])}
 
 
 def test_odometry_calibration_is_compared_with_the_drawn_truth(monkeypatch):
     # The world's wheel ratio is right / left, the calibration's left / right: a robot drawn with 1.004 is
     # calibrated right at 1 / 1.004.
-    estimate = {"wheel_base_scale": 1.01, "wheel_ratio": 1.0 / 1.004, "windows": 3.0}
+    estimate = {"wheel_base_scale": 1.01, "wheel_ratio": 1.0 / 1.004, "updates": 7.0, "windows": 3.0}
     monkeypatch.setattr(Localizer, "odometry_calibration", estimate, raising=False)
     profile = world_profile("create2", ["wheel_base_scale=1.02", "wheel_ratio=1.004"])
     results = [
@@ -104,7 +106,7 @@ def test_odometry_calibration_is_compared_with_the_drawn_truth(monkeypatch):
     ]
     assert results[0].odometry_calibration == estimate
     summary = summarize_calibration(results)
-    assert summary["runs"] == 2
+    assert summary["runs"] == 2 and summary["learned_rate"] == 1.0  # every run took a fit
     assert summary["wheel_base_scale_error"]["median"] == pytest.approx(1.01 / 1.02 - 1.0)
     assert summary["wheel_ratio_error"]["abs_max"] == pytest.approx(0.0, abs=1e-12)
     assert summary["per_run"][0]["wheel_ratio_true"] == pytest.approx(1.0 / 1.004)
