@@ -116,6 +116,9 @@ class LocalizationResult:
     localized_pose: tuple[float, float, float] | None = None
     localized_truth: tuple[float, float, float] | None = None
     divergences: int = 0
+    #: The localizer said at least once that places look the same (a symmetric map's twins) instead of
+    #: choosing one.
+    ambiguous: bool = False
     robot_time: float = 0.0
     wall_time: float = 0.0
     #: Microseconds (wall clock, or CPU with ``cpu_time``) of each localizer step while the filter ran.
@@ -451,6 +454,8 @@ class RunMonitor:
 
 def _note_event(result: LocalizationResult, event: Event, truth: NDArray[np.float64]) -> None:
     """Errors against the truth at the moment of the first estimate and of the first "localized"."""
+    if event.kind == "ambiguous":
+        result.ambiguous = True
     if event.pose is None:
         return
     if event.kind == "first_estimate" and math.isnan(result.first_time):
@@ -503,6 +508,7 @@ def summarize_localization(
         "success_rate": sum(r.success for r in results) / n if n else math.nan,
         "false_confident_rate": sum(r.localized and not r.success for r in results) / n if n else math.nan,
         "timeout_rate": sum(not r.localized for r in results) / n if n else math.nan,
+        "ambiguous_rate": sum(r.ambiguous for r in results) / n if n else math.nan,
         "first_estimate": {
             "pos_err_mean": first_pos,
             "pos_err_std": first_pos_std,

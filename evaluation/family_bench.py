@@ -24,6 +24,7 @@ from antnav.evaluation.bench import (
 )
 from antnav.evaluation.cluster import parallel_map
 from antnav.localization.boundary_map import FAMILY_PREFIX, MapError
+from antnav.localization.map_analysis import analyze_map
 from antnav.localization.maps.family import FamilyMember
 
 #: Row status: all runs done / not run (``max_vertices``) / the localizer could not start on this map.
@@ -65,6 +66,9 @@ def family_row(
     row.update({k: facts[k] for k in ("kind", "circumference", "vertices", "outer_vertices", "holes")})
     row.update({"symmetric": member.symmetric, "symmetry_order": member.symmetry_order})
     row["status"] = SKIPPED if skipped else ERROR if errors else OK
+    # What `antnav maps --analyze` says: places no lap of boundary tells apart, exact twins of a symmetric
+    # shape or near ones (a pond whose halves differ by less than a decision needs).
+    row["ambiguous"] = analyze_map(member.boundary).symmetric if row["status"] == OK else None
     row["error"] = skipped or (errors[0] if errors else None)
     return row
 
@@ -101,7 +105,8 @@ def run_family(
 
 
 def family_totals(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Rates pooled over the maps that ran, separately for unique and for symmetric maps."""
+    """Rates pooled over the maps that ran, separately for the unique maps and for those without a unique
+    place everywhere (``symmetric``: rotationally symmetric, or found ambiguous by the map analysis)."""
 
     def pooled(group: list[dict[str, Any]]) -> dict[str, Any]:
         runs = sum(r["runs"] for r in group)
@@ -110,19 +115,27 @@ def family_totals(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
     ran = [r for r in rows if r["status"] == OK]
     return {
-        "unique": pooled([r for r in ran if not r["symmetric"]]),
-        "symmetric": pooled([r for r in ran if r["symmetric"]]),
+        "unique": pooled([r for r in ran if not _twinned(r)]),
+        "symmetric": pooled([r for r in ran if _twinned(r)]),
         "not_run": [r["map"] for r in rows if r["status"] != OK],
     }
 
 
-_RATES = ("success_rate", "false_confident_rate", "timeout_rate")
+_RATES = ("success_rate", "false_confident_rate", "timeout_rate", "ambiguous_rate")
+
+
+def _twinned(row: dict[str, Any]) -> bool:
+    """Has the map places that look the same (symmetric by construction, or by the analysis)?"""
+    return bool(row["symmetric"] or row["ambiguous"])
 
 
 def _meets(row: dict[str, Any]) -> bool:
-    """Issue 11's target for a map: success >= 0.95 and false-confident <= 0.01 (symmetric: the latter)."""
+    """Issue 11's target for a map: success >= 0.95 and false-confident <= 0.01; a map with twins is to be
+    reported ambiguous instead (in >= 0.95 of the runs), false-confident <= 0.01."""
     confident_ok = bool(row["false_confident_rate"] <= 0.01)
-    return confident_ok if row["symmetric"] else confident_ok and bool(row["success_rate"] >= 0.95)
+    if _twinned(row):
+        return confident_ok and bool(row["ambiguous_rate"] >= 0.95)
+    return confident_ok and bool(row["success_rate"] >= 0.95)
 
 
 def family_table(rows: Sequence[dict[str, Any]], totals: dict[str, Any], runs: int) -> str:
@@ -130,7 +143,7 @@ def family_table(rows: Sequence[dict[str, Any]], totals: dict[str, Any], runs: i
     first = rows[0]
     header = (
         f"{'map':<16} {'kind':<11} {'verts':>6} {'circ':>6} {'holes':>5} {'sym':>3} |"
-        f" {'success':>7} {'false':>6} {'timeout':>7} | {'t med':>6} {'1st avg':>7}"
+        f" {'success':>7} {'false':>6} {'timeout':>7} {'ambig':>5} | {'t med':>6} {'1st avg':>7}"
     )
     lines = [
         f"family bench: {first['method']}, {runs} runs per map, noise {first['noise']:g}, seed {first['seed']}",
@@ -140,13 +153,14 @@ def family_table(rows: Sequence[dict[str, Any]], totals: dict[str, Any], runs: i
     for r in rows:
         facts = (
             f"{r['map']:<16} {r['kind']:<11} {r['vertices']:>6} {r['circumference']:>5.0f}m {r['holes']:>5}"
-            f" {r['symmetry_order'] if r['symmetric'] else '-':>3} |"
+            f" {r['symmetry_order'] if r['symmetric'] else '~' if r['ambiguous'] else '-':>3} |"
         )
         if r["status"] != OK:
             lines.append(f"{facts} {r['status']}: {r['error']}"[:220])
             continue
         lines.append(
-            f"{facts} {r['success_rate']:>7.2f} {r['false_confident_rate']:>6.2f} {r['timeout_rate']:>7.2f} |"
+            f"{facts} {r['success_rate']:>7.2f} {r['false_confident_rate']:>6.2f} {r['timeout_rate']:>7.2f}"
+            f" {r['ambiguous_rate']:>5.2f} |"
             f" {_seconds(r['localized']['time_median'])}  {_seconds(r['first_estimate']['time_mean'])}"
         )
     for label in ("unique", "symmetric"):
@@ -154,7 +168,8 @@ def family_table(rows: Sequence[dict[str, Any]], totals: dict[str, Any], runs: i
         if t["maps"]:
             lines.append(
                 f"{label} maps: {t['maps']}, {t['runs']} runs: success {t['success_rate']:.2f}, false-confident"
-                f" {t['false_confident_rate']:.2f}, timeout {t['timeout_rate']:.2f};"
+                f" {t['false_confident_rate']:.2f}, timeout {t['timeout_rate']:.2f},"
+                f" ambiguous {t['ambiguous_rate']:.2f};"
                 f" {t['maps_meeting_target']}/{t['maps']} maps meet the target"
             )
     if totals["not_run"]:

@@ -17,6 +17,7 @@ FIELDS = {
     "success_rate",
     "false_confident_rate",
     "timeout_rate",
+    "ambiguous_rate",  # issue 11: a symmetric map's places are to be reported ambiguous
     "first_estimate",
     "localized",
     "compute",

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from shapely.geometry import LinearRing, Polygon
 
 from antnav.cli.main import main
-from antnav.evaluation.bench import LocalizationRun, localization_run
+from antnav.evaluation.bench import LocalizationRun, localization_run, summarize_localization
 from antnav.evaluation.family_bench import guarded_localization_run
 from antnav.localization.boundary_map import load_map, map_from_geojson, polygon_turning_angles
 from antnav.localization.geometry import rotation
@@ -286,13 +286,26 @@ def test_family_bench_rows_are_the_localization_bench_on_each_member(capsys):
     rows = {r["map"]: r for r in doc["maps"]}
     assert list(rows) == ["u_shape-0", "symmetric-0"]
     assert rows["symmetric-0"]["symmetric"] and rows["symmetric-0"]["symmetry_order"] == 2
+    assert rows["symmetric-0"]["ambiguous"] and not rows["u_shape-0"]["ambiguous"]  # as `maps --analyze` says
     assert rows["u_shape-0"]["vertices"] == 8 and rows["u_shape-0"]["status"] == "ok"
     assert doc["totals"]["unique"]["maps"] == 1 and doc["totals"]["symmetric"]["maps"] == 1
     assert main(["bench", "localization", "--map", "family:u_shape-0", *common]) == 0
     alone = json.loads(capsys.readouterr().out)
     row = rows["u_shape-0"]
-    for key in ("runs", "success_rate", "false_confident_rate", "timeout_rate", "first_estimate", "localized"):
+    rates = ("success_rate", "false_confident_rate", "timeout_rate", "ambiguous_rate")
+    for key in ("runs", *rates, "first_estimate", "localized"):
         assert row[key] == alone[key]
+
+
+def test_a_rectangle_is_reported_ambiguous_and_the_bench_counts_it():
+    """Issue 11's target for a symmetric map is "reported ambiguous" without false confidence: the bench
+    counts the runs whose localizer said that its places look the same."""
+    results = [
+        localization_run(LocalizationRun("family:symmetric-0", "antnav", 0.1, 0, i, timeout=400.0)) for i in range(4)
+    ]
+    row = summarize_localization(results, map_name="symmetric-0", method="antnav", noise=0.1, seed=0)
+    assert row["ambiguous_rate"] == sum(r.ambiguous for r in results) / 4 > 0.0
+    assert row["false_confident_rate"] == 0.0
 
 
 def test_family_bench_skips_maps_above_max_vertices(capsys):
