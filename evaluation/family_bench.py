@@ -66,11 +66,33 @@ def family_row(
     row.update({k: facts[k] for k in ("kind", "circumference", "vertices", "outer_vertices", "holes")})
     row.update({"symmetric": member.symmetric, "symmetry_order": member.symmetry_order})
     row["status"] = SKIPPED if skipped else ERROR if errors else OK
-    # What `antnav maps --analyze` says: places no lap of boundary tells apart, exact twins of a symmetric
-    # shape or near ones (a pond whose halves differ by less than a decision needs).
-    row["ambiguous"] = analyze_map(member.boundary).symmetric if row["status"] == OK else None
+    row.update(_analysis_facts(member, row) if row["status"] == OK else dict.fromkeys(_ANALYSIS_KEYS))
     row["error"] = skipped or (errors[0] if errors else None)
     return row
+
+
+_ANALYSIS_KEYS = ("ambiguous", "information_floor", "expected_time_to_localize", "time_over_expected")
+
+
+def _analysis_facts(member: FamilyMember, row: dict[str, Any]) -> dict[str, Any]:
+    """What `antnav maps --analyze` says of the map, and the measured time against it.
+
+    ``ambiguous``: places no lap of boundary tells apart, exact twins of a symmetric shape or near ones (a
+    pond whose halves differ by less than a decision needs). ``time_over_expected``: the median time to
+    localized over the analysis' expected time (the information floor at the follower's speed, plus the
+    contact and the filter's convergence), issue 11's "within 2x of the floor"; None where nothing localized
+    or the place is never unique.
+    """
+    report = analyze_map(member.boundary).as_dict()
+    expected = report["expected_time_to_localize"]["median"]
+    measured = row["localized"]["time_median"]
+    ratio = measured / expected if expected and math.isfinite(measured) else None
+    return {
+        "ambiguous": report["ambiguous"],
+        "information_floor": report["information_floor"],
+        "expected_time_to_localize": report["expected_time_to_localize"],
+        "time_over_expected": round(ratio, 3) if ratio is not None else None,
+    }
 
 
 def runnable(members: Sequence[FamilyMember], max_vertices: int | None) -> list[FamilyMember]:
@@ -111,7 +133,14 @@ def family_totals(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     def pooled(group: list[dict[str, Any]]) -> dict[str, Any]:
         runs = sum(r["runs"] for r in group)
         rate = {k: sum(r[k] * r["runs"] for r in group) / runs if runs else math.nan for k in _RATES}
-        return {"maps": len(group), "runs": runs, **rate, "maps_meeting_target": sum(_meets(r) for r in group)}
+        within = sum(r["time_over_expected"] is not None and r["time_over_expected"] <= 2.0 for r in group)
+        return {
+            "maps": len(group),
+            "runs": runs,
+            **rate,
+            "maps_meeting_target": sum(_meets(r) for r in group),
+            "maps_within_2x_expected_time": within,
+        }
 
     ran = [r for r in rows if r["status"] == OK]
     return {
@@ -143,7 +172,8 @@ def family_table(rows: Sequence[dict[str, Any]], totals: dict[str, Any], runs: i
     first = rows[0]
     header = (
         f"{'map':<16} {'kind':<11} {'verts':>6} {'circ':>6} {'holes':>5} {'sym':>3} |"
-        f" {'success':>7} {'false':>6} {'timeout':>7} {'ambig':>5} | {'t med':>6} {'1st avg':>7}"
+        f" {'success':>7} {'false':>6} {'timeout':>7} {'ambig':>5} | {'t med':>6} {'1st avg':>7} {'t exp':>6}"
+        f" {'ratio':>5}"
     )
     lines = [
         f"family bench: {first['method']}, {runs} runs per map, noise {first['noise']:g}, seed {first['seed']}",
@@ -162,6 +192,7 @@ def family_table(rows: Sequence[dict[str, Any]], totals: dict[str, Any], runs: i
             f"{facts} {r['success_rate']:>7.2f} {r['false_confident_rate']:>6.2f} {r['timeout_rate']:>7.2f}"
             f" {r['ambiguous_rate']:>5.2f} |"
             f" {_seconds(r['localized']['time_median'])}  {_seconds(r['first_estimate']['time_mean'])}"
+            f" {_seconds(r['expected_time_to_localize']['median'])} {_ratio(r['time_over_expected'])}"
         )
     for label in ("unique", "symmetric"):
         t = totals[label]
@@ -171,11 +202,20 @@ def family_table(rows: Sequence[dict[str, Any]], totals: dict[str, Any], runs: i
                 f" {t['false_confident_rate']:.2f}, timeout {t['timeout_rate']:.2f},"
                 f" ambiguous {t['ambiguous_rate']:.2f};"
                 f" {t['maps_meeting_target']}/{t['maps']} maps meet the target"
+                + (
+                    f", {t['maps_within_2x_expected_time']} localize within 2x the expected time"
+                    if label == "unique"
+                    else ""
+                )
             )
     if totals["not_run"]:
         lines.append(f"not run: {', '.join(totals['not_run'])}")
     return "\n".join(lines)
 
 
-def _seconds(value: float) -> str:
-    return f"{value:>5.0f}s" if np.isfinite(value) else f"{'-':>6}"
+def _seconds(value: float | None) -> str:
+    return f"{value:>5.0f}s" if value is not None and np.isfinite(value) else f"{'-':>6}"
+
+
+def _ratio(value: float | None) -> str:
+    return f"{value:>5.2f}" if value is not None else f"{'-':>5}"

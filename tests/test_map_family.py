@@ -16,9 +16,10 @@ from shapely.geometry import LinearRing, Polygon
 
 from antnav.cli.main import main
 from antnav.evaluation.bench import LocalizationRun, localization_run, summarize_localization
-from antnav.evaluation.family_bench import guarded_localization_run
+from antnav.evaluation.family_bench import family_row, family_totals, guarded_localization_run
 from antnav.localization.boundary_map import load_map, map_from_geojson, polygon_turning_angles
 from antnav.localization.geometry import rotation
+from antnav.localization.map_analysis import analyze_map
 from antnav.localization.maps.family import (
     BED_CLEARANCE,
     BED_SPACING,
@@ -27,6 +28,7 @@ from antnav.localization.maps.family import (
     MIN_BEND_RADIUS,
     TURN_DIAMETER,
     FamilyError,
+    family,
     generate,
     member,
     member_name,
@@ -295,6 +297,29 @@ def test_family_bench_rows_are_the_localization_bench_on_each_member(capsys):
     rates = ("success_rate", "false_confident_rate", "timeout_rate", "ambiguous_rate")
     for key in ("runs", *rates, "first_estimate", "localized"):
         assert row[key] == alone[key]
+    # The row carries `maps --analyze`'s information floor and expected time (the ratio: next test).
+    assert main(["maps", "--analyze", "family:u_shape-0", "--json"]) == 0
+    analysis = json.loads(capsys.readouterr().out)
+    assert row["information_floor"] == analysis["information_floor"]
+    assert row["expected_time_to_localize"] == analysis["expected_time_to_localize"]
+    assert rows["symmetric-0"]["time_over_expected"] is None  # never localized: its places have twins
+
+
+def test_family_rows_say_how_far_the_time_to_localized_is_from_the_information_floor():
+    """Issue 11's "within 2x of the information floor's driving time plus convergence", per map and counted
+    in the totals."""
+    (u_shape,) = family(["u_shape"], 1)
+    results = [
+        localization_run(LocalizationRun("family:u_shape-0", "antnav", 0.1, 0, i, timeout=600.0)) for i in range(2)
+    ]
+    row = family_row(u_shape, results, method="antnav", noise=0.1, seed=0)
+    measured, expected = row["localized"]["time_median"], row["expected_time_to_localize"]["median"]
+    assert math.isfinite(measured)
+    assert expected == analyze_map(u_shape.boundary).as_dict()["expected_time_to_localize"]["median"]
+    assert row["time_over_expected"] == pytest.approx(measured / expected, abs=1e-3)
+    late = dict(row, time_over_expected=2.5)
+    totals = family_totals([row, late])
+    assert totals["unique"]["maps_within_2x_expected_time"] == int(row["time_over_expected"] <= 2.0)
 
 
 def test_a_rectangle_is_reported_ambiguous_and_the_bench_counts_it():
