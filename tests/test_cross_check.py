@@ -7,6 +7,7 @@ the localizer, its filter and its supervision are the real ones.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from antnav.localization.boundary_map import map_from_geojson
 from antnav.localization.config import make_config
@@ -95,3 +96,38 @@ def test_a_path_begun_at_a_later_contact_is_unsure_without_withdrawing_the_confi
     loc._episode += 1  # a new contact (Localizer._observe_boundary follows the wall follower's episodes)
     loc._cross_check(StubNavigator(MatchStatus.NO_MATCH, POSE), np.zeros((3, 2)), compare_pose=True)
     assert _declares(loc)
+
+
+@pytest.mark.parametrize("phase", [Phase.SYSTEMATIC_SEARCH, Phase.LOCALIZED])
+@pytest.mark.parametrize(
+    "offset", [np.array([0.5, 0.0, 0.0]), np.array([0.0, 0.0, 0.3])], ids=["along the edge", "in heading"]
+)
+def test_a_pose_disagreement_at_the_same_place_reseeds_only_once_it_persisted(phase, offset):
+    """Land navigation's rigid fit just after a corner can be decimetres along the edge or 0.1-0.15 rad in
+    heading off on a biased robot while the filter is right: a disagreement at the same place reseeds only
+    after it held for cross_check_persistence metres of boundary, before localization as after it."""
+    loc = _localizer(phase)
+    navigator = StubNavigator(MatchStatus.MATCHED, POSE + offset)
+    persistence = loc.config.search.cross_check_persistence
+    path = np.zeros((3, 2))
+    loc._cross_check(navigator, path, compare_pose=True)
+    _walk(loc, 0.5 * persistence)
+    loc._cross_check(navigator, path, compare_pose=True)
+    assert _reseeds(loc) == 0
+    _walk(loc, 0.5 * persistence)
+    loc._cross_check(navigator, path, compare_pose=True)
+    assert _reseeds(loc) == 1
+
+
+def test_an_agreement_in_between_restarts_the_persistence():
+    """The disagreement must hold all along: one agreeing comparison in between starts the count again."""
+    loc = _localizer(Phase.LOCALIZED)
+    persistence = loc.config.search.cross_check_persistence
+    far = StubNavigator(MatchStatus.MATCHED, POSE + np.array([0.5, 0.0, 0.0]))
+    near = StubNavigator(MatchStatus.MATCHED, POSE)
+    path = np.zeros((3, 2))
+    for navigator in (far, near, far):
+        loc._cross_check(navigator, path, compare_pose=True)
+        _walk(loc, 0.6 * persistence)
+    loc._cross_check(far, path, compare_pose=True)
+    assert _reseeds(loc) == 0
