@@ -218,10 +218,10 @@ class SearchConfig:
     #: filter's estimate is not (less than 1 - decide_probability of its posterior there), or at the same
     #: place but with a pose farther than cross_check_distance (m) or cross_check_heading (rad) from the
     #: filter's, means the filter is wrong (or drifting along a straight edge); it is seeded there again.
-    #: A pose disagreement at the same place (distance or heading) must persist for
-    #: cross_check_persistence metres along the boundary, in every phase: a rigid fit as the robot turns a
-    #: corner can be a few decimetres off along the edge and 0.1-0.15 rad off in heading on a robot with
-    #: biased odometry, while a filter that slid along an edge is set right by the corner anyway.
+    #: A pose disagreement at the same place must persist for cross_check_persistence metres along the
+    #: boundary: a rigid fit as the robot turns a corner can be a few decimetres off along the edge and
+    #: 0.1-0.15 rad off in heading on a robot with biased odometry, while a filter that slid along an edge
+    #: is set right by the corner anyway. Once localized, a heading disagreement reseeds at once.
     #: A filter seeded from several hypotheses declares convergence only after such a comparison
     #: confirmed it (resampling can let the true hypothesis die out before the evidence arrives).
     cross_check: bool = False

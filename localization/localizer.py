@@ -648,15 +648,15 @@ class Localizer:
         ring, arc = navigator.place_of(sensor_points(mean, self.trace_offset))
         support = navigator.mass_near(match, ring, arc - path_length_after(self.trace, path))
         cfg = self.config.search
-        far = compare_pose and (
-            math.dist(pose[:2], mean[:2]) > cfg.cross_check_distance
-            or abs(float(wrap_angle(pose[2] - mean[2]))) > cfg.cross_check_heading
-        )
+        turned = compare_pose and abs(float(wrap_angle(pose[2] - mean[2]))) > cfg.cross_check_heading
+        far = turned or (compare_pose and math.dist(pose[:2], mean[:2]) > cfg.cross_check_distance)
         travelled = self._trace[-1][2]
         self._far_since = min(self._far_since, travelled) if far else math.inf
-        # The disagreement must persist along the boundary, past the corner being turned.
+        # The disagreement must persist along the boundary, past the corner being turned; once localized a
+        # heading disagreement reseeds at once (a kidnapped robot's filter is seen wrong without delay).
         far_for_sure = far and travelled - self._far_since >= cfg.cross_check_persistence
-        if support < 1.0 - self.config.places.decide_probability or far_for_sure:
+        turned_for_sure = turned and self.phase in LOCALIZED_PHASES
+        if support < 1.0 - self.config.places.decide_probability or far_for_sure or turned_for_sure:
             self.divergences += 1
             self._event("diverged", pose=mean, detail=f"land navigation says {detail}")
             self._seed([pose], confirmed=True, detail=f"{detail} (cross-check)", places=(best,))

@@ -98,14 +98,20 @@ def test_a_path_begun_at_a_later_contact_is_unsure_without_withdrawing_the_confi
     assert _declares(loc)
 
 
-@pytest.mark.parametrize("phase", [Phase.SYSTEMATIC_SEARCH, Phase.LOCALIZED])
 @pytest.mark.parametrize(
-    "offset", [np.array([0.5, 0.0, 0.0]), np.array([0.0, 0.0, 0.3])], ids=["along the edge", "in heading"]
+    ("phase", "offset"),
+    [
+        (Phase.SYSTEMATIC_SEARCH, np.array([0.5, 0.0, 0.0])),
+        (Phase.SYSTEMATIC_SEARCH, np.array([0.0, 0.0, 0.3])),
+        (Phase.LOCALIZED, np.array([0.5, 0.0, 0.0])),
+    ],
+    ids=["searching, along the edge", "searching, in heading", "localized, along the edge"],
 )
 def test_a_pose_disagreement_at_the_same_place_reseeds_only_once_it_persisted(phase, offset):
     """Land navigation's rigid fit just after a corner can be decimetres along the edge or 0.1-0.15 rad in
     heading off on a biased robot while the filter is right: a disagreement at the same place reseeds only
-    after it held for cross_check_persistence metres of boundary, before localization as after it."""
+    after it held for cross_check_persistence metres of boundary (create2 paper-map-1 run 90 was reseeded
+    four times from a worse fit and declared 0.39 m off)."""
     loc = _localizer(phase)
     navigator = StubNavigator(MatchStatus.MATCHED, POSE + offset)
     persistence = loc.config.search.cross_check_persistence
@@ -116,6 +122,13 @@ def test_a_pose_disagreement_at_the_same_place_reseeds_only_once_it_persisted(ph
     assert _reseeds(loc) == 0
     _walk(loc, 0.5 * persistence)
     loc._cross_check(navigator, path, compare_pose=True)
+    assert _reseeds(loc) == 1
+
+
+def test_a_localized_filter_whose_heading_land_navigation_disputes_is_reseeded_at_once():
+    """Once localized, a heading disagreement is a kidnap or a slip, not a corner's fit: no waiting."""
+    loc = _localizer(Phase.LOCALIZED)
+    loc._cross_check(StubNavigator(MatchStatus.MATCHED, POSE + np.array([0.0, 0.0, 0.3])), np.zeros((3, 2)), True)
     assert _reseeds(loc) == 1
 
 
