@@ -661,6 +661,9 @@ class Localizer:
             self._event("diverged", pose=mean, detail=f"land navigation says {detail}")
             self._seed([pose], confirmed=True, detail=f"{detail} (cross-check)", places=(best,))
             return
+        if far:  # a disagreement that may yet persist confirms nothing
+            self._disagreed_at = self.time
+            return
         self._confirmed = True
         self._confirmed_episode = self._episode
         if compare_pose and self._close(pose, mean):
@@ -669,7 +672,7 @@ class Localizer:
             self._disagreed_at = self.time
         # Learn only where land navigation and the filter agree on the pose: a fit taken at a disputed place
         # explains the misalignment with a wrong turn scale.
-        if self.phase == Phase.LOCALIZED and self.config.odometry.learn and compare_pose and not far:
+        if self.phase == Phase.LOCALIZED and self.config.odometry.learn and compare_pose:
             self._learn_calibration(navigator, ring, arc)
 
     def _learn_calibration(self, navigator: PlaceMatcher, ring_index: int, arc: float) -> None:
@@ -724,7 +727,9 @@ class Localizer:
             # Evidence that pins the position along the boundary: a corner since seeding (and since land
             # navigation last put the robot elsewhere along it), or land navigation agreeing just now.
             pinned = self._after_corner(max(self._seeded_at, self._disagreed_at)) or self._agreed_recently()
-            if settled and confirmed and searched_enough and pinned:
+            # A disagreement that has not persisted long enough to reseed still holds the declaration back.
+            undisputed = self._far_since == math.inf
+            if settled and confirmed and searched_enough and pinned and undisputed:
                 self._set_phase(Phase.LOCALIZED, "localized")
                 self._boundary_since = self.time
             return

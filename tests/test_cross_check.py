@@ -144,3 +144,17 @@ def test_an_agreement_in_between_restarts_the_persistence():
         _walk(loc, 0.6 * persistence)
     loc._cross_check(far, path, compare_pose=True)
     assert _reseeds(loc) == 0
+
+
+def test_a_disagreement_waiting_to_persist_holds_the_declaration_back():
+    """Before localization a disagreement no longer reseeds at once, but while it waits a converged filter
+    is not declared localized on the disputed pose; an agreement releases it."""
+    loc = _localizer(Phase.SYSTEMATIC_SEARCH)
+    loc._confirmed = True
+    path = np.zeros((3, 2))
+    loc._cross_check(StubNavigator(MatchStatus.MATCHED, POSE + np.array([0.5, 0.0, 0.0])), path, compare_pose=True)
+    loc.time += 1.0  # a corner after the disagreement (what pins a filter along the edge)
+    assert _reseeds(loc) == 0 and not _declares(loc)
+    loc._cross_check(StubNavigator(MatchStatus.MATCHED, POSE), path, compare_pose=True)
+    loc.time += 1.0
+    assert _declares(loc) and _reseeds(loc) == 0
