@@ -648,21 +648,21 @@ class Localizer:
         ring, arc = navigator.place_of(sensor_points(mean, self.trace_offset))
         support = navigator.mass_near(match, ring, arc - path_length_after(self.trace, path))
         cfg = self.config.search
-        far = compare_pose and math.dist(pose[:2], mean[:2]) > cfg.cross_check_distance
+        turned = compare_pose and abs(float(wrap_angle(pose[2] - mean[2]))) > cfg.cross_check_heading
+        far = turned or (compare_pose and math.dist(pose[:2], mean[:2]) > cfg.cross_check_distance)
         travelled = self._trace[-1][2]
         self._far_since = min(self._far_since, travelled) if far else math.inf
-        # Once localized, the disagreement must persist along the boundary, past the corner being turned.
-        far_for_sure = far and (
-            self.phase not in LOCALIZED_PHASES or travelled - self._far_since >= cfg.cross_check_persistence
-        )
-        if (
-            support < 1.0 - self.config.places.decide_probability
-            or far_for_sure
-            or (compare_pose and abs(float(wrap_angle(pose[2] - mean[2]))) > cfg.cross_check_heading)
-        ):
+        # The disagreement must persist along the boundary, past the corner being turned; once localized a
+        # heading disagreement reseeds at once (a kidnapped robot's filter is seen wrong without delay).
+        far_for_sure = far and travelled - self._far_since >= cfg.cross_check_persistence
+        turned_for_sure = turned and self.phase in LOCALIZED_PHASES
+        if support < 1.0 - self.config.places.decide_probability or far_for_sure or turned_for_sure:
             self.divergences += 1
             self._event("diverged", pose=mean, detail=f"land navigation says {detail}")
             self._seed([pose], confirmed=True, detail=f"{detail} (cross-check)", places=(best,))
+            return
+        if far:  # a disagreement that may yet persist confirms nothing
+            self._disagreed_at = self.time
             return
         self._confirmed = True
         self._confirmed_episode = self._episode
@@ -672,7 +672,7 @@ class Localizer:
             self._disagreed_at = self.time
         # Learn only where land navigation and the filter agree on the pose: a fit taken at a disputed place
         # explains the misalignment with a wrong turn scale.
-        if self.phase == Phase.LOCALIZED and self.config.odometry.learn and compare_pose and not far:
+        if self.phase == Phase.LOCALIZED and self.config.odometry.learn and compare_pose:
             self._learn_calibration(navigator, ring, arc)
 
     def _learn_calibration(self, navigator: PlaceMatcher, ring_index: int, arc: float) -> None:
@@ -727,7 +727,9 @@ class Localizer:
             # Evidence that pins the position along the boundary: a corner since seeding (and since land
             # navigation last put the robot elsewhere along it), or land navigation agreeing just now.
             pinned = self._after_corner(max(self._seeded_at, self._disagreed_at)) or self._agreed_recently()
-            if settled and confirmed and searched_enough and pinned:
+            # A disagreement that has not persisted long enough to reseed still holds the declaration back.
+            undisputed = self._far_since == math.inf
+            if settled and confirmed and searched_enough and pinned and undisputed:
                 self._set_phase(Phase.LOCALIZED, "localized")
                 self._boundary_since = self.time
             return

@@ -7,6 +7,7 @@ the localizer, its filter and its supervision are the real ones.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from antnav.localization.boundary_map import map_from_geojson
 from antnav.localization.config import make_config
@@ -95,3 +96,65 @@ def test_a_path_begun_at_a_later_contact_is_unsure_without_withdrawing_the_confi
     loc._episode += 1  # a new contact (Localizer._observe_boundary follows the wall follower's episodes)
     loc._cross_check(StubNavigator(MatchStatus.NO_MATCH, POSE), np.zeros((3, 2)), compare_pose=True)
     assert _declares(loc)
+
+
+@pytest.mark.parametrize(
+    ("phase", "offset"),
+    [
+        (Phase.SYSTEMATIC_SEARCH, np.array([0.5, 0.0, 0.0])),
+        (Phase.SYSTEMATIC_SEARCH, np.array([0.0, 0.0, 0.3])),
+        (Phase.LOCALIZED, np.array([0.5, 0.0, 0.0])),
+    ],
+    ids=["searching, along the edge", "searching, in heading", "localized, along the edge"],
+)
+def test_a_pose_disagreement_at_the_same_place_reseeds_only_once_it_persisted(phase, offset):
+    """Land navigation's rigid fit just after a corner can be decimetres along the edge or 0.1-0.15 rad in
+    heading off on a biased robot while the filter is right: a disagreement at the same place reseeds only
+    after it held for cross_check_persistence metres of boundary (create2 paper-map-1 run 90 was reseeded
+    four times from a worse fit and declared 0.39 m off)."""
+    loc = _localizer(phase)
+    navigator = StubNavigator(MatchStatus.MATCHED, POSE + offset)
+    persistence = loc.config.search.cross_check_persistence
+    path = np.zeros((3, 2))
+    loc._cross_check(navigator, path, compare_pose=True)
+    _walk(loc, 0.5 * persistence)
+    loc._cross_check(navigator, path, compare_pose=True)
+    assert _reseeds(loc) == 0
+    _walk(loc, 0.5 * persistence)
+    loc._cross_check(navigator, path, compare_pose=True)
+    assert _reseeds(loc) == 1
+
+
+def test_a_localized_filter_whose_heading_land_navigation_disputes_is_reseeded_at_once():
+    """Once localized, a heading disagreement is a kidnap or a slip, not a corner's fit: no waiting."""
+    loc = _localizer(Phase.LOCALIZED)
+    loc._cross_check(StubNavigator(MatchStatus.MATCHED, POSE + np.array([0.0, 0.0, 0.3])), np.zeros((3, 2)), True)
+    assert _reseeds(loc) == 1
+
+
+def test_an_agreement_in_between_restarts_the_persistence():
+    """The disagreement must hold all along: one agreeing comparison in between starts the count again."""
+    loc = _localizer(Phase.LOCALIZED)
+    persistence = loc.config.search.cross_check_persistence
+    far = StubNavigator(MatchStatus.MATCHED, POSE + np.array([0.5, 0.0, 0.0]))
+    near = StubNavigator(MatchStatus.MATCHED, POSE)
+    path = np.zeros((3, 2))
+    for navigator in (far, near, far):
+        loc._cross_check(navigator, path, compare_pose=True)
+        _walk(loc, 0.6 * persistence)
+    loc._cross_check(far, path, compare_pose=True)
+    assert _reseeds(loc) == 0
+
+
+def test_a_disagreement_waiting_to_persist_holds_the_declaration_back():
+    """Before localization a disagreement no longer reseeds at once, but while it waits a converged filter
+    is not declared localized on the disputed pose; an agreement releases it."""
+    loc = _localizer(Phase.SYSTEMATIC_SEARCH)
+    loc._confirmed = True
+    path = np.zeros((3, 2))
+    loc._cross_check(StubNavigator(MatchStatus.MATCHED, POSE + np.array([0.5, 0.0, 0.0])), path, compare_pose=True)
+    loc.time += 1.0  # a corner after the disagreement (what pins a filter along the edge)
+    assert _reseeds(loc) == 0 and not _declares(loc)
+    loc._cross_check(StubNavigator(MatchStatus.MATCHED, POSE), path, compare_pose=True)
+    loc.time += 1.0
+    assert _declares(loc) and _reseeds(loc) == 0
