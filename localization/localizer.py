@@ -721,14 +721,15 @@ class Localizer:
         )
         self._converged_for = self._converged_for + self.period if converged else 0.0
         settled = converged and self._converged_for >= cfg.converge_hold - 1e-9
+        # Land navigation does not dispute the filter's pose just now (a disagreement that has not yet
+        # persisted long enough to reseed holds back the declaration and the start of work).
+        undisputed = self._far_since == math.inf
         if searching:
             confirmed = self._confirmed or not cfg.cross_check
             searched_enough = self.time - self._seeded_at >= cfg.min_search_time - 1e-9
             # Evidence that pins the position along the boundary: a corner since seeding (and since land
             # navigation last put the robot elsewhere along it), or land navigation agreeing just now.
             pinned = self._after_corner(max(self._seeded_at, self._disagreed_at)) or self._agreed_recently()
-            # A disagreement that has not persisted long enough to reseed still holds the declaration back.
-            undisputed = self._far_since == math.inf
             if settled and confirmed and searched_enough and pinned and undisputed:
                 self._set_phase(Phase.LOCALIZED, "localized")
                 self._boundary_since = self.time
@@ -737,7 +738,6 @@ class Localizer:
         if not work.enabled:
             return
         back_long_enough = self.time - self._boundary_since >= work.min_boundary_time
-        undisputed = self._far_since == math.inf  # land navigation does not put the robot elsewhere just now
         if (
             self.phase == Phase.LOCALIZED
             and settled
