@@ -47,6 +47,7 @@ from antnav.localization.boundary_map import BoundaryMap
 from antnav.localization.config import LocalizerConfig, Method, make_config
 from antnav.localization.dominant_points import DominantPoints
 from antnav.localization.geometry import body_point, compose, relative, sensor_points, wrap_angle
+from antnav.localization.hypothesis_evidence import HypothesisEvidence
 from antnav.localization.land_navigation import LandNavigator, Match, MatchStatus
 from antnav.localization.odometry_calibration import OdometryCalibration, turning_content
 from antnav.localization.particle_filter import ParticleFilter
@@ -206,7 +207,9 @@ class Localizer:
         self._converged_for = 0.0
         self._last_corner = -math.inf  # time of the newest DP (the robot just passed a corner)
         self._confirmed = True  # the filter's hypothesis was confirmed by a unique land-navigation match ...
-        self._confirmed_episode = 0  # ... of the path of this boundary contact (WallFollower.episode)
+        self._confirmed_episode = 0  # ... of the path of this boundary contact (WallFollower.episode), ...
+        #: ... or by the evidence the paths of several contacts gave the seed's hypotheses together.
+        self._hypothesis_evidence: HypothesisEvidence | None = None
         #: (time, land navigation's pose, odometry pose) of its last close agreement with the filter ...
         self._agreed: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
         self._disagreed_at = -math.inf  # ... and the last time it did not agree
@@ -489,6 +492,8 @@ class Localizer:
         self._trace.clear()
         self._matched_at_arc = -math.inf
         self._far_since = math.inf
+        if self._hypothesis_evidence is not None:
+            self._hypothesis_evidence.new_path()
 
     def _near_trace_end(self, snapshot: _PathSnapshot) -> bool:
         sx, sy = body_point(*self._odom, self.trace_offset)
@@ -612,6 +617,7 @@ class Localizer:
             scale = np.array([p.scale for p in places])
             length = np.array([p.stretch for p in places])
         self.filter.seed_gaussian(np.array(poses), sigma, drift=drift, scale=scale, length=length)
+        self._hypothesis_evidence = HypothesisEvidence(poses, [p.probability for p in places]) if places else None
         self._confirmed = confirmed
         self._confirmed_episode = self._episode
         self._far_since = math.inf
@@ -629,6 +635,7 @@ class Localizer:
         is extrapolated by odometry through the turn, a few decimetres off along the edge."""
         match = navigator.match(path)
         self.match = match
+        self._weigh_hypotheses(navigator, path, match)
         if match.status != MatchStatus.MATCHED:
             if match.status != MatchStatus.TOO_SHORT and self._episode == self._confirmed_episode:
                 # The path that confirmed the filter, grown longer, no longer makes land navigation sure of the
@@ -638,6 +645,9 @@ class Localizer:
                 # without saying anything against the filter (withdrawing then cost kidnapped runs their
                 # relocalization within 600 s).
                 self._confirmed = False
+            if not self._confirmed and self._hypothesis_decided():
+                self._confirmed = True
+                self._confirmed_episode = self._episode
             return
         best = match.places[0]
         detail = f"ring {best.ring} at {best.arc:.1f} m ({best.probability:.3f})"
@@ -674,6 +684,36 @@ class Localizer:
         # explains the misalignment with a wrong turn scale.
         if self.phase == Phase.LOCALIZED and self.config.odometry.learn and compare_pose:
             self._learn_calibration(navigator, ring, arc)
+
+    def _weigh_hypotheses(self, navigator: PlaceMatcher, path: NDArray[np.float64], match: PlaceMatch) -> None:
+        """The path's posterior mass at the place each of the seed's hypotheses has come to (see
+        localization.hypothesis_evidence). Only a path that looks like boundary says anything (the noise model
+        behind the posterior holds only there). The filter's own hypothesis gets the mass within
+        place_radius of its place, as the cross-check counts it; a rival, carried by a motion fitted on
+        another place, twice that."""
+        evidence = self._hypothesis_evidence
+        best = match.best
+        if evidence is None or best is None or not match.probability:
+            return
+        if best.cost > self.config.places.max_cost_rate * match.path_length:
+            return
+        own = int(np.argmax(self.filter.hypothesis_weights(evidence.count)))
+        poses = evidence.carried(own, self.filter.estimate()[0])
+        after = path_length_after(self.trace, path)
+        radius = self.config.places.place_radius
+        masses = []
+        for index, pose in enumerate(poses):
+            ring, arc = navigator.place_of(sensor_points(pose, self.trace_offset))
+            masses.append(navigator.mass_near(match, ring, arc - after, radius if index == own else 2.0 * radius))
+        evidence.observe(np.array(masses))
+
+    def _hypothesis_decided(self) -> bool:
+        """Do the paths since the seeding, together, make land navigation sure of the filter's hypothesis?"""
+        evidence = self._hypothesis_evidence
+        if evidence is None:
+            return False
+        own = int(np.argmax(self.filter.hypothesis_weights(evidence.count)))
+        return bool(evidence.shares()[own] >= self.config.places.decide_probability)
 
     def _learn_calibration(self, navigator: PlaceMatcher, ring_index: int, arc: float) -> None:
         """The raw odometry path's drift and turn scale at a confirmed place, fitted with free distortions.
@@ -802,6 +842,7 @@ class Localizer:
             return False
         self.divergences += 1
         self._event("diverged", pose=pf.estimate()[0], detail=reason)
+        self._hypothesis_evidence = None
         if self.global_mode:
             self.filter.seed_uniform()
             self._seeded_at = self.time

@@ -284,6 +284,8 @@ class ParticleFilter:
         self._drift: NDArray[np.float64] = np.zeros(0)
         self._scale: NDArray[np.float64] = np.zeros(0)
         self._length: NDArray[np.float64] = np.zeros(0)
+        #: Which hypothesis of the last mixture seeding each particle descends from (resampled with it).
+        self._hypothesis: NDArray[np.intp] = np.zeros(0, dtype=np.intp)
         #: (mean pose, covariance, heading std) of the current particles and weights, computed on demand.
         self._stats: tuple[NDArray[np.float64], NDArray[np.float64], float] | None = None
         #: Smoothed predictive probability of the received readings (see ``agreement``).
@@ -372,6 +374,7 @@ class ParticleFilter:
         poses[:, 2] = wrap_angle(poses[:, 2])
         centres = [np.broadcast_to(np.asarray(v, float), (k,))[component] for v in (drift, scale, length)]
         self._reset(poses, *centres)
+        self._hypothesis = component
 
     def seed_uniform(self, n: int | None = None) -> None:
         """Global localization: positions uniform over the field (inside the outer ring, outside every
@@ -418,6 +421,7 @@ class ParticleFilter:
             self._drift = draw(drift, cfg.drift_sigma)
             self._scale = draw(scale, cfg.scale_sigma)
             self._length = draw(length, cfg.length_sigma)
+        self._hypothesis = np.zeros(n, dtype=np.intp)
         self._set_state(poses, np.full(n, 1.0 / n))
         self._agreement = self.config.w_hat
         self._evidence = 0.0
@@ -479,6 +483,7 @@ class ParticleFilter:
         n = len(self._weights)
         chosen = low_variance_resample(self._weights, self.rng)
         poses = self._particles[chosen]
+        self._hypothesis = self._hypothesis[chosen]
         if cfg.tracks_odometry_error:
             self._drift = self._drift[chosen] + cfg.drift_roughening * self.rng.standard_normal(n)
             self._scale = self._scale[chosen] + cfg.scale_roughening * self.rng.standard_normal(n)
@@ -514,6 +519,10 @@ class ParticleFilter:
             cov = (dev.T * w) @ dev
             self._stats = (mean, cov, _std_from_resultant(c, s))
         return self._stats
+
+    def hypothesis_weights(self, count: int) -> NDArray[np.float64]:
+        """The weight of the particles descending from each of the last seeding's ``count`` hypotheses."""
+        return np.bincount(self._hypothesis, weights=self._weights, minlength=count)
 
     @property
     def n_particles(self) -> int:

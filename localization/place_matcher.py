@@ -274,13 +274,14 @@ class PlaceMatcher:
                 best = (ring.index, k * ring.step, float(d2[k]))
         return best[0], best[1]
 
-    def mass_near(self, match: PlaceMatch, ring: int, arc: float) -> float:
-        """Posterior mass of ``match`` within place_radius of forward ``arc`` on ``ring``."""
-        return self._mass_near(self.rings[ring], match.probability[ring], arc) if match.probability else 0.0
-
-    def _mass_near(self, ring: Ring, probability: NDArray[np.float64], arc: float) -> float:
-        arcs = np.arange(ring.cells) * ring.step
-        return float(probability[_cyclic_distance(arcs, arc, ring.circumference) <= self.config.place_radius].sum())
+    def mass_near(self, match: PlaceMatch, ring: int, arc: float, radius: float | None = None) -> float:
+        """Posterior mass of ``match`` within ``radius`` (default place_radius) of forward ``arc`` on ``ring``."""
+        if not match.probability:
+            return 0.0
+        grid = self.rings[ring]
+        arcs = np.arange(grid.cells) * grid.step
+        reach = self.config.place_radius if radius is None else radius
+        return float(match.probability[ring][_cyclic_distance(arcs, arc, grid.circumference) <= reach].sum())
 
     def _modes(
         self, fits: list[RingFit], probability: list[NDArray[np.float64]]

@@ -239,6 +239,23 @@ def test_update_agreeing_particles_gain_weight(map1):
     assert pf.ess == pytest.approx(1 / np.sum((np.array([0.32, 0.32, 0.02, 0.02]) / 0.68) ** 2))
 
 
+def test_particles_remember_the_hypothesis_they_were_seeded_from_through_resampling(map1):
+    """Seeded from two hypotheses, one with its sensor over the field and one off it, readings of "field"
+    leave the particles descending from the first; the labels go with the particles when resampled."""
+    pf = make_filter(map1, n_particles=400, resample_ess_fraction=0.5)
+    pf.seed_gaussian([[2.0, 0.5, 0.0], [2.0, -0.5, 0.0]], (0.02, 0.02, 0.0), mixture_weights=[1.0, 3.0])
+    np.testing.assert_allclose(pf.hypothesis_weights(2), [0.25, 0.75])
+    for _ in range(20):
+        pf.update(True)
+    assert pf.resample_count > 0
+    share = pf.hypothesis_weights(2)
+    assert share[0] > 0.99
+    # the two clouds stay 1 m apart: the weight of each cloud is the weight of its label
+    from_first = pf.particles[:, 1] > 0.0
+    assert share[0] == pytest.approx(pf.weights[from_first].sum())
+    assert share[1] == pytest.approx(pf.weights[~from_first].sum())
+
+
 def test_evidence_weighs_the_filter_against_the_bare_reading_rate_hand_computed(map1):
     pf = split_filter(map1, agreement_smoothing=0.9)
     assert pf.evidence == 0.0

@@ -1,0 +1,144 @@
+"""The evidence of several contacts' paths for a seed's hypotheses (localization.hypothesis_evidence), and the
+localizer confirming a filter by it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from antnav.localization.boundary_map import map_from_geojson
+from antnav.localization.config import make_config
+from antnav.localization.geometry import compose
+from antnav.localization.hypothesis_evidence import HypothesisEvidence
+from antnav.localization.land_navigation import MatchStatus
+from antnav.localization.localizer import Localizer, Phase
+from antnav.localization.place_matcher import Place, PlaceMatch
+
+DECIDE = 0.999
+
+
+def test_paths_of_separate_contacts_multiply():
+    """The seed's path: 0.6 / 0.4 between two places; the next contact's: 0.97 at the first's place now, none
+    at the second's. Neither alone is sure; together the first holds 0.6 * 0.97 against 0.4 * 0 and an
+    elsewhere of at most (1 - 1) * 0.03."""
+    evidence = HypothesisEvidence([[0, 0, 0], [10, 0, 0]], [0.6, 0.4])
+    assert evidence.shares()[0] == pytest.approx(0.6, abs=1e-6)
+    evidence.new_path()
+    evidence.observe([0.97, 0.0])
+    shares = evidence.shares()
+    assert shares[0] >= DECIDE
+    assert shares.sum() == pytest.approx(1.0)
+
+
+def test_a_path_grown_longer_replaces_its_own_evidence():
+    """The same contact's path compared again says more, but is not a second, independent path."""
+    evidence = HypothesisEvidence([[0, 0, 0], [10, 0, 0]], [0.6, 0.4])
+    for _ in range(5):
+        evidence.observe([0.6, 0.4])
+    assert evidence.shares()[0] == pytest.approx(0.6, abs=1e-6)
+    evidence.observe([0.9, 0.1])  # the grown path, not 0.6 * 0.9
+    assert evidence.shares()[0] == pytest.approx(0.9, abs=1e-6)
+
+
+def test_mass_outside_the_hypotheses_keeps_them_unsure():
+    """Two paths that each leave 10 % of their mass outside both hypotheses: the bound on what lies elsewhere
+    (0.1 * 0.1) keeps the best one below the decision, however little its rival gets."""
+    evidence = HypothesisEvidence([[0, 0, 0], [10, 0, 0]], [0.9, 0.0])
+    evidence.new_path()
+    evidence.observe([0.9, 0.0])
+    shares = evidence.shares()
+    assert shares[0] == pytest.approx(0.81 / 0.82, abs=1e-6)
+    assert shares[-1] == pytest.approx(0.01 / 0.82, abs=1e-6)
+    assert shares[0] < DECIDE
+
+
+def test_rivals_are_carried_by_the_filters_motion_in_their_own_frames():
+    """The robot drove 2 m ahead and turned left by 90 degrees since the seeding, seen from hypothesis 0: a
+    rival seeded facing the other way has driven 2 m its own way and turned left too."""
+    seeds = np.array([[1.0, 1.0, 0.0], [5.0, 3.0, math.pi]])
+    evidence = HypothesisEvidence(seeds, [0.5, 0.5])
+    motion = np.array([2.0, 0.0, math.pi / 2])
+    now = evidence.carried(0, compose(seeds[0], motion))
+    np.testing.assert_allclose(now[0], [3.0, 1.0, math.pi / 2], atol=1e-12)
+    np.testing.assert_allclose(now[1], [3.0, 3.0, -math.pi / 2], atol=1e-12)
+    with pytest.raises(ValueError, match="one mass per hypothesis"):
+        evidence.observe([1.0])
+
+
+# -- the localizer ------------------------------------------------------------------------------------------
+
+SIDE = 6.0
+#: The truth and the filter's first hypothesis: on the square's bottom edge, heading along it; the rival is
+#: on the top edge, heading the other way.
+POSES = [np.array([3.0, 0.2, 0.0]), np.array([3.0, SIDE - 0.2, math.pi])]
+ARCS = {0: 3.0, 1: 15.0}  # their places' arcs on the ring
+
+
+class PosteriorNavigator:
+    """Land navigation that is never sure of one place: each comparison gives the posterior mass ``masses``
+    (one per hypothesis, at its place) and reports MULTIPLE."""
+
+    def __init__(self) -> None:
+        self.masses = (0.6, 0.4)
+
+    def match(self, path: np.ndarray) -> PlaceMatch:
+        places = tuple(
+            Place(ring=0, arc=ARCS[i], probability=m, drift=0.0, scale=0.0, cost=0.0) for i, m in enumerate(self.masses)
+        )
+        cells = np.zeros(240)  # 24 m of ring in 0.1 m cells
+        for i, mass in enumerate(self.masses):
+            cells[int(ARCS[i] / 0.1)] = mass
+        return PlaceMatch(MatchStatus.MULTIPLE, places, path_length=5.0, probability=(cells,))
+
+    def place_of(self, point: np.ndarray) -> tuple[int, float]:
+        return 0, ARCS[0] if point[1] < SIDE / 2 else ARCS[1]
+
+    def mass_near(self, match: PlaceMatch, ring: int, arc: float, radius: float | None = None) -> float:
+        return float(match.probability[ring][round(arc / 0.1)])
+
+
+def _seeded_localizer() -> tuple[Localizer, PosteriorNavigator]:
+    """A localizer seeded from the two hypotheses (0.6 / 0.4), its filter converged on the first."""
+    ring = [[0, 0], [SIDE, 0], [SIDE, SIDE], [0, SIDE], [0, 0]]
+    boundary = map_from_geojson({"type": "Polygon", "coordinates": [ring]}, name="square")
+    loc = Localizer(boundary, make_config("antnav", ["odometry.learn=false"]), np.random.default_rng(0))
+    navigator = PosteriorNavigator()
+    loc.navigator = navigator  # type: ignore[assignment]
+    places = tuple(
+        Place(ring=0, arc=ARCS[i], probability=p, drift=0.0, scale=0.0, cost=0.0) for i, p in enumerate((0.6, 0.4))
+    )
+    loc._trace.append((0.0, 0.0, 0.0))
+    loc._seed(POSES, confirmed=False, detail="two places", places=places)
+    loc.filter.weights = (loc.filter.particles[:, 1] < SIDE / 2).astype(float)  # the rival's particles died
+    return loc, navigator
+
+
+def _compare(loc: Localizer, navigator: PosteriorNavigator, masses: tuple[float, float]) -> None:
+    navigator.masses = masses
+    loc._cross_check(navigator, np.zeros((2, 2)), compare_pose=False)  # type: ignore[arg-type]
+
+
+def test_a_filter_is_confirmed_by_two_contacts_that_together_are_sure():
+    loc, navigator = _seeded_localizer()
+    assert loc.phase == Phase.SYSTEMATIC_SEARCH and not loc._confirmed
+    _compare(loc, navigator, (0.6, 0.4))  # the seed's path, grown: still unsure
+    assert not loc._confirmed
+    loc._forget_path()  # a new contact: the path starts over
+    _compare(loc, navigator, (0.95, 0.0))
+    assert loc._confirmed
+
+
+def test_one_contact_compared_again_and_again_confirms_nothing():
+    loc, navigator = _seeded_localizer()
+    for _ in range(10):
+        _compare(loc, navigator, (0.95, 0.0))
+    assert not loc._confirmed  # 0.95 of one path, however often compared
+
+
+def test_a_second_contact_that_favours_the_rival_confirms_nothing():
+    loc, navigator = _seeded_localizer()
+    loc._forget_path()
+    _compare(loc, navigator, (0.05, 0.95))
+    assert not loc._confirmed
