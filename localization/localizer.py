@@ -648,6 +648,9 @@ class Localizer:
             if not self._confirmed and self._hypothesis_decided():
                 self._confirmed = True
                 self._confirmed_episode = self._episode
+                if self._first_estimate_pending():
+                    detail = "the seed's hypothesis, sure over several contacts' paths"
+                    self._event("first_estimate", pose=self.filter.estimate()[0], detail=detail)
             return
         best = match.places[0]
         detail = f"ring {best.ring} at {best.arc:.1f} m ({best.probability:.3f})"

@@ -128,6 +128,8 @@ def test_a_filter_is_confirmed_by_two_contacts_that_together_are_sure():
     loc._forget_path()  # a new contact: the path starts over
     _compare(loc, navigator, (0.95, 0.0))
     assert loc._confirmed
+    first = loc.first_event("first_estimate")  # the first unique answer land navigation gave
+    assert first is not None and first.pose[1] < SIDE / 2
 
 
 def test_one_contact_compared_again_and_again_confirms_nothing():
