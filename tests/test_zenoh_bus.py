@@ -185,6 +185,42 @@ def test_remote_samples_reach_a_bus_subscriber_as_decoded_json(pair):
     assert commands == [{"command": "pause"}, {"command": "resume"}]
 
 
+def test_handlers_run_on_the_bus_threads_never_on_zenoh_threads(pair):
+    """A zenoh thread inside Python while the interpreter shuts down aborts the process (SIGABRT, "FATAL:
+    exception not rethrown"): the bus hands samples and queries to its own threads, which close ends."""
+    robot, viewer = pair
+    threads: list[str] = []
+    robot.declare_subscriber("command", lambda value: threads.append(threading.current_thread().name))
+    robot.declare_queryable("map", lambda: threads.append(threading.current_thread().name) or {})
+    pub = viewer.declare_publisher("antnav/r1/command")
+    assert wait_for(lambda: pub.matching_status.matching)
+    pub.put('{"command": "pause"}')
+    assert wait_for(lambda: len(threads) >= 1)
+    assert wait_for(lambda: any(r.ok is not None for r in viewer.get("antnav/r1/map", timeout=2.0)))
+    assert set(threads) == {"antnav-zenoh-command", "antnav-zenoh-map"}
+    robot.close()
+    assert not [t for t in threading.enumerate() if t.name.startswith("antnav-zenoh-")]
+
+
+def test_a_handler_that_raises_does_not_stop_the_deliveries(pair, caplog):
+    robot, viewer = pair
+    seen: list[object] = []
+
+    def handler(value: object) -> None:
+        seen.append(value)
+        if value == 1:
+            raise RuntimeError("bad command")
+
+    robot.declare_subscriber("command", handler)
+    pub = viewer.declare_publisher("antnav/r1/command")
+    assert wait_for(lambda: pub.matching_status.matching)
+    pub.put("1")
+    pub.put("2")
+    assert wait_for(lambda: 2 in seen)
+    assert seen == [1, 2]
+    assert "antnav/r1/command: handler failed" in caplog.text
+
+
 def test_close_is_idempotent_and_context_managed():
     with Bus("r1", make_config()) as bus:
         bus.declare_queryable("map", lambda: {})

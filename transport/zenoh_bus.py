@@ -21,8 +21,10 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import re
 import socket
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -109,6 +111,16 @@ def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
     return f"tcp/{host}:{port}"
 
 
+#: Matching statuses a publisher's listener keeps until read (a ring: the oldest go first) ...
+MATCHING_QUEUE = 8
+#: ... and samples or queries a subscriber or queryable keeps while its handler is busy.
+DELIVERY_QUEUE = 64
+#: How long ``close`` waits (s) for a handler call in progress to return.
+DISPATCH_JOIN_TIMEOUT = 5.0
+
+LOG = logging.getLogger(__name__)
+
+
 class Bus:
     """One zenoh session publishing and serving under ``antnav/<robot-id>/``.
 
@@ -116,6 +128,14 @@ class Bus:
     right after a declaration is lost until it has propagated. Each publisher has a matching listener, so
     whether anybody listens is a flag read (``matching_status`` costs milliseconds per call) and a put to
     nobody is skipped: with no viewer connected the 20 Hz loop pays nothing for the bus.
+
+    No zenoh thread ever calls into Python: one that does while the interpreter shuts down is ended by it
+    mid-call, and the process aborts ("FATAL: exception not rethrown", SIGABRT) instead of exiting (`antnav
+    mock --zenoh` did so in 2 of 25 stops, its subscriber leaving just before and its matching status
+    changing as the process ended). Matching listeners, subscribers and queryables deliver into zenoh's own
+    ring channels instead; the publishing thread reads the matching statuses, and a thread of this bus per
+    subscriber or queryable hands samples and queries to the Python handler, ending when it is undeclared
+    (``close`` waits for it).
     """
 
     def __init__(self, robot_id: str, config: zenoh.Config) -> None:
@@ -129,7 +149,9 @@ class Bus:
         #: Endpoints this session listens on (what a viewer passes to ``--connect``).
         self.listen_endpoints: list[str] = listen if isinstance(listen, list) else []
         self._publishers: dict[str, zenoh.Publisher] = {}
-        self._matching: dict[str, bool] = {}  # updated by zenoh's matching listeners
+        self._matching: dict[str, bool] = {}  # the newest status each matching listener delivered
+        self._listeners: dict[str, zenoh.MatchingListener] = {}
+        self._dispatchers: list[threading.Thread] = []
         self._entities: list[Any] = []  # queryables, subscribers, tokens: undeclared on close
         self._closed = False
 
@@ -146,12 +168,20 @@ class Bus:
                 express=True,
             )
             self._publishers[subkey] = pub
-            self._entities.append(pub.declare_matching_listener(lambda status: self._set_matching(subkey, status)))
+            listener = pub.declare_matching_listener(zenoh.handlers.RingChannel(MATCHING_QUEUE))
+            self._entities.append(listener)
+            self._listeners[subkey] = listener
             self._matching[subkey] = bool(pub.matching_status.matching)
         return pub
 
-    def _set_matching(self, subkey: str, status: zenoh.MatchingStatus) -> None:
-        self._matching[subkey] = bool(status.matching)
+    def _matching_now(self, subkey: str) -> bool:
+        """Whether ``subkey``'s publisher has subscribers: the newest status its listener has delivered."""
+        listener = self._listeners[subkey]
+        status = listener.try_recv()
+        while status is not None:
+            self._matching[subkey] = bool(status.matching)
+            status = listener.try_recv()
+        return self._matching[subkey]
 
     def publish(self, subkey: str, payload: dict[str, Any]) -> None:
         """Put ``payload`` as compact JSON; never blocks behind a slow subscriber (DROP); no-op for nobody."""
@@ -161,13 +191,13 @@ class Bus:
     def publish_json_text(self, subkey: str, text: str) -> None:
         """Put an already encoded JSON document (lets a caller encode once for the log and the bus)."""
         pub = self.publisher(subkey)
-        if self._matching[subkey]:
+        if self._matching_now(subkey):
             pub.put(text)
 
     def has_subscribers(self, subkey: str) -> bool:
         """Whether anybody listens on ``subkey`` now (lets a caller skip building an expensive payload)."""
         self.publisher(subkey)
-        return self._matching[subkey]
+        return self._matching_now(subkey)
 
     def declare_queryable(self, subkey: str, handler: Callable[[], dict[str, Any] | str]) -> zenoh.Queryable:
         """Answer every get on ``subkey`` with ``handler()`` (a dict is sent as JSON)."""
@@ -183,14 +213,16 @@ class Bus:
                 text = reply if isinstance(reply, str) else json.dumps(reply, separators=(",", ":"))
                 query.reply(key, text, encoding=zenoh.Encoding.APPLICATION_JSON)
 
-        queryable = self.session.declare_queryable(key, answer)
+        queryable = self.session.declare_queryable(key, zenoh.handlers.RingChannel(DELIVERY_QUEUE))
         self._entities.append(queryable)
+        self._dispatch(subkey, queryable.handler, answer)
         return queryable
 
     def declare_subscriber(self, subkey: str, callback: Callable[[Any], None]) -> zenoh.Subscriber:
         """Call ``callback(decoded_json)`` for each sample on ``subkey``; undecodable samples are ignored.
 
-        The callback runs on a zenoh thread and must stay short (local delivery is synchronous).
+        The callback runs on this bus's thread for ``subkey``; while it runs, newer samples wait in a ring of
+        DELIVERY_QUEUE and the oldest are dropped.
         """
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -200,9 +232,24 @@ class Bus:
                 return
             callback(value)
 
-        subscriber = self.session.declare_subscriber(self.key(subkey), on_sample)
+        subscriber = self.session.declare_subscriber(self.key(subkey), zenoh.handlers.RingChannel(DELIVERY_QUEUE))
         self._entities.append(subscriber)
+        self._dispatch(subkey, subscriber.handler, on_sample)
         return subscriber
+
+    def _dispatch(self, subkey: str, channel: Any, handle: Callable[[Any], None]) -> None:
+        """A thread handing what arrives on ``channel`` to ``handle``, until the channel's entity is undeclared."""
+
+        def run() -> None:
+            for item in channel:
+                try:
+                    handle(item)
+                except Exception:  # one bad sample or handler call must not stop the deliveries
+                    LOG.exception("antnav/%s/%s: handler failed", self.robot_id, subkey)
+
+        thread = threading.Thread(target=run, name=f"antnav-zenoh-{subkey}", daemon=True)
+        thread.start()
+        self._dispatchers.append(thread)
 
     def liveliness_token(self, subkey: str = "alive") -> zenoh.LivelinessToken:
         """Presence of this robot's loop: viewers see it vanish at once on loopback when the loop ends."""
@@ -220,6 +267,11 @@ class Bus:
                 entity.undeclare()
         self._entities.clear()
         self._publishers.clear()
+        self._listeners.clear()
+        for thread in self._dispatchers:
+            if thread is not threading.current_thread():
+                thread.join(DISPATCH_JOIN_TIMEOUT)
+        self._dispatchers.clear()
         self.session.close()
 
     def __enter__(self) -> Bus:
