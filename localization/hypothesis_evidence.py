@@ -67,6 +67,10 @@ class HypothesisEvidence:
             raise ValueError(f"need one mass per hypothesis ({self.count}), got shape {masses.shape}")
         self._current = _log_masses(masses)
 
+    def withdraw_current(self) -> None:
+        """The current path no longer looks like boundary: what it said before is not evidence either."""
+        self._current = np.zeros(self.count + 1)
+
     def new_path(self) -> None:
         """The path starts over: what the last one said is kept, the next one is independent of it."""
         self._committed = self._committed + self._current

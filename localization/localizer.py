@@ -635,7 +635,7 @@ class Localizer:
         is extrapolated by odometry through the turn, a few decimetres off along the edge."""
         match = navigator.match(path)
         self.match = match
-        self._weigh_hypotheses(navigator, path, match)
+        weighed = self._weigh_hypotheses(navigator, path, match)
         if match.status != MatchStatus.MATCHED:
             if match.status != MatchStatus.TOO_SHORT and self._episode == self._confirmed_episode:
                 # The path that confirmed the filter, grown longer, no longer makes land navigation sure of the
@@ -645,7 +645,10 @@ class Localizer:
                 # without saying anything against the filter (withdrawing then cost kidnapped runs their
                 # relocalization within 600 s).
                 self._confirmed = False
-            if not self._confirmed and self._hypothesis_decided():
+            # Several contacts' paths together may be sure where none alone is; never on evidence this
+            # comparison did not renew, nor while land navigation disputes the filter's pose.
+            undisputed = self._far_since == math.inf
+            if weighed and undisputed and not self._confirmed and self._hypothesis_decided():
                 self._confirmed = True
                 self._confirmed_episode = self._episode
                 if self._first_estimate_pending():
@@ -688,18 +691,20 @@ class Localizer:
         if self.phase == Phase.LOCALIZED and self.config.odometry.learn and compare_pose:
             self._learn_calibration(navigator, ring, arc)
 
-    def _weigh_hypotheses(self, navigator: PlaceMatcher, path: NDArray[np.float64], match: PlaceMatch) -> None:
+    def _weigh_hypotheses(self, navigator: PlaceMatcher, path: NDArray[np.float64], match: PlaceMatch) -> bool:
         """The path's posterior mass at the place each of the seed's hypotheses has come to (see
-        localization.hypothesis_evidence). Only a path that looks like boundary says anything (the noise model
-        behind the posterior holds only there). The filter's own hypothesis gets the mass within
-        place_radius of its place, as the cross-check counts it; a rival, carried by a motion fitted on
-        another place, twice that."""
+        localization.hypothesis_evidence); True if the comparison said something. Only a path that looks like
+        boundary does (the noise model behind the posterior holds only there); one that no longer does
+        withdraws what its shorter self said (a kidnap or a slip has broken it). The filter's own hypothesis
+        gets the mass within place_radius of its place, as the cross-check counts it; a rival, carried by a
+        motion fitted on another place, twice that."""
         evidence = self._hypothesis_evidence
+        if evidence is None:
+            return False
         best = match.best
-        if evidence is None or best is None or not match.probability:
-            return
-        if best.cost > self.config.places.max_cost_rate * match.path_length:
-            return
+        if best is None or not match.probability or best.cost > self.config.places.max_cost_rate * match.path_length:
+            evidence.withdraw_current()
+            return False
         own = int(np.argmax(self.filter.hypothesis_weights(evidence.count)))
         poses = evidence.carried(own, self.filter.estimate()[0])
         after = path_length_after(self.trace, path)
@@ -709,6 +714,7 @@ class Localizer:
             ring, arc = navigator.place_of(sensor_points(pose, self.trace_offset))
             masses.append(navigator.mass_near(match, ring, arc - after, radius if index == own else 2.0 * radius))
         evidence.observe(np.array(masses))
+        return True
 
     def _hypothesis_decided(self) -> bool:
         """Do the paths since the seeding, together, make land navigation sure of the filter's hypothesis?"""

@@ -82,10 +82,12 @@ class PosteriorNavigator:
 
     def __init__(self) -> None:
         self.masses = (0.6, 0.4)
+        self.cost = 0.0  # of the best fit (rad^2 m): above 0.02 per metre the path is no boundary
 
     def match(self, path: np.ndarray) -> PlaceMatch:
         places = tuple(
-            Place(ring=0, arc=ARCS[i], probability=m, drift=0.0, scale=0.0, cost=0.0) for i, m in enumerate(self.masses)
+            Place(ring=0, arc=ARCS[i], probability=m, drift=0.0, scale=0.0, cost=self.cost)
+            for i, m in enumerate(self.masses)
         )
         cells = np.zeros(240)  # 24 m of ring in 0.1 m cells
         for i, mass in enumerate(self.masses):
@@ -143,4 +145,30 @@ def test_a_second_contact_that_favours_the_rival_confirms_nothing():
     loc, navigator = _seeded_localizer()
     loc._forget_path()
     _compare(loc, navigator, (0.05, 0.95))
+    assert not loc._confirmed
+
+
+def test_a_path_that_stops_looking_like_boundary_takes_back_what_it_said():
+    """A filter seeded from a unique match whose path, grown, fits nowhere (create2 after a kidnap): the
+    confirmation is withdrawn and the seed's evidence with it (kept, it re-confirmed the filter at once and
+    it was declared 8.8 m off)."""
+    loc, navigator = _seeded_localizer()
+    place = Place(ring=0, arc=ARCS[0], probability=1.0, drift=0.0, scale=0.0, cost=0.0)
+    loc._seed([POSES[0]], confirmed=True, detail="one place", places=(place,))
+    assert loc._confirmed
+    navigator.cost = 1.0  # 0.2 per metre of the 5 m path
+    _compare(loc, navigator, (1.0,))
+    assert not loc._confirmed
+    navigator.cost = 0.0
+    _compare(loc, navigator, (1.0,))  # the same path's own evidence: as sure as a unique match, no surer
+    assert loc._confirmed
+
+
+def test_a_pending_pose_disagreement_holds_the_confirmation_back():
+    """Land navigation sure of the filter's place but far from its pose, waiting to see whether that persists
+    (create2 paper-map-1 after a kidnap: confirmed on a look-alike 6.5 m off while it waited)."""
+    loc, navigator = _seeded_localizer()
+    loc._forget_path()
+    loc._far_since = 0.0  # a disagreement seen at arc 0, not yet persisted
+    _compare(loc, navigator, (0.95, 0.0))
     assert not loc._confirmed
