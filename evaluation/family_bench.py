@@ -71,14 +71,23 @@ def family_row(
     return row
 
 
-_ANALYSIS_KEYS = ("ambiguous", "information_floor", "expected_time_to_localize", "time_over_expected")
+_ANALYSIS_KEYS = (
+    "ambiguous",
+    "ambiguous_outer",
+    "information_floor",
+    "expected_time_to_localize",
+    "time_over_expected",
+)
 
 
 def _analysis_facts(member: FamilyMember, row: dict[str, Any]) -> dict[str, Any]:
     """What `antnav maps --analyze` says of the map, and the measured time against it.
 
     ``ambiguous``: places no lap of boundary tells apart, exact twins of a symmetric shape or near ones (a
-    pond whose halves differ by less than a decision needs). ``time_over_expected``: the median time to
+    pond whose halves differ by less than a decision needs). ``ambiguous_outer``: some of those places lie on
+    the outer boundary, so the map itself has twins; a bed that looks the same all round does not make the
+    map ambiguous (a robot that meets it leaves it for the outer boundary and localizes there: garden_edge
+    1.00 success). ``time_over_expected``: the median time to
     localized over the analysis' expected time (the information floor at the follower's speed, plus the
     contact and the filter's convergence), issue 11's "within 2x of the floor"; None where nothing localized
     or the place is never unique.
@@ -89,6 +98,7 @@ def _analysis_facts(member: FamilyMember, row: dict[str, Any]) -> dict[str, Any]
     ratio = measured / expected if expected and math.isfinite(measured) else None
     return {
         "ambiguous": report["ambiguous"],
+        "ambiguous_outer": any(0 in (p["place"]["ring"], p["looks_like"]["ring"]) for p in report["ambiguous_places"]),
         "information_floor": report["information_floor"],
         "expected_time_to_localize": report["expected_time_to_localize"],
         "time_over_expected": round(ratio, 3) if ratio is not None else None,
@@ -154,8 +164,9 @@ _RATES = ("success_rate", "false_confident_rate", "timeout_rate", "ambiguous_rat
 
 
 def _twinned(row: dict[str, Any]) -> bool:
-    """Has the map places that look the same (symmetric by construction, or by the analysis)?"""
-    return bool(row["symmetric"] or row["ambiguous"])
+    """Has the map places that look the same (symmetric by construction, or on its outer boundary by the
+    analysis)?"""
+    return bool(row["symmetric"] or row["ambiguous_outer"])
 
 
 def _meets(row: dict[str, Any]) -> bool:

@@ -322,6 +322,17 @@ def test_family_rows_say_how_far_the_time_to_localized_is_from_the_information_f
     assert totals["unique"]["maps_within_2x_expected_time"] == int(row["time_over_expected"] <= 2.0)
 
 
+def test_a_bed_that_looks_the_same_all_round_leaves_the_map_unique():
+    """garden_edge's beds are ambiguous on their own (the analysis finds their places alike), but a robot that
+    meets one leaves it and localizes on the outer boundary: the bench pools the map with the unique ones,
+    whose target is success, and the pond, whose outer boundary is nearly symmetric, with the twinned."""
+    rows = {n: family_row(member(n), [], method="antnav", noise=0.1, seed=0) for n in ("garden_edge-0", "curved-0")}
+    assert rows["garden_edge-0"]["ambiguous"] and not rows["garden_edge-0"]["ambiguous_outer"]
+    assert rows["curved-0"]["ambiguous"] and rows["curved-0"]["ambiguous_outer"]
+    totals = family_totals(list(rows.values()))
+    assert totals["unique"]["maps"] == 1 and totals["symmetric"]["maps"] == 1
+
+
 def test_a_rectangle_is_reported_ambiguous_and_the_bench_counts_it():
     """Issue 11's target for a symmetric map is "reported ambiguous" without false confidence: the bench
     counts the runs whose localizer said that its places look the same."""
