@@ -153,8 +153,12 @@ class _Comparison:
         self._pending: tuple[dict[str, Any], dict[str, Any]] | None = None  # (input, outputs) awaiting its state
 
     def stepped(self, message: dict[str, Any], outputs: dict[str, Any], localizer: Any) -> None:
-        self.finish(localizer)
         tick = int(message["tick"])
+        if tick > self._expected_tick and self._pending is not None:
+            # The step before the gap kept its input but its state lay in the lost region (a damaged chunk that
+            # begins between the two): nothing to compare it with.
+            self.uncompared += 1
+        self.finish(localizer)
         if tick > self._expected_tick:
             self.lost += tick - self._expected_tick
         self._expected_tick = tick + 1

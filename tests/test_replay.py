@@ -258,3 +258,24 @@ def test_sigkill_a_recording_process_and_replay_what_is_on_disk(tmp_path, capsys
     # Flushed about every second: what the process reported 1.5 s before the kill is on disk.
     safe = max((robot for wall, robot in progress if wall < killed - 1.5), default=0)
     assert out["ticks"] * 0.05 >= safe
+
+
+def test_a_step_whose_state_was_lost_with_the_next_ticks_is_uncompared_not_missing():
+    """A damaged region that begins between a tick's input and its state takes the state and the next ticks:
+    that tick counts as uncompared, so the replay says "damaged" (3), not "not reproduced" (1)."""
+    from antnav.hil.replay import _Comparison
+
+    comparison = _Comparison(None)
+    outputs = {"phase": "follow"}
+
+    def step(tick: int) -> dict:
+        return {"tick": tick, "robot_time": 0.05 * tick, "floor": True}
+
+    comparison.stepped(step(0), outputs, None)
+    comparison.recorded({**step(0), "phase": "follow"}, None)
+    comparison.stepped(step(1), outputs, None)  # its state lies in the damaged region ...
+    comparison.stepped(step(5), outputs, None)  # ... with ticks 2-4
+    comparison.recorded({**step(5), "phase": "follow"}, None)
+    comparison.finish(None)
+    assert (comparison.ticks, comparison.compared, comparison.lost) == (3, 1, 3)
+    assert comparison.ticks - comparison.compared - comparison.uncompared == 0
