@@ -705,7 +705,7 @@ class Localizer:
         if best is None or not match.probability or best.cost > self.config.places.max_cost_rate * match.path_length:
             evidence.withdraw_current()
             return False
-        own = int(np.argmax(self.filter.hypothesis_weights(evidence.count)))
+        own = self._own_hypothesis(evidence)
         poses = evidence.carried(own, self.filter.estimate()[0])
         after = path_length_after(self.trace, path)
         radius = self.config.places.place_radius
@@ -716,12 +716,16 @@ class Localizer:
         evidence.observe(np.array(masses))
         return True
 
+    def _own_hypothesis(self, evidence: HypothesisEvidence) -> int:
+        """The seed's hypothesis most of the filter's weight descends from."""
+        return int(np.argmax(self.filter.hypothesis_weights(evidence.count)))
+
     def _hypothesis_decided(self) -> bool:
         """Do the paths since the seeding, together, make land navigation sure of the filter's hypothesis?"""
         evidence = self._hypothesis_evidence
         if evidence is None:
             return False
-        own = int(np.argmax(self.filter.hypothesis_weights(evidence.count)))
+        own = self._own_hypothesis(evidence)
         return bool(evidence.shares()[own] >= self.config.places.decide_probability)
 
     def _learn_calibration(self, navigator: PlaceMatcher, ring_index: int, arc: float) -> None:
