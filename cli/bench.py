@@ -176,6 +176,12 @@ backend_options = settings_options(
     help="Keep running and scoring for this many robot seconds after the first localized (also past "
     "--timeout); adds a tracking object: time fractions declared localized and right / wrong.",
 )
+@click.option(
+    "--per-run",
+    is_flag=True,
+    help="Add a per_run list to the JSON: each run's index, outcome (success, false_confident, timeout), "
+    "time and errors at the first localized, first estimate and divergences, to pick runs to trace.",
+)
 @json_option
 def localization_command(
     boundary: BoundaryMap,
@@ -198,6 +204,7 @@ def localization_command(
     backend: Settings,
     kidnap: float | None,
     track: float | None,
+    per_run: bool,
     as_json: bool,
 ) -> None:
     """Independent simulated localizations from random start poses.
@@ -211,6 +218,7 @@ def localization_command(
     from antnav.evaluation.bench import (
         LocalizationRun,
         localization_run,
+        per_run_rows,
         summarize_calibration,
         summarize_localization,
         summarize_work,
@@ -269,6 +277,8 @@ def localization_command(
         calibration = summarize_calibration(mine)
         if calibration is not None:
             summary["odometry_calibration"] = calibration
+        if per_run:
+            summary["per_run"] = per_run_rows(mine)
         summaries.append(summary)
         if plot_dir is not None:
             _plot_localization(boundary, specs[k * runs], mine, plot_dir, work > 0.0)

@@ -532,6 +532,33 @@ def summarize_localization(
     }
 
 
+def outcome(result: LocalizationResult) -> str:
+    """``success``, ``false_confident`` (localized outside the success bounds) or ``timeout``."""
+    if not result.localized:
+        return "timeout"
+    return "success" if result.success else "false_confident"
+
+
+def per_run_rows(results: Sequence[LocalizationResult]) -> list[dict[str, Any]]:
+    """One row per run, in run order (``--per-run``): the rates say how often, these say which runs to trace
+    (a run is reproduced by its index and the bench's seed). Errors and times are NaN (null in the JSON) where a run
+    has none."""
+    return [
+        {
+            "index": r.index,
+            "outcome": outcome(r),
+            "localized_time": r.localized_time,
+            "pos_err": r.pos_err,
+            "heading_err": r.heading_err,
+            "first_estimate_time": r.first_time,
+            "first_estimate_pos_err": r.first_pos_err,
+            "divergences": r.divergences,
+            "ambiguous": r.ambiguous,
+        }
+        for r in results
+    ]
+
+
 def summarize_work(results: Sequence[LocalizationResult]) -> dict[str, Any]:
     """How the error grows away from the boundary and recovers on it (bench ``--work``).
 

@@ -49,6 +49,26 @@ def test_json_object_has_exactly_the_issue_fields(bench):
     assert doc["compute"]["step_us_median"] > 0 and doc["compute"]["realtime_factor"] > 1
 
 
+def test_per_run_rows_name_each_run_and_agree_with_the_rates(bench):
+    """--per-run lists the runs in order with their outcome; the rates are those outcomes counted, and the
+    rows come from the same runs as the summary (the mean error is the rows' mean). A run that timed out
+    has no time or error (null). Without the flag there is no list (the exact field set above)."""
+    for timeout in ("1200", "150"):  # seed 5's two runs localize in 1200 s, in 150 s neither does
+        doc = bench("--processes", "1", "--per-run", "--timeout", timeout)
+        rows = doc["per_run"]
+        assert [row["index"] for row in rows] == [0, 1]
+        outcomes = [row["outcome"] for row in rows]
+        assert set(outcomes) <= {"success", "false_confident", "timeout"}
+        counted = {name: outcomes.count(name) / 2 for name in ("success", "false_confident", "timeout")}
+        assert (doc["success_rate"], doc["false_confident_rate"], doc["timeout_rate"]) == tuple(counted.values())
+        for row in rows:
+            assert (row["localized_time"] is None) == (row["pos_err"] is None) == (row["outcome"] == "timeout")
+        localized = [row["pos_err"] for row in rows if row["outcome"] != "timeout"]
+        if localized:
+            assert doc["localized"]["pos_err_mean"] == pytest.approx(sum(localized) / len(localized))
+        assert outcomes == (["success", "success"] if timeout == "1200" else ["timeout", "timeout"])
+
+
 def test_results_do_not_depend_on_the_number_of_processes(bench):
     one = bench("--processes", "1")
     two = bench("--processes", "2")
