@@ -757,6 +757,13 @@ def _progress_line(line: dict[str, Any]) -> None:
     "every seed runs once per mode.",
 )
 @world_options
+@click.option(
+    "--keep-failed",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Keep the MCAP log and the mock's truth of every run that does not end localized within the success "
+    "bounds in this folder (MAP-seedN-MODE.mcap, .truth.jsonl), for `antnav replay` [logs are deleted].",
+)
 def loop_command(
     map_name: str,
     speed: float,
@@ -767,6 +774,7 @@ def loop_command(
     mock: str,
     foxglove: list[str],
     world: WorldProfile,
+    keep_failed: Path | None,
 ) -> None:
     """The onboard loop through the real serial path (the mock on a pseudo-terminal, the serial driver, the
     localizer, Zenoh and MCAP as `antnav run` has them): overruns, tick jitter, compute per tick, wall time
@@ -774,7 +782,17 @@ def loop_command(
     from antnav.evaluation.loop_bench import loop_bench
 
     summary = loop_bench(
-        map_name, speed, seeds, timeout, until, not no_record, mock, foxglove, world, progress=_progress_line
+        map_name,
+        speed,
+        seeds,
+        timeout,
+        until,
+        not no_record,
+        mock,
+        foxglove,
+        world,
+        progress=_progress_line,
+        keep_failed=keep_failed,
     )
     click.echo(json.dumps(summary))
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -153,11 +154,16 @@ def bench_once(
     mock: str,
     foxglove: str = "off",
     world: WorldProfile = PAPER,
+    keep_failed: Path | None = None,
 ) -> dict[str, Any]:
-    """One session; ``until`` 'localized' or 'forever' (then it runs for ``timeout`` robot seconds)."""
+    """One session; ``until`` 'localized' or 'forever' (then it runs for ``timeout`` robot seconds). With
+    ``keep_failed``, a run that did not end localized within the success bounds leaves its MCAP log and the
+    mock's truth there (see :func:`keep_logs`): the serial path is not bit-reproducible, so a failure seen
+    once is traced from its own log or not at all."""
     from antnav.driver.create2 import Create2
 
     boundary = load_map(map_name)
+    report: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
         options = RunOptions(
             boundary=boundary,
@@ -183,23 +189,46 @@ def bench_once(
             except RobotError as exc:  # a safety stop ends this run (wheels stopped), not the bench
                 stopped = {"localized": False, "wall_s": round(time.monotonic() - started, 2), "safety_stop": str(exc)}
                 run = {"map": map_name, "speed": speed, "seed": seed, "mock": mock, "foxglove": foxglove}
-                return {**run, "world": world.name, **stopped}
-            wall = time.monotonic() - started
-        # After the mock stopped: its last truth lines are flushed and tailed.
-        last = result.last
-        _, truth = track.of(last.robot_time, last.wall_time) if last else track.at(time.monotonic())
-        _, truth_by_wall = track.at(last.wall_time if last else time.monotonic())
-    report = {"map": map_name, "speed": speed, "seed": seed, "mock": mock, "foxglove": foxglove, "world": world.name}
-    report["localized"] = result.localized
-    report["wall_s"] = round(wall, 2)
-    report["robot_time"] = result.last.robot_time if result.last else 0.0
-    report.update(result.stats.summary())
-    err = errors(result, np.asarray(truth))
-    report["pos_err"], report["heading_err"] = err["pos_err"], err["heading_err"]
-    # What pairing by reception time alone (before stream times) called the error: the difference is how
-    # late the laptop read the final sample, times how fast the robot moved.
-    report["pos_err_by_wall_time"] = errors(result, np.asarray(truth_by_wall))["pos_err"]
-    return {**report, **client_report}
+                report = {**run, "world": world.name, **stopped}
+            else:
+                wall = time.monotonic() - started
+        if "safety_stop" not in report:
+            # After the mock stopped: its last truth lines are flushed and tailed.
+            last = result.last
+            _, truth = track.of(last.robot_time, last.wall_time) if last else track.at(time.monotonic())
+            _, truth_by_wall = track.at(last.wall_time if last else time.monotonic())
+            report = {"map": map_name, "speed": speed, "seed": seed, "mock": mock, "foxglove": foxglove}
+            report |= {"world": world.name, "localized": result.localized, "wall_s": round(wall, 2)}
+            report["robot_time"] = result.last.robot_time if result.last else 0.0
+            report.update(result.stats.summary())
+            err = errors(result, np.asarray(truth))
+            report["pos_err"], report["heading_err"] = err["pos_err"], err["heading_err"]
+            # What pairing by reception time alone (before stream times) called the error: the difference is
+            # how late the laptop read the final sample, times how fast the robot moved.
+            report["pos_err_by_wall_time"] = errors(result, np.asarray(truth_by_wall))["pos_err"]
+            report |= client_report
+        if keep_failed is not None and not succeeded(report):
+            report["kept"] = keep_logs(Path(tmp), keep_failed, f"{boundary.name}-seed{seed}-{foxglove}")
+    return report
+
+
+def succeeded(run: dict[str, Any]) -> bool:
+    """Did the run end localized within the bench's success bounds (no safety stop, no timeout)?"""
+    return bool(run["localized"]) and within_bounds(run["pos_err"], run["heading_err"])
+
+
+def keep_logs(folder: Path, into: Path, stem: str) -> list[str]:
+    """Copy a run's MCAP log (``bench.mcap``) and the mock's truth (``truth.jsonl``) from its temporary
+    ``folder`` to ``into`` as STEM.mcap and STEM.truth.jsonl; the paths copied (a run without the recorder,
+    or with the mock in-process, has no log or truth file)."""
+    into.mkdir(parents=True, exist_ok=True)
+    kept = []
+    for name, suffix in (("bench.mcap", ".mcap"), ("truth.jsonl", ".truth.jsonl")):
+        if (folder / name).exists():
+            target = into / f"{stem}{suffix}"
+            shutil.copyfile(folder / name, target)
+            kept.append(str(target))
+    return kept
 
 
 #: A process that does nothing but sleep 15 ms at a time and reports how late it woke: the floor that the
@@ -247,7 +276,7 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return {
         "runs": len(runs),
         "localized": sum(r["localized"] for r in runs),
-        "false_confident": sum(r["localized"] and not within_bounds(r["pos_err"], r["heading_err"]) for r in runs),
+        "false_confident": sum(r["localized"] and not succeeded(r) for r in runs),
         "safety_stops": sum("safety_stop" in r for r in runs),
         "overruns_total": sum(r.get("overruns") or 0 for r in runs),
         "overruns_median": median("overruns"),
@@ -276,13 +305,14 @@ def loop_bench(
     foxglove: list[str],
     world: WorldProfile,
     progress: Callable[[dict[str, Any]], None] = lambda run: None,
+    keep_failed: Path | None = None,
 ) -> dict[str, Any]:
     """Every seed 0..``seeds``-1 once per Foxglove mode, interleaved; the summary (``progress`` gets each run)."""
     runs: dict[str, list[dict[str, Any]]] = {mode: [] for mode in foxglove}
     with machine_timer_lateness() as machine:
         for seed in range(seeds):
             for mode in foxglove:
-                run = bench_once(map_name, speed, seed, timeout, until, record, mock, mode, world)
+                run = bench_once(map_name, speed, seed, timeout, until, record, mock, mode, world, keep_failed)
                 progress(run)
                 runs[mode].append(run)
     summary: dict[str, Any] = {"map": map_name, "speed": speed, "mock": mock}

@@ -471,3 +471,28 @@ def test_loop_bench_summary_counts_a_safety_stop_as_a_run_that_did_not_localize(
     summary = summarize([localized, stopped])
     assert (summary["runs"], summary["localized"], summary["false_confident"]) == (2, 1, 0)
     assert (summary["safety_stops"], summary["overruns_total"], summary["wall_s_max"]) == (1, 3, 30.0)
+
+
+def test_loop_bench_keeps_the_log_and_truth_of_a_run_that_failed_and_the_log_replays(tmp_path):
+    """A run stopped before it could localize (30 robot seconds) is a failure: its MCAP log and the mock's
+    truth outlive the run's temporary folder, and the log reproduces its recorded estimates."""
+    from antnav.cli.main import main
+    from antnav.evaluation.loop_bench import bench_once, succeeded
+
+    kept = tmp_path / "kept"
+    run = bench_once("paper-map-1", 20.0, 3, 30.0, "localized", True, "process", keep_failed=kept)
+    assert not run["localized"] and not succeeded(run)
+    log, truth = kept / "paper-map-1-seed3-off.mcap", kept / "paper-map-1-seed3-off.truth.jsonl"
+    assert run["kept"] == [str(log), str(truth)]
+    lines = [json.loads(line) for line in truth.read_text().splitlines()]
+    assert lines and lines[-1]["robot_time"] >= 25.0  # the whole run's truth, flushed when the mock stopped
+    assert main(["replay", str(log)]) == 0  # exit 0: reproduced
+
+
+def test_loop_bench_success_is_localized_within_the_bounds():
+    from antnav.evaluation.loop_bench import succeeded
+
+    assert succeeded({"localized": True, "pos_err": 0.05, "heading_err": 0.01})
+    assert not succeeded({"localized": True, "pos_err": 0.5, "heading_err": 0.01})  # false-confident
+    assert not succeeded({"localized": False, "pos_err": None, "heading_err": None})
+    assert not succeeded({"localized": False, "wall_s": 3.0, "safety_stop": "safety stop: the robot left Full mode"})
