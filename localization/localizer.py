@@ -780,9 +780,14 @@ class Localizer:
         if searching:
             confirmed = self._confirmed or not cfg.cross_check
             searched_enough = self.time - self._seeded_at >= cfg.min_search_time - 1e-9
-            # Evidence that pins the position along the boundary: a corner since seeding (and since land
-            # navigation last put the robot elsewhere along it), or land navigation agreeing just now.
-            pinned = self._after_corner(max(self._seeded_at, self._disagreed_at)) or self._agreed_recently()
+            # Evidence that pins the position along the boundary: a corner since seeding, or land navigation
+            # agreeing just now. Once land navigation has put the robot elsewhere than the filter since the
+            # seeding, only its agreement settles it: a corner passed later need not have set the filter right
+            # (loop bench, create2, seed 13: 0.25 m / 0.36 rad off after a corner that land navigation
+            # disputed, the boundary then lost, and the new contact's first corner, on a path too short for
+            # land navigation to compare, declared it 0.42 m off).
+            disputed = self._disagreed_at > self._seeded_at
+            pinned = self._agreed_recently() or (not disputed and self._after_corner(self._seeded_at))
             if settled and confirmed and searched_enough and pinned and undisputed:
                 self._set_phase(Phase.LOCALIZED, "localized")
                 self._boundary_since = self.time

@@ -158,3 +158,21 @@ def test_a_disagreement_waiting_to_persist_holds_the_declaration_back():
     loc._cross_check(StubNavigator(MatchStatus.MATCHED, POSE), path, compare_pose=True)
     loc.time += 1.0
     assert _declares(loc) and _reseeds(loc) == 0
+
+
+def test_after_land_navigation_disputed_the_pose_a_later_corner_does_not_settle_it():
+    """A pose land navigation put 0.2 m from the filter's (too close to reseed, too far to confirm) stays
+    disputed until land navigation agrees: a corner passed later, on a new contact's path too short to
+    compare, does not declare the filter localized (loop bench, create2, seed 13: declared 0.42 m off)."""
+    loc = _localizer(Phase.SYSTEMATIC_SEARCH)
+    loc._confirmed = True
+    path = np.zeros((3, 2))
+    loc._cross_check(StubNavigator(MatchStatus.MATCHED, POSE + np.array([0.2, 0.0, 0.0])), path, compare_pose=True)
+    loc.time += 1.0
+    loc._episode += 1  # the boundary lost and found again: the new path is too short to compare
+    loc._cross_check(StubNavigator(MatchStatus.TOO_SHORT, POSE), path, compare_pose=True)
+    loc.time += 1.0
+    assert _reseeds(loc) == 0 and not _declares(loc)  # _declares passes a corner after the dispute
+    loc._cross_check(StubNavigator(MatchStatus.MATCHED, POSE), path, compare_pose=True)
+    loc.time += 1.0
+    assert _declares(loc) and _reseeds(loc) == 0
