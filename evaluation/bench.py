@@ -480,6 +480,13 @@ def _mean_std(values: Iterable[float]) -> tuple[float, float]:
     return float(v.mean()), float(v.std())
 
 
+def outcome(result: LocalizationResult) -> str:
+    """``success``, ``false_confident`` (localized outside the success bounds) or ``timeout``."""
+    if not result.localized:
+        return "timeout"
+    return "success" if result.success else "false_confident"
+
+
 def summarize_localization(
     results: Sequence[LocalizationResult], *, map_name: str, method: str, noise: float, seed: int
 ) -> dict[str, Any]:
@@ -490,6 +497,7 @@ def summarize_localization(
     wall time of whole runs (world, odometry and localizer), per process.
     """
     n = len(results)
+    outcomes = [outcome(r) for r in results]
     localized = [r for r in results if r.localized]
     first = [r for r in results if not math.isnan(r.first_time)]
     steps = np.concatenate([r.step_us for r in results]) if results else np.zeros(0)
@@ -505,9 +513,9 @@ def summarize_localization(
         "runs": n,
         "noise": noise,
         "seed": seed,
-        "success_rate": sum(r.success for r in results) / n if n else math.nan,
-        "false_confident_rate": sum(r.localized and not r.success for r in results) / n if n else math.nan,
-        "timeout_rate": sum(not r.localized for r in results) / n if n else math.nan,
+        "success_rate": outcomes.count("success") / n if n else math.nan,
+        "false_confident_rate": outcomes.count("false_confident") / n if n else math.nan,
+        "timeout_rate": outcomes.count("timeout") / n if n else math.nan,
         "ambiguous_rate": sum(r.ambiguous for r in results) / n if n else math.nan,
         "first_estimate": {
             "pos_err_mean": first_pos,
@@ -530,13 +538,6 @@ def summarize_localization(
             "realtime_factor": sum(r.robot_time for r in results) / wall if wall > 0 else math.nan,
         },
     }
-
-
-def outcome(result: LocalizationResult) -> str:
-    """``success``, ``false_confident`` (localized outside the success bounds) or ``timeout``."""
-    if not result.localized:
-        return "timeout"
-    return "success" if result.success else "false_confident"
 
 
 def per_run_rows(results: Sequence[LocalizationResult]) -> list[dict[str, Any]]:

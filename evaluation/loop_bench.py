@@ -163,7 +163,7 @@ def bench_once(
     from antnav.driver.create2 import Create2
 
     boundary = load_map(map_name)
-    report: dict[str, Any] = {}
+    run = {"map": map_name, "speed": speed, "seed": seed, "mock": mock, "foxglove": foxglove, "world": world.name}
     with tempfile.TemporaryDirectory() as tmp:
         options = RunOptions(
             boundary=boundary,
@@ -178,6 +178,7 @@ def bench_once(
             serving = mock_process(map_name, speed, seed, Path(tmp) / "truth.jsonl", world)
         else:
             serving = mock_in_process(map_name, speed, seed, world)
+        stopped: dict[str, Any] | None = None
         with (
             foxglove_live(foxglove, boundary) as (live, client_report),
             serving as (port, track),
@@ -188,27 +189,28 @@ def bench_once(
                 result = execute(robot, options, backend=f"mock-pty-{mock}", truth=track.at, live=live)
             except RobotError as exc:  # a safety stop ends this run (wheels stopped), not the bench
                 stopped = {"localized": False, "wall_s": round(time.monotonic() - started, 2), "safety_stop": str(exc)}
-                run = {"map": map_name, "speed": speed, "seed": seed, "mock": mock, "foxglove": foxglove}
-                report = {**run, "world": world.name, **stopped}
-            else:
-                wall = time.monotonic() - started
-        if "safety_stop" not in report:
-            # After the mock stopped: its last truth lines are flushed and tailed.
-            last = result.last
-            _, truth = track.of(last.robot_time, last.wall_time) if last else track.at(time.monotonic())
-            _, truth_by_wall = track.at(last.wall_time if last else time.monotonic())
-            report = {"map": map_name, "speed": speed, "seed": seed, "mock": mock, "foxglove": foxglove}
-            report |= {"world": world.name, "localized": result.localized, "wall_s": round(wall, 2)}
-            report["robot_time"] = result.last.robot_time if result.last else 0.0
-            report.update(result.stats.summary())
-            err = errors(result, np.asarray(truth))
-            report["pos_err"], report["heading_err"] = err["pos_err"], err["heading_err"]
-            # What pairing by reception time alone (before stream times) called the error: the difference is
-            # how late the laptop read the final sample, times how fast the robot moved.
-            report["pos_err_by_wall_time"] = errors(result, np.asarray(truth_by_wall))["pos_err"]
-            report |= client_report
+            wall = time.monotonic() - started
+        # After the mock stopped: its last truth lines are flushed and tailed.
+        report = {**run, **stopped} if stopped else {**run, **_scored(result, track, wall), **client_report}
         if keep_failed is not None and not succeeded(report):
             report["kept"] = keep_logs(Path(tmp), keep_failed, f"{boundary.name}-seed{seed}-{foxglove}")
+    return report
+
+
+def _scored(result: Any, track: TruthTrack, wall: float) -> dict[str, Any]:
+    """A finished session's figures: localized, times, the loop's statistics and the errors against the
+    truth of the moment the final estimate's sample was sent (and, the older pairing, read)."""
+    last = result.last
+    _, truth = track.of(last.robot_time, last.wall_time) if last else track.at(time.monotonic())
+    _, truth_by_wall = track.at(last.wall_time if last else time.monotonic())
+    report: dict[str, Any] = {"localized": result.localized, "wall_s": round(wall, 2)}
+    report["robot_time"] = last.robot_time if last else 0.0
+    report.update(result.stats.summary())
+    err = errors(result, np.asarray(truth))
+    report["pos_err"], report["heading_err"] = err["pos_err"], err["heading_err"]
+    # What pairing by reception time alone (before stream times) called the error: the difference is how
+    # late the laptop read the final sample, times how fast the robot moved.
+    report["pos_err_by_wall_time"] = errors(result, np.asarray(truth_by_wall))["pos_err"]
     return report
 
 
