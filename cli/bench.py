@@ -549,7 +549,14 @@ def wall_follower_command(
     help="Skip members whose outer ring has more vertices (reported as skipped) [run all].",
 )
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Localizer parameter override.")
+@world_options
 @processes_option
+@click.option(
+    "--per-run",
+    is_flag=True,
+    help="Add a per_run list to each map's row, as bench localization's (which runs to trace), and the world's "
+    "values drawn per run.",
+)
 @json_option
 def family_command(
     kinds: list[str],
@@ -562,13 +569,16 @@ def family_command(
     timeout: float,
     max_vertices: int | None,
     overrides: tuple[str, ...],
+    world: WorldProfile,
     processes: int | None,
+    per_run: bool,
     as_json: bool,
 ) -> None:
     """The localization bench on every member of the map family (see `antnav maps --family`), one row per map.
 
-    Run i on every map uses the seeds of (--seed, i), as in `antnav bench localization`. A map the localizer
-    cannot start on (out of memory, refused) is reported with status "error" and the reason.
+    Run i on every map uses the seeds of (--seed, i), as in `antnav bench localization`, in the world
+    --world names (its draws per run are the same on every map). A map the localizer cannot start on (out of
+    memory, refused) is reported with status "error" and the reason.
     """
     from antnav.evaluation.family_bench import family_table, family_totals, run_family, runnable
     from antnav.localization.maps.family import family
@@ -585,15 +595,19 @@ def family_command(
             max_vertices=max_vertices,
             processes=processes,
             progress=bar.update,
+            per_run=per_run,
             timeout=timeout,
             overrides=overrides,
             sensor_offset=sensor_offset(sensor),
+            world=world,
         )
     totals = family_totals(rows)
     if as_json:
         doc = {"method": method, "runs": runs, "noise": noise, "seed": seed, "timeout": timeout, "sensor": sensor}
+        doc["world"] = {"name": world.name, "settings": world.as_dict}
         click.echo(json.dumps(json_safe({**doc, "maps": rows, "totals": totals})))
     else:
+        click.echo(f"world {world.name}")
         click.echo(family_table(rows, totals, runs))
 
 

@@ -20,6 +20,7 @@ from antnav.evaluation.bench import (
     LocalizationResult,
     LocalizationRun,
     localization_run,
+    per_run_rows,
     summarize_localization,
 )
 from antnav.evaluation.cluster import parallel_map
@@ -57,11 +58,15 @@ def family_row(
     noise: float,
     seed: int,
     skipped: str | None = None,
+    per_run: bool = False,
 ) -> dict[str, Any]:
-    """The bench's JSON object for one member plus its family facts, a status and the error if any."""
+    """The bench's JSON object for one member plus its family facts, a status and the error if any; with
+    ``per_run``, its runs' rows (as `antnav bench localization --per-run` gives them for the map alone)."""
     results = [o for o in outcomes if isinstance(o, LocalizationResult)]
     errors = [o for o in outcomes if isinstance(o, str)]
     row = summarize_localization(results, map_name=member.name, method=method, noise=noise, seed=seed)
+    if per_run:
+        row["per_run"] = per_run_rows(results)
     facts = member.metadata()
     row.update({k: facts[k] for k in ("kind", "circumference", "vertices", "outer_vertices", "holes")})
     row.update({"symmetric": member.symmetric, "symmetry_order": member.symmetry_order})
@@ -120,9 +125,11 @@ def run_family(
     max_vertices: int | None = None,
     processes: int | None = None,
     progress: Callable[[], None] | None = None,
+    per_run: bool = False,
     **run_fields: Any,
 ) -> list[dict[str, Any]]:
-    """All runs on all members (members with more than ``max_vertices`` outer vertices are skipped)."""
+    """All runs on all members (members with more than ``max_vertices`` outer vertices are skipped); the
+    ``run_fields`` (timeout, world, ...) are each LocalizationRun's."""
     chosen = runnable(members, max_vertices)
     specs = [spec for m in chosen for spec in family_runs(m, runs, method=method, noise=noise, seed=seed, **run_fields)]
     outcomes = parallel_map(guarded_localization_run, specs, processes, progress)
@@ -132,7 +139,10 @@ def run_family(
         skipped = (
             None if m.name in by_member else (f"{len(m.boundary.vertices)} vertices > --max-vertices {max_vertices}")
         )
-        rows.append(family_row(m, by_member.get(m.name, ()), method=method, noise=noise, seed=seed, skipped=skipped))
+        member_outcomes = by_member.get(m.name, ())
+        rows.append(
+            family_row(m, member_outcomes, method=method, noise=noise, seed=seed, skipped=skipped, per_run=per_run)
+        )
     return rows
 
 

@@ -305,6 +305,24 @@ def test_family_bench_rows_are_the_localization_bench_on_each_member(capsys):
     assert rows["symmetric-0"]["time_over_expected"] is None  # never localized: its places have twins
 
 
+def test_family_bench_runs_in_the_world_asked_for_and_lists_each_run(capsys):
+    """`--world create2` reaches every run (the rows equal bench localization's in that world, run for run)
+    and `--per-run` gives each row its runs, as bench localization's --per-run does for the map alone."""
+    paper = ["--runs", "2", "--timeout", "150", "--processes", "1", "--per-run", "--json"]
+    common = [*paper, "--world", "create2"]
+    assert main(["bench", "family", "--kinds", "u_shape", "--per-kind", "1", *common]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["world"]["name"] == "create2" and doc["world"]["settings"]["slip"] > 0.0
+    (row,) = doc["maps"]
+    assert main(["bench", "localization", "--map", "family:u_shape-0", *common]) == 0
+    alone = json.loads(capsys.readouterr().out)
+    assert alone["world"]["name"] == "create2"
+    assert [r["index"] for r in row["per_run"]] == [0, 1]
+    assert row["per_run"] == alone["per_run"]
+    assert main(["bench", "localization", "--map", "family:u_shape-0", *paper]) == 0
+    assert json.loads(capsys.readouterr().out)["per_run"] != row["per_run"]  # the paper world's are other runs
+
+
 def test_family_rows_say_how_far_the_time_to_localized_is_from_the_information_floor():
     """Issue 11's "within 2x of the information floor's driving time plus convergence", per map and counted
     in the totals."""
