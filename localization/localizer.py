@@ -210,6 +210,8 @@ class Localizer:
         self._confirmed_episode = 0  # ... of the path of this boundary contact (WallFollower.episode), ...
         #: ... or by the evidence the paths of several contacts gave the seed's hypotheses together.
         self._hypothesis_evidence: HypothesisEvidence | None = None
+        #: The place was confirmed over several contacts' paths, which says where the robot is, not its pose.
+        self._confirmed_over_contacts = False
         #: (time, land navigation's pose, odometry pose) of its last close agreement with the filter ...
         self._agreed: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
         self._disagreed_at = -math.inf  # ... and the last time it did not agree
@@ -620,6 +622,7 @@ class Localizer:
         self._hypothesis_evidence = HypothesisEvidence(poses, [p.probability for p in places]) if places else None
         self._confirmed = confirmed
         self._confirmed_episode = self._episode
+        self._confirmed_over_contacts = False
         self._far_since = math.inf
         self.filter_active = True
         self._seeded_at = self.time
@@ -650,10 +653,13 @@ class Localizer:
             undisputed = self._far_since == math.inf
             if weighed and undisputed and not self._confirmed and self._hypothesis_decided():
                 self._confirmed = True
+                self._confirmed_over_contacts = True
                 self._confirmed_episode = self._episode
                 if self._first_estimate_pending():
                     detail = "the seed's hypothesis, sure over several contacts' paths"
                     self._event("first_estimate", pose=self.filter.estimate()[0], detail=detail)
+            if weighed and compare_pose and self._confirmed_over_contacts:
+                self._compare_pose_at_filter_place(navigator, path, match)
             return
         best = match.places[0]
         detail = f"ring {best.ring} at {best.arc:.1f} m ({best.probability:.3f})"
@@ -682,6 +688,7 @@ class Localizer:
             return
         self._confirmed = True
         self._confirmed_episode = self._episode
+        self._confirmed_over_contacts = False
         if compare_pose and self._close(pose, mean):
             self._agreed = (self.time, pose, np.array(self._odom))
         elif compare_pose:
@@ -690,6 +697,25 @@ class Localizer:
         # explains the misalignment with a wrong turn scale.
         if self.phase == Phase.LOCALIZED and self.config.odometry.learn and compare_pose:
             self._learn_calibration(navigator, ring, arc)
+
+    def _compare_pose_at_filter_place(
+        self, navigator: PlaceMatcher, path: NDArray[np.float64], match: PlaceMatch
+    ) -> None:
+        """A place confirmed over several contacts says where along the boundary the robot is, not that the
+        filter's pose is right there (loop bench, create2, seed 15: 0.25-0.4 m off, declared 0.60 m off at
+        the next corner). Land navigation, not sure which of its places is the robot's, still fits a pose at
+        each; the one nearest the filter's agrees with it as a unique match's would, if that place's posterior
+        is narrower along the boundary than the agreement's own tolerance (confirm_distance): a fit that may
+        lie anywhere within 0.4 m along the edge agreed with a filter 0.45 m off (create2 paper-map-1 run 48;
+        on family corridor-0 the agreeing fits' spreads were 0.10-0.13 m)."""
+        if not match.places:
+            return
+        mean = self.filter.estimate()[0]
+        poses = self._place_poses(navigator, path, match)
+        nearest = int(np.argmin([math.dist(pose[:2], mean[:2]) for pose in poses]))
+        pinned = match.places[nearest].spread <= self.config.search.confirm_distance
+        if pinned and self._close(poses[nearest], mean):
+            self._agreed = (self.time, poses[nearest], np.array(self._odom))
 
     def _weigh_hypotheses(self, navigator: PlaceMatcher, path: NDArray[np.float64], match: PlaceMatch) -> bool:
         """The path's posterior mass at the place each of the seed's hypotheses has come to (see
@@ -786,7 +812,7 @@ class Localizer:
             # (loop bench, create2, seed 13: 0.25 m / 0.36 rad off after a corner that land navigation
             # disputed, the boundary then lost, and the new contact's first corner, on a path too short for
             # land navigation to compare, declared it 0.42 m off).
-            disputed = self._disagreed_at > self._seeded_at
+            disputed = self._disagreed_at > self._seeded_at or self._confirmed_over_contacts
             pinned = self._agreed_recently() or (not disputed and self._after_corner(self._seeded_at))
             if settled and confirmed and searched_enough and pinned and undisputed:
                 self._set_phase(Phase.LOCALIZED, "localized")

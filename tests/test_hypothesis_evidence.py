@@ -77,22 +77,28 @@ ARCS = {0: 3.0, 1: 15.0}  # their places' arcs on the ring
 
 
 class PosteriorNavigator:
-    """Land navigation that is never sure of one place: each comparison gives the posterior mass ``masses``
-    (one per hypothesis, at its place) and reports MULTIPLE."""
+    """Land navigation whose comparisons give the posterior mass ``masses`` (one per hypothesis, at its place)
+    and report ``status``: MULTIPLE (never sure of one place) unless a test makes it sure and fit ``pose``."""
 
     def __init__(self) -> None:
         self.masses = (0.6, 0.4)
         self.cost = 0.0  # of the best fit (rad^2 m): above 0.02 per metre the path is no boundary
+        self.status = MatchStatus.MULTIPLE
+        self.pose = POSES[0]
+        self.spread = 0.0  # of the posterior along the ring at each place (m)
 
     def match(self, path: np.ndarray) -> PlaceMatch:
         places = tuple(
-            Place(ring=0, arc=ARCS[i], probability=m, drift=0.0, scale=0.0, cost=self.cost)
+            Place(ring=0, arc=ARCS[i], probability=m, drift=0.0, scale=0.0, cost=self.cost, spread=self.spread)
             for i, m in enumerate(self.masses)
         )
         cells = np.zeros(240)  # 24 m of ring in 0.1 m cells
         for i, mass in enumerate(self.masses):
             cells[int(ARCS[i] / 0.1)] = mass
-        return PlaceMatch(MatchStatus.MULTIPLE, places, path_length=5.0, probability=(cells,))
+        return PlaceMatch(self.status, places, path_length=5.0, probability=(cells,))
+
+    def estimate(self, points, place, odom, trace):
+        return self.pose.copy(), np.eye(3)
 
     def place_of(self, point: np.ndarray) -> tuple[int, float]:
         return 0, ARCS[0] if point[1] < SIDE / 2 else ARCS[1]
@@ -101,11 +107,12 @@ class PosteriorNavigator:
         return float(match.probability[ring][round(arc / 0.1)])
 
 
-def _seeded_localizer() -> tuple[Localizer, PosteriorNavigator]:
+def _seeded_localizer(*overrides: str) -> tuple[Localizer, PosteriorNavigator]:
     """A localizer seeded from the two hypotheses (0.6 / 0.4), its filter converged on the first."""
     ring = [[0, 0], [SIDE, 0], [SIDE, SIDE], [0, SIDE], [0, 0]]
     boundary = map_from_geojson({"type": "Polygon", "coordinates": [ring]}, name="square")
-    loc = Localizer(boundary, make_config("antnav", ["odometry.learn=false"]), np.random.default_rng(0))
+    config = make_config("antnav", ["odometry.learn=false", *overrides])
+    loc = Localizer(boundary, config, np.random.default_rng(0))
     navigator = PosteriorNavigator()
     loc.navigator = navigator  # type: ignore[assignment]
     places = tuple(
@@ -172,3 +179,33 @@ def test_a_pending_pose_disagreement_holds_the_confirmation_back():
     loc._far_since = 0.0  # a disagreement seen at arc 0, not yet persisted
     _compare(loc, navigator, (0.95, 0.0))
     assert not loc._confirmed
+
+
+def test_a_place_confirmed_over_several_contacts_is_declared_only_on_a_pose_agreement():
+    """Several contacts' paths together say where along the boundary the robot is, not that the filter's pose
+    is right there: the corner that pins a filter seeded from a unique match does not declare it; land
+    navigation's pose at the filter's place, once it agrees, does, even where land navigation is not sure of
+    that place on the current path alone (loop bench, create2, seed 15: a filter 0.25-0.4 m off on paths
+    too short to compare, confirmed over several contacts, declared 0.60 m off at the next corner)."""
+    loc, navigator = _seeded_localizer("search.seed_sigma=0.02,0.02,0.01")  # a filter converged on its place
+    loc.time = 20.0  # searched long enough
+    loc._forget_path()  # a new contact
+    loc._trace.append((0.0, 0.0, 0.0))
+    _compare(loc, navigator, (0.95, 0.0))
+    assert loc._confirmed
+
+    def declares() -> bool:
+        loc.time += 1.0
+        loc._last_corner = loc.time  # a corner just passed
+        loc._converged_for = 60.0
+        loc._supervise_filter()
+        return loc.localized
+
+    assert not declares()
+    mean = loc.filter.estimate()[0]
+    # Land navigation's fit there: 0.3 m ahead; at the filter's pose but free to lie 0.4 m either way along
+    # the boundary (create2 paper-map-1 run 48); at it and pinned down.
+    for offset, spread, declared in ((0.3, 0.0, False), (0.0, 0.4, False), (0.0, 0.1, True)):
+        navigator.pose, navigator.spread = mean + np.array([offset, 0.0, 0.0]), spread
+        loc._cross_check(navigator, np.zeros((2, 2)), compare_pose=True)  # type: ignore[arg-type]
+        assert declares() == declared
