@@ -811,9 +811,10 @@ class Localizer:
             # seeding, only its agreement settles it: a corner passed later need not have set the filter right
             # (loop bench, create2, seed 13: 0.25 m / 0.36 rad off after a corner that land navigation
             # disputed, the boundary then lost, and the new contact's first corner, on a path too short for
-            # land navigation to compare, declared it 0.42 m off).
-            disputed = self._disagreed_at > self._seeded_at or self._confirmed_over_contacts
-            pinned = self._agreed_recently() or (not disputed and self._after_corner(self._seeded_at))
+            # land navigation to compare, declared it 0.42 m off). The same holds for a place confirmed only over
+            # several contacts, whose pose nothing has compared yet (see _compare_pose_at_filter_place).
+            unsettled = self._disagreed_at > self._seeded_at or self._confirmed_over_contacts
+            pinned = self._agreed_recently() or (not unsettled and self._after_corner(self._seeded_at))
             if settled and confirmed and searched_enough and pinned and undisputed:
                 self._set_phase(Phase.LOCALIZED, "localized")
                 self._boundary_since = self.time
