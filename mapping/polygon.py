@@ -68,7 +68,27 @@ def simplify_lap(points: NDArray[np.float64], config: PolygonConfig) -> NDArray[
         simple = np.asarray(polygon.simplify(config.tolerance).exterior.coords, dtype=float)[:-1]
     simple = merge_short_edges(simple, config.min_edge)
     refined = refit_edges(ring, simple, config)
+    # Douglas-Peucker kept its vertices against chords between wiggle extremes; between the refitted corners
+    # one may lie on a straight edge (a pentagon recorded with a sixth vertex 0.01 m off its edge, about one
+    # lap in ten through the serial mock). Its own criterion on the refined polygon drops such a vertex.
+    straight = _within_tolerance_of_neighbours(refined, config.tolerance)
+    while straight.any() and len(refined) - int(straight.sum()) >= 3:
+        simple = simple[~straight]
+        refined = refit_edges(ring, simple, config)
+        straight = _within_tolerance_of_neighbours(refined, config.tolerance)
     return refined if Polygon(refined).is_valid else simple
+
+
+def _within_tolerance_of_neighbours(vertices: NDArray[np.float64], tolerance: float) -> NDArray[np.bool_]:
+    """Which vertices lie within ``tolerance`` of the line through their two neighbours; of a run of such
+    vertices only the first (dropping two neighbours at once could take a corner with them)."""
+    before, after = np.roll(vertices, 1, axis=0), np.roll(vertices, -1, axis=0)
+    chord = after - before
+    offset = vertices - before
+    length = np.maximum(np.hypot(*chord.T), 1e-12)
+    distance = np.abs(chord[:, 0] * offset[:, 1] - chord[:, 1] * offset[:, 0]) / length
+    near = distance < tolerance
+    return near & ~np.roll(near, 1)
 
 
 def merge_short_edges(vertices: NDArray[np.float64], min_edge: float) -> NDArray[np.float64]:

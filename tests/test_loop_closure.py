@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 import pytest
+import shapely
 
 from antnav.evaluation.map_record_bench import boundary_hausdorff
 from antnav.localization.boundary_map import load_map, map_from_geojson
@@ -257,10 +258,25 @@ def test_the_followers_overshoot_at_a_convex_corner_is_no_corner_of_the_field():
     def off(vertices: np.ndarray) -> float:
         return float(np.min(np.hypot(*(vertices[:, None, :] - L_SHAPE[None, :, :]).transpose(2, 0, 1)), 0).max())
 
-    kept = simplify_lap(path, PolygonConfig(min_edge=0.0))
-    assert len(kept) == len(L_SHAPE) + 1 and off(kept) > 0.1
+    douglas_peucker = np.asarray(shapely.LineString(path).simplify(PolygonConfig().tolerance).coords)
+    assert off(douglas_peucker) > 0.1  # the tip is kept: what the polygon's later steps must take out
     vertices = simplify_lap(path, PolygonConfig())
     assert len(vertices) == len(L_SHAPE) and off(vertices) < 0.03
+
+
+def test_an_excursion_off_a_straight_edge_leaves_no_vertex_on_it():
+    # 3 m along the L's 10 m bottom edge the follower loops 0.3 m out and back over 0.2 m: Douglas-Peucker
+    # keeps the loop's tip and its feet, the short-edge merge drops the tip, and the feet stayed as vertices
+    # on the straight edge (a pentagon recorded through the serial mock with a sixth vertex 0.01 m off its
+    # edge, about one lap in ten; here two more vertices before the change).
+    path = traced(L_SHAPE, 1.0, wiggle=0.04, start=1.0)[:-1]
+    on_bottom = np.abs(path[:, 1]) < 0.1
+    across = np.abs(path[:, 0] - 3.0)
+    path[:, 1] -= np.where(on_bottom & (across < 0.1), 0.3 * (1.0 - across / 0.1), 0.0)
+    vertices = simplify_lap(path, PolygonConfig())
+    assert len(vertices) == len(L_SHAPE)
+    nearest = np.min(np.hypot(*(vertices[:, None, :] - L_SHAPE[None, :, :]).transpose(2, 0, 1)), axis=0)
+    assert nearest.max() < 0.03
 
 
 def test_the_recorded_map_validates_as_any_map_does():
