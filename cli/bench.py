@@ -554,8 +554,7 @@ def wall_follower_command(
 @click.option(
     "--per-run",
     is_flag=True,
-    help="Add a per_run list to each map's row, as bench localization's (which runs to trace), and the world's "
-    "values drawn per run.",
+    help="Add a per_run list to each map's row, as bench localization's --per-run gives it (which runs to trace).",
 )
 @json_option
 def family_command(

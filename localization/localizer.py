@@ -708,13 +708,13 @@ class Localizer:
         is narrower along the boundary than the agreement's own tolerance (confirm_distance): a fit that may
         lie anywhere within 0.4 m along the edge agreed with a filter 0.45 m off (create2 paper-map-1 run 48;
         on family corridor-0 the agreeing fits' spreads were 0.10-0.13 m)."""
-        if not match.places:
+        pinned = [place.spread <= self.config.search.confirm_distance for place in match.places]
+        if not any(pinned):  # nothing could agree: spare the rigid fits
             return
         mean = self.filter.estimate()[0]
         poses = self._place_poses(navigator, path, match)
         nearest = int(np.argmin([math.dist(pose[:2], mean[:2]) for pose in poses]))
-        pinned = match.places[nearest].spread <= self.config.search.confirm_distance
-        if pinned and self._close(poses[nearest], mean):
+        if pinned[nearest] and self._close(poses[nearest], mean):
             self._agreed = (self.time, poses[nearest], np.array(self._odom))
 
     def _weigh_hypotheses(self, navigator: PlaceMatcher, path: NDArray[np.float64], match: PlaceMatch) -> bool:
